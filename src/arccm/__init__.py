@@ -1,0 +1,3 @@
+"""arccm: adaptive robust control contraction metrics (Gessow & Lopez)."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,394 @@
+"""Sum-of-squares programs: decision polynomials, (matrix) SOS constraints on boxes, solving.
+
+A constraint P(v) ⪰ 0 on the box B = {v : lo ≤ v ≤ hi} is certified (Putinar) by
+
+    yᵀ P(v) y = (y⊗z₀)ᵀ Q₀ (y⊗z₀) + Σ_k g_k(t) (y⊗z_k)ᵀ Q_k (y⊗z_k),   Q_• ⪰ 0,
+
+in the unit-box coordinates t = (v − c)/r, with g_k(t) = 1 − t_k² (order one on B). The
+bases z are multipartite (one per row of P) and reduced by degree bounds, the Newton
+polytope and diagonal consistency (:mod:`arccm.sos.basis`). Coefficient matching is one
+sparse equality block per constraint: G·svec(Q) = coefficients of P (affine in d).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..poly import PolyMatrix
+from . import basis as gb
+from .conic import ConicProblem, SolverError, SolverOutput, smat, svec_indices, svec_size
+
+BACKENDS = ("clarabel", "scs", "cvxpy")
+
+
+@dataclass
+class GramBlock:
+    """One Gram matrix Q ⪰ 0 over ``basis`` (joint exponents), times ``multiplier``."""
+
+    basis: np.ndarray
+    multiplier: str | None  # None for σ₀, else the box variable of g_k
+    column: int = -1  # first column of svec(Q) in the conic problem
+
+    @property
+    def size(self) -> int:
+        return self.basis.shape[0]
+
+
+@dataclass
+class _Template:
+    """Everything about a constraint that depends only on its support (cached)."""
+
+    blocks: list[tuple[np.ndarray, str | None]]
+    monomials: np.ndarray  # (M, k + n) joint exponents of the matching rows
+    G: sp.csr_array  # (M, Σ svec sizes): Gram entries -> coefficients
+    index: dict  # joint exponent tuple -> row
+
+
+@dataclass
+class SOSConstraint:
+    """A (matrix) SOS constraint after formulation."""
+
+    name: str
+    size: int
+    variables: tuple[str, ...]
+    center: np.ndarray
+    radius: np.ndarray
+    blocks: list[GramBlock]
+    monomials: np.ndarray
+    G: sp.csr_array
+    P: sp.csr_array  # (M, 1 + ndec) coefficients of yᵀPy in the rows of ``monomials``
+
+    @property
+    def n_rows(self) -> int:
+        return self.monomials.shape[0]
+
+
+@dataclass
+class SOSResult:
+    """Outcome of :meth:`SOSProgram.solve`."""
+
+    program: SOSProgram
+    output: SolverOutput
+    build_time: float
+    timings: dict = field(default_factory=dict)
+
+    @property
+    def status(self) -> str:
+        return self.output.status
+
+    @property
+    def ok(self) -> bool:
+        return self.output.status == "optimal"
+
+    def require_optimal(self, context: str = "") -> SOSResult:
+        if not self.ok:
+            raise SolverError(self.output, context)
+        return self
+
+    @property
+    def decision_values(self) -> np.ndarray:
+        self.require_optimal()
+        return self.output.x[: self.program.ndec]
+
+    def value(self, poly: PolyMatrix) -> PolyMatrix:
+        """The numeric polynomial ``poly`` at the solution."""
+        return poly.with_ndec(self.program.ndec).substitute_decisions(self.decision_values)
+
+    def scalar(self, poly: PolyMatrix) -> float:
+        """Value of a constant 1×1 affine expression."""
+        return float(self.value(poly).coefficients().sum())
+
+    def gram(self, constraint: SOSConstraint) -> list[tuple[GramBlock, np.ndarray]]:
+        """Gram matrices (in unit-box coordinates) of a constraint."""
+        self.require_optimal()
+        x = self.output.x
+        return [(b, smat(x[b.column : b.column + svec_size(b.size)], b.size)) for b in constraint.blocks]
+
+    def certificate(self, constraint: SOSConstraint) -> dict:
+        """Smallest Gram eigenvalue and largest coefficient-matching residual."""
+        grams = self.gram(constraint)
+        q = np.concatenate(
+            [self.output.x[b.column : b.column + svec_size(b.size)] for b, _ in grams]
+        )
+        d = np.concatenate([[1.0], self.decision_values])
+        P = constraint.P
+        P = sp.hstack([P, sp.csr_array((P.shape[0], 1 + self.program.ndec - P.shape[1]))])
+        residual = constraint.G @ q - P @ d
+        mins = [float(np.linalg.eigvalsh(Q)[0]) for _, Q in grams]
+        return {
+            "name": constraint.name,
+            "min_gram_eig": min(mins) if mins else 0.0,
+            "max_residual": float(np.abs(residual).max()) if residual.size else 0.0,
+            "gram_sizes": [b.size for b, _ in grams],
+        }
+
+
+class SOSProgram:
+    """A sum-of-squares program in the indeterminates ``variables``."""
+
+    def __init__(self, variables):
+        self.variables = tuple(variables)
+        self.ndec = 0
+        self.constraints: list[SOSConstraint] = []
+        self.equalities: list[tuple[str, sp.csr_array]] = []
+        self._objective = sp.csr_array((1, 1))
+        self._sense = 1.0
+        self._templates: dict[bytes, _Template] = {}
+
+    # ---- decision variables ----------------------------------------------------------
+    def new_poly(self, monomials, shape=(1, 1), symmetric: bool = False) -> PolyMatrix:
+        """A free polynomial matrix Σ_t v^{α_t} D_t (new decision variables)."""
+        poly, count = PolyMatrix.decision(monomials, shape, self.variables, self.ndec, symmetric)
+        self.ndec += count
+        return poly
+
+    def new_scalar(self) -> PolyMatrix:
+        """A free scalar decision variable as a constant 1×1 polynomial."""
+        return self.new_poly(np.zeros((1, len(self.variables)), dtype=np.int64))
+
+    # ---- objective and constraints -------------------------------------------------
+    def minimize(self, expr: PolyMatrix) -> None:
+        """Minimise a constant 1×1 expression affine in the decision variables."""
+        self._set_objective(expr, 1.0)
+
+    def maximize(self, expr: PolyMatrix) -> None:
+        self._set_objective(expr, -1.0)
+
+    def _set_objective(self, expr: PolyMatrix, sense: float) -> None:
+        if expr.shape != (1, 1) or np.any(expr.exps):
+            raise ValueError("the objective must be a constant 1×1 affine expression")
+        self._objective = sp.csr_array(np.asarray(expr.coef.sum(axis=0)).reshape(1, -1)) * sense
+        self._sense = sense
+
+    def add_equality(self, P: PolyMatrix, name: str = "") -> None:
+        """Every coefficient of P equals zero."""
+        self.equalities.append((name or f"eq{len(self.equalities)}", P.coef.copy()))
+
+    def add_sos(
+        self,
+        P: PolyMatrix,
+        domain: dict[str, tuple[float, float]] | None = None,
+        margin: float = 0.0,
+        name: str = "",
+        multiplier_degree: int | None = None,
+    ) -> SOSConstraint:
+        """P(v) − margin·I ⪰ 0 for all v in ``domain`` (a box; None: everywhere).
+
+        ``multiplier_degree`` fixes the degree of the Putinar multipliers σ_k in v
+        (default: the largest that keeps the certificate's degree, per row of P).
+        """
+        if P.shape[0] != P.shape[1]:
+            raise ValueError(f"an SOS constraint needs a square matrix, got {P.shape}")
+        if P.variables != self.variables:
+            P = P.with_variables(self.variables)
+        k, n = P.shape[0], len(self.variables)
+        if margin:
+            P = P - PolyMatrix.constant(margin * np.eye(k), self.variables)
+        domain = dict(domain or {})
+        unknown = [v for v in domain if v not in self.variables]
+        if unknown:
+            raise ValueError(f"domain names unknown variables {unknown}")
+        center, radius = np.zeros(n), np.ones(n)
+        for v, (lo, hi) in domain.items():
+            if not hi > lo:
+                raise ValueError(f"domain of {v} is empty: [{lo}, {hi}]")
+            i = self.variables.index(v)
+            center[i], radius[i] = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        P = P.scale_variables(center, radius)
+        joint_exps, joint_coef = _joint(P)
+        box = [self.variables.index(v) for v in domain]
+        active = sorted(set(np.nonzero(P.exps.any(axis=0))[0]) | set(box))
+        key = b"|".join(
+            [joint_exps.tobytes(), np.array(box).tobytes(), bytes(f"{k},{n},{multiplier_degree}", "ascii")]
+        )
+        template = self._templates.get(key)
+        if template is None:
+            template = _template(joint_exps, k, n, active, box, self.variables, multiplier_degree)
+            self._templates[key] = template
+        rows = np.array([template.index[tuple(e)] for e in joint_exps], dtype=np.int64)
+        sel = sp.csr_array(
+            (np.ones(rows.size), (rows, np.arange(rows.size))),
+            shape=(template.monomials.shape[0], rows.size),
+        )
+        blocks = [GramBlock(b, m) for b, m in template.blocks]
+        con = SOSConstraint(
+            name=name or f"sos{len(self.constraints)}",
+            size=k,
+            variables=self.variables,
+            center=center,
+            radius=radius,
+            blocks=blocks,
+            monomials=template.monomials,
+            G=template.G,
+            P=sp.csr_array(sel @ joint_coef),
+        )
+        self.constraints.append(con)
+        return con
+
+    # ---- assembly and solution --------------------------------------------------------
+    def build(self) -> ConicProblem:
+        """The conic problem: x = [d; svec(Q_1); svec(Q_2); ...]."""
+        nd = self.ndec
+        col = nd
+        for con in self.constraints:
+            for b in con.blocks:
+                b.column = col
+                col += svec_size(b.size)
+        nx = col
+        rows, cols, vals, b_parts = [], [], [], []
+        r0 = 0
+        for con in self.constraints:
+            P = sp.coo_array(con.P)
+            dec = P.col > 0
+            rows.append(r0 + P.row[dec])
+            cols.append(P.col[dec] - 1)
+            vals.append(-P.data[dec])
+            bvec = np.zeros(con.n_rows)
+            np.add.at(bvec, P.row[~dec], P.data[~dec])
+            b_parts.append(bvec)
+            G = sp.coo_array(con.G)
+            offsets = np.concatenate([[0], np.cumsum([svec_size(b.size) for b in con.blocks])])
+            starts = np.array([b.column for b in con.blocks])
+            blk = np.searchsorted(offsets, G.col, side="right") - 1
+            rows.append(r0 + G.row)
+            cols.append(starts[blk] + G.col - offsets[blk])
+            vals.append(G.data)
+            r0 += con.n_rows
+        for _, E in self.equalities:
+            E = sp.coo_array(E)
+            dec = E.col > 0
+            rows.append(r0 + E.row[dec])
+            cols.append(E.col[dec] - 1)
+            vals.append(E.data[dec])
+            bvec = np.zeros(E.shape[0])
+            np.add.at(bvec, E.row[~dec], -E.data[~dec])
+            b_parts.append(bvec)
+            r0 += E.shape[0]
+        n_zero = r0
+        n_psd = nx - nd
+        rows.append(n_zero + np.arange(n_psd))
+        cols.append(nd + np.arange(n_psd))
+        vals.append(-np.ones(n_psd))
+        b_parts.append(np.zeros(n_psd))
+        A = sp.csc_array(
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+            shape=(n_zero + n_psd, nx),
+        )
+        c = np.zeros(nx)
+        obj = sp.coo_array(self._objective)
+        mask = (obj.col > 0) & (obj.col <= nd)
+        c[obj.col[mask] - 1] = obj.data[mask]
+        offset = float(obj.data[obj.col == 0].sum())
+        sizes = [b.size for con in self.constraints for b in con.blocks]
+        return ConicProblem(A, np.concatenate(b_parts), c, n_zero, sizes, offset)
+
+    def solve(self, solver: str = "clarabel", verbose: bool = False, **options) -> SOSResult:
+        """Build and solve. The result's status is never 'optimal' unless the solver said so."""
+        if solver not in BACKENDS:
+            raise ValueError(f"unknown solver '{solver}'; choose one of {BACKENDS}")
+        t0 = time.perf_counter()
+        if solver == "cvxpy":
+            from . import cvxpy_backend
+
+            output, build_time = cvxpy_backend.solve(self, verbose=verbose, **options)
+        else:
+            problem = self.build()
+            build_time = time.perf_counter() - t0
+            if solver == "clarabel":
+                from . import clarabel_backend as backend
+            else:
+                from . import scs_backend as backend
+            output = backend.solve(problem, verbose=verbose, **options)
+        if output.x is not None and self._sense < 0:
+            output.objective = -output.objective
+        return SOSResult(self, output, build_time)
+
+
+def _joint(P: PolyMatrix):
+    """Exponents and coefficients of yᵀP(v)y (symmetric part): rows (k + n), (·, 1 + ndec)."""
+    k = P.shape[0]
+    iu, ju = np.triu_indices(k)
+    T = P.nterms
+    t = np.repeat(np.arange(T), iu.size)
+    pi, pj = np.tile(iu, T), np.tile(ju, T)
+    out = np.arange(t.size)
+    src_a = t * k * k + pi * k + pj
+    src_b = t * k * k + pj * k + pi
+    off = pi != pj
+    S = sp.csr_array(
+        (
+            np.concatenate([np.ones(t.size), np.ones(int(off.sum()))]),
+            (np.concatenate([out, out[off]]), np.concatenate([src_a, src_b[off]])),
+        ),
+        shape=(t.size, T * k * k),
+    )
+    coef = sp.csr_array(S @ P.coef)
+    coef.eliminate_zeros()
+    keep = np.diff(coef.indptr) > 0
+    y = np.zeros((t.size, k), dtype=np.int64)
+    np.add.at(y, (np.arange(t.size), pi), 1)
+    np.add.at(y, (np.arange(t.size), pj), 1)
+    exps = np.hstack([y, P.exps[t]])
+    return exps[keep], coef[np.nonzero(keep)[0]]
+
+
+def _template(joint_exps, k, n, active, box, variables, multiplier_degree) -> _Template:
+    """Choose the Gram bases and the matching matrix G for a support."""
+    row_deg = np.full(k, -1)
+    for e in joint_exps:
+        d = int(e[k:].sum())
+        for i in np.nonzero(e[:k])[0]:
+            row_deg[i] = max(row_deg[i], d)
+    half = np.where(row_deg >= 0, (row_deg + 1) // 2, -1)
+    if multiplier_degree is None:
+        mult_deg = half - 1
+    else:
+        mult_deg = np.where(row_deg >= 0, multiplier_degree // 2, -1)
+    blocks: list[tuple[np.ndarray, str | None]] = []
+    support = [joint_exps]
+    for v in box:
+        zb = gb.candidates(k, n, mult_deg, active)
+        if zb.shape[0] == 0:
+            continue
+        blocks.append((zb, variables[v]))
+        sums = gb.pair_sums(zb)
+        g2 = sums.copy()
+        g2[:, k + v] += 2
+        support += [sums, g2]
+    support = np.vstack(support)
+    z0 = gb.newton_filter(gb.candidates(k, n, half, active), support)
+    z0 = gb.diagonal_consistency(z0, support)
+    blocks.insert(0, (z0, None))
+    mons, cols, wts = [], [], []
+    offset = 0
+    for z, mult in blocks:
+        N = z.shape[0]
+        a, b = svec_indices(N)
+        prod = z[a] + z[b]
+        w = np.where(a == b, 1.0, np.sqrt(2.0))
+        pos = offset + np.arange(a.size)
+        if mult is None:
+            mons.append(prod)
+            cols.append(pos)
+            wts.append(w)
+        else:
+            v = variables.index(mult)
+            shifted = prod.copy()
+            shifted[:, k + v] += 2
+            mons += [prod, shifted]
+            cols += [pos, pos]
+            wts += [w, -w]
+        offset += a.size
+    allm = np.vstack([joint_exps] + mons)
+    uniq, inv = np.unique(allm, axis=0, return_inverse=True)
+    inv = inv.ravel()
+    g_rows = inv[joint_exps.shape[0] :]
+    G = sp.csr_array(
+        (np.concatenate(wts), (g_rows, np.concatenate(cols))), shape=(uniq.shape[0], offset)
+    )
+    index = {tuple(e): i for i, e in enumerate(uniq)}
+    return _Template(blocks, uniq, G, index)
