@@ -370,7 +370,7 @@ class PolyMatrix:
     def evaluate(self, points, decision_values=None) -> np.ndarray:
         """P at many points: ``points`` (N, n) or (n,) -> (N, r, c)."""
         pts = np.atleast_2d(np.asarray(points, dtype=float))
-        C = self.coefficients(decision_values).reshape(self.nterms, -1)
+        C = self.coefficients(decision_values).reshape(self.nterms, self.shape[0] * self.shape[1])
         return (monomial_values(pts, self.exps) @ C).reshape(pts.shape[0], *self.shape)
 
     def substitute_decisions(self, decision_values) -> PolyMatrix:

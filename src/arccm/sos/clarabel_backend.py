@@ -28,7 +28,10 @@ def solve(problem: ConicProblem, verbose: bool = False, **options) -> SolverOutp
     """Solve with Clarabel. ``options`` are Clarabel settings (e.g. max_iter, tol_gap_rel)."""
     settings = clarabel.DefaultSettings()
     settings.verbose = verbose
+    # faer's supernodal LDL beats the default QDLDL 5-7x on SOS programs; on this 2-core
+    # class of machine one thread is ~1.4x faster than two (benchmarks/bench_synthesis.py)
     settings.direct_solve_method = options.pop("direct_solve_method", "faer")
+    settings.max_threads = options.pop("max_threads", 1)
     for key, value in options.items():
         if not hasattr(settings, key):
             raise TypeError(f"unknown Clarabel setting '{key}'")

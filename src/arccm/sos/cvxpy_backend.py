@@ -37,6 +37,7 @@ def to_cvxpy(program):
     import cvxpy as cp
 
     nd = program.ndec
+    program.layout()
     d = cp.Variable(nd, name="d") if nd else None
     grams, constraints = [], []
     for con in program.constraints:

@@ -118,11 +118,16 @@ class SOSResult:
         P = constraint.P
         P = sp.hstack([P, sp.csr_array((P.shape[0], 1 + self.program.ndec - P.shape[1]))])
         residual = constraint.G @ q - P @ d
-        mins = [float(np.linalg.eigvalsh(Q)[0]) for _, Q in grams]
+        mins = [float(np.linalg.eigvalsh(Q)[0]) if Q.size else 0.0 for _, Q in grams]
+        # On the unit box with |y| = 1: |y⊗z|² <= N and every monomial is at most 1, so
+        # P − margin·I ⪰ −deficit·I with deficit = Σ N·max(0, −λ_min) + Σ|residual|.
+        deficit = sum(b.size * max(0.0, -m) for (b, _), m in zip(grams, mins, strict=True))
+        deficit += float(np.abs(residual).sum())
         return {
             "name": constraint.name,
             "min_gram_eig": min(mins) if mins else 0.0,
             "max_residual": float(np.abs(residual).max()) if residual.size else 0.0,
+            "deficit": deficit,
             "gram_sizes": [b.size for b, _ in grams],
         }
 
@@ -230,15 +235,19 @@ class SOSProgram:
         return con
 
     # ---- assembly and solution --------------------------------------------------------
-    def build(self) -> ConicProblem:
-        """The conic problem: x = [d; svec(Q_1); svec(Q_2); ...]."""
-        nd = self.ndec
-        col = nd
+    def layout(self) -> int:
+        """Assign each Gram block its columns in x = [d; svec(Q_1); ...]; returns len(x)."""
+        col = self.ndec
         for con in self.constraints:
             for b in con.blocks:
                 b.column = col
                 col += svec_size(b.size)
-        nx = col
+        return col
+
+    def build(self) -> ConicProblem:
+        """The conic problem: x = [d; svec(Q_1); svec(Q_2); ...]."""
+        nd = self.ndec
+        nx = self.layout()
         rows, cols, vals, b_parts = [], [], [], []
         r0 = 0
         for con in self.constraints:

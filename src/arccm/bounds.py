@@ -1,0 +1,39 @@
+"""Energy bounds EB2 and EB3 (MATH.md §3).
+
+EB1  Ė ≤ −ρ(t) E + γ|θ̃(t)|²,  ρ(t) = 2λ − μ Σ_{i metric} |θ̂̇ᵢ(t)|.
+EB2  E(t) ≤ E(0) e^{−ρ̄t} + (γ/ρ̄) θ̃̄² (1 − e^{−ρ̄t}),  ρ̄ = 2λ − μ·max Σ|θ̂̇ᵢ| > 0.
+EB3  the solution of Ė_b = −ρ(t) E_b + γ|θ̃(t)|², E_b(0) = E(0).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import ArccmError
+
+
+def rho(lam: float, mu: float, rate_sum) -> np.ndarray:
+    """ρ = 2λ − μ Σ|θ̂̇ᵢ| (λ is the distance rate: the energy decays at 2λ)."""
+    return 2.0 * lam - mu * np.asarray(rate_sum, dtype=float)
+
+
+def energy_bound(t, E0: float, lam: float, mu: float, gamma: float, rate_bound: float,
+                 theta_error_bound: float) -> np.ndarray:
+    """EB2 at times ``t`` (known before the run: worst error set and adaptation rate)."""
+    rb = float(rho(lam, mu, rate_bound))
+    if rb <= 0:
+        raise ArccmError(
+            f"rho_bar = 2*lam - mu*rate = {rb:.4g} <= 0: the adaptation is too fast for this "
+            "metric; slow the estimator or use a metric with a smaller mu"
+        )
+    t = np.asarray(t, dtype=float)
+    decay = np.exp(-rb * t)
+    return E0 * decay + gamma / rb * theta_error_bound**2 * (1.0 - decay)
+
+
+def eb3_step(Eb: float, h: float, rho_step: float, d0: float, dmid: float, d1: float,
+             gamma: float) -> float:
+    """One step of EB3 with ρ constant on the step and |θ̃|² = d0, dmid, d1 at its start,
+    middle and end: exact exponential factor, Simpson's rule for the forcing integral."""
+    a = np.exp(-rho_step * h)
+    return float(a * Eb + gamma * h / 6.0 * (a * d0 + 4.0 * np.exp(-rho_step * h / 2) * dmid + d1))

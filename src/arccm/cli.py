@@ -1,0 +1,122 @@
+"""The ``arccm`` command: synthesize, verify, simulate.
+
+User mistakes (bad spec, bad metric file, bad option) print one line ``arccm: ...`` and exit
+with code 2; a failed check exits with 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .errors import ArccmError
+
+
+def _interval_or_number(text: str):
+    parts = text.split(",")
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a number or LOW,HIGH") from None
+    if len(vals) == 1:
+        return vals[0]
+    if len(vals) == 2 and vals[0] < vals[1]:
+        return vals
+    raise argparse.ArgumentTypeError(f"'{text}' is not a number or LOW,HIGH with LOW < HIGH")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"'{text}' must be at least 1")
+    return v
+
+
+def cmd_synthesize(args) -> int:
+    from .spec import load_spec
+    from .synthesis import synthesize
+    from .verify import verify
+
+    spec = load_spec(args.spec)
+    metric, result = synthesize(
+        spec, lam=args.lam, mu=args.mu, grid=args.grid, solver=args.solver,
+        verbose=args.solver_log, progress=None if not args.quiet else (lambda s: None),
+    )
+    report = verify(metric, samples=args.samples, seed=args.seed)
+    metric.record["verification"] = report.to_dict()
+    metric.save(args.output)
+    if not args.quiet:
+        print(report.table(metric))
+    print(f"lam = {metric.lam:g}, mu = {metric.mu:g}, gamma = alpha^2 = {metric.gamma:.6g} "
+          f"(alpha = {metric.gamma ** 0.5:.6g}); synthesis {result.timings['total_s']:.1f} s; "
+          f"wrote {args.output}")
+    return 0 if report.ok else 1
+
+
+def cmd_verify(args) -> int:
+    from .metric import load_metric
+    from .verify import verify
+
+    metric = load_metric(args.metric)
+    report = verify(metric, samples=args.samples, seed=args.seed)
+    print(report.table(metric))
+    return 0 if report.ok else 1
+
+
+def cmd_simulate(args) -> int:
+    from .simulate import run_cli
+
+    return run_cli(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="arccm",
+        description="Adaptive robust control contraction metrics: synthesis, verification, simulation.",
+    )
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("synthesize", help="synthesise an aRCCM from a system spec (TOML)")
+    s.add_argument("spec", help="system spec, e.g. examples/gessow_lopez.toml")
+    s.add_argument("-o", "--output", default="metric.json", help="coefficient file to write")
+    s.add_argument("--lam", type=_interval_or_number, help="lam, or LOW,HIGH to bisect (overrides spec)")
+    s.add_argument("--mu", type=_interval_or_number, help="mu, or LOW,HIGH (overrides spec)")
+    s.add_argument("--grid", type=_positive_int, help="points per metric parameter (overrides spec)")
+    s.add_argument("--solver", choices=["clarabel", "scs"], help="SDP solver (overrides spec)")
+    s.add_argument("--samples", type=_positive_int, default=100_000, help="samples of the final check")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--solver-log", action="store_true", help="print the solver's iteration log")
+    s.add_argument("-q", "--quiet", action="store_true", help="only the final line")
+    s.set_defaults(func=cmd_synthesize)
+
+    v = sub.add_parser("verify", help="check a metric file at random points of X x Theta")
+    v.add_argument("metric", help="coefficient file written by 'arccm synthesize'")
+    v.add_argument("--samples", type=_positive_int, default=100_000)
+    v.add_argument("--seed", type=int, default=0)
+    v.set_defaults(func=cmd_verify)
+
+    from .simulate import add_arguments
+
+    add_arguments(sub.add_parser("simulate", help="simulate the adaptive and frozen controllers"))
+    sub.choices["simulate"].set_defaults(func=cmd_simulate)
+    return ap
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except ArccmError as exc:
+        print(f"arccm: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("arccm: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

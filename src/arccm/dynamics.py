@@ -1,0 +1,86 @@
+"""Numeric dynamics F_θ(x, u) = f(x) + D(x)θ + B u of a spec, vectorised over points."""
+
+from __future__ import annotations
+
+import numpy as np
+import sympy
+
+from .spec import SystemSpec
+
+
+def _lambdify_matrix(expr: sympy.Matrix, args):
+    """A function of (N, k) arrays returning (N, r, c); constant entries are broadcast."""
+    r, c = expr.shape
+    fn = sympy.lambdify(args, list(expr), modules="numpy")
+    const = [not e.free_symbols for e in expr]
+
+    def evaluate(*arrays):
+        N = arrays[0].shape[0]
+        cols = [a[:, i] for a in arrays for i in range(a.shape[1])]
+        vals = fn(*cols)
+        dtype = np.result_type(*arrays, float)
+        out = np.empty((N, r * c), dtype=dtype)
+        for k, v in enumerate(vals):
+            out[:, k] = v if not const[k] else complex(v) if dtype.kind == "c" else float(v)
+        return out.reshape(N, r, c)
+
+    return evaluate
+
+
+class Dynamics:
+    """f, D, B, F and the Jacobian A_θ(x) = ∂F/∂x of a spec (MATH.md §1)."""
+
+    def __init__(self, spec: SystemSpec):
+        self.spec = spec
+        x, th = spec.symbols
+        self.n, self.m, self.p = spec.n, spec.m, spec.p
+        self.B = np.array(spec.B, dtype=float)
+        F0 = spec.f + (spec.D * sympy.Matrix(th) if spec.p else sympy.zeros(spec.n, 1))
+        self._f = _lambdify_matrix(spec.f, list(x))
+        self._D = _lambdify_matrix(spec.D, list(x)) if spec.p else None
+        args = list(x) + list(th)
+        self._F0 = _lambdify_matrix(F0, args)
+        self._A = _lambdify_matrix(F0.jacobian(sympy.Matrix(x)), args)
+
+    @staticmethod
+    def _batch(a, width):
+        a = np.asarray(a)
+        if a.dtype.kind not in "fc":
+            a = a.astype(float)
+        return np.atleast_2d(a).reshape(-1, width) if width else np.zeros((np.atleast_2d(a).shape[0], 0))
+
+    def D(self, x) -> np.ndarray:
+        """D(x): (N, n, p)."""
+        x = self._batch(x, self.n)
+        if not self.p:
+            return np.zeros((x.shape[0], self.n, 0))
+        return self._D(x)
+
+    def drift(self, x, theta) -> np.ndarray:
+        """F_θ(x, 0) = f(x) + D(x)θ: (N, n)."""
+        x = self._batch(x, self.n)
+        th = np.broadcast_to(self._batch(theta, self.p), (x.shape[0], self.p))
+        return self._F0(x, th)[:, :, 0]
+
+    def F(self, x, theta, u) -> np.ndarray:
+        """F_θ(x, u): (N, n)."""
+        u = np.atleast_2d(np.asarray(u, dtype=float)).reshape(-1, self.m)
+        return self.drift(x, theta) + u @ self.B.T
+
+    def A(self, x, theta) -> np.ndarray:
+        """A_θ(x) = ∂F_θ/∂x (symbolic Jacobian): (N, n, n)."""
+        x = self._batch(x, self.n)
+        th = np.broadcast_to(self._batch(theta, self.p), (x.shape[0], self.p))
+        return self._A(x, th)
+
+    def A_complex_step(self, x, theta, h: float = 1e-30) -> np.ndarray:
+        """∂F/∂x by complex-step differentiation (exact to rounding, independent of sympy's)."""
+        x = self._batch(x, self.n).astype(float)
+        N = x.shape[0]
+        th = np.broadcast_to(self._batch(theta, self.p), (N, self.p))
+        out = np.empty((N, self.n, self.n))
+        for j in range(self.n):
+            xc = x.astype(complex)
+            xc[:, j] += 1j * h
+            out[:, :, j] = self._F0(xc, th.astype(complex))[:, :, 0].imag / h
+        return out

@@ -1,0 +1,72 @@
+"""The paper's figures: Riemannian energy with its bounds (Fig. 1) and the states (Fig. 2)."""
+
+from __future__ import annotations
+
+COLORS = {"adaptive": "tab:blue", "frozen": "tab:orange"}
+LABELS = {"adaptive": "with adaptation", "frozen": "without adaptation"}
+
+
+def _window(ax, result):
+    t0, t1 = result.settings.get("adaptation_window", (3.0, 7.0))
+    for tv in (t0, t1):
+        ax.axvline(tv, color="tab:green", lw=0.9, ls="-", alpha=0.8)
+
+
+def energy_figure(result):
+    """E(t) on a log scale for both controllers with EB2 (black) and EB3 (magenta)."""
+    import matplotlib.pyplot as plt
+
+    fig, (ax, axz) = plt.subplots(1, 2, figsize=(10, 3.8), gridspec_kw={"width_ratios": [2.2, 1]})
+    for name, run in result.runs.items():
+        ls = "-" if name == "adaptive" else "--"
+        ax.semilogy(run.t, run.E, color=COLORS[name], lw=1.6, label=f"E, {LABELS[name]}")
+        ax.semilogy(run.t, run.EB2, color="k", lw=1.1, ls=ls, label=f"EB2, {LABELS[name]}")
+        ax.semilogy(run.t, run.EB3, color="m", lw=1.1, ls=ls, label=f"EB3, {LABELS[name]}")
+    _window(ax, result)
+    ax.set_xlabel("time t [s]")
+    ax.set_ylabel("Riemannian energy E(t)")
+    ax.set_xlim(0, result.runs["adaptive"].t[-1] if "adaptive" in result.runs else None)
+    ax.grid(True, which="both", alpha=0.25)
+    ax.legend(fontsize=7, ncol=2, loc="lower left")
+    m = result.metric
+    ax.set_title(f"lam = {m.lam:g}, mu = {m.mu:g}, alpha = {m.gamma ** 0.5:.3g}", fontsize=9)
+    # second panel: the tail on a linear scale — the frozen controller's energy stays away from 0
+    for name, run in result.runs.items():
+        sel = run.t >= 0.7 * run.t[-1]
+        axz.plot(run.t[sel], run.E[sel], color=COLORS[name], lw=1.6, label=LABELS[name])
+    axz.set_xlabel("time t [s]")
+    axz.set_ylabel("E(t) (linear)")
+    axz.set_ylim(bottom=0)
+    axz.grid(True, alpha=0.25)
+    axz.legend(fontsize=7)
+    axz.set_title("tail: the frozen model keeps E > 0", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def states_figure(result):
+    """States and references, with adaptation (left) and without (right)."""
+    import matplotlib.pyplot as plt
+
+    names = [n for n in ("adaptive", "frozen") if n in result.runs]
+    n = next(iter(result.runs.values())).x.shape[1]
+    fig, axes = plt.subplots(n, len(names), figsize=(4.6 * len(names), 2.1 * n), sharex=True,
+                             squeeze=False)
+    for j, name in enumerate(names):
+        run = result.runs[name]
+        for i in range(n):
+            ax = axes[i, j]
+            ax.plot(run.t, run.x[:, i], color=COLORS[name], lw=1.5, label=f"$x_{i + 1}$")
+            ax.plot(run.t, run.x_d[:, i], color="k", lw=1.0, ls="--", label=f"$x_{{{i + 1}d}}$")
+            _window(ax, result)
+            ax.grid(True, alpha=0.25)
+            ax.set_ylabel(f"$x_{i + 1}$")
+            if i == 0:
+                ax.set_title(f"$x$ {LABELS[name]}", fontsize=10)
+                ax.legend(fontsize=7, loc="upper right")
+        axes[-1, j].set_xlabel("time t [s]")
+    fig.tight_layout()
+    return fig
+
+
+__all__ = ["energy_figure", "states_figure"]

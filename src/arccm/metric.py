@@ -1,0 +1,301 @@
+"""The coefficient file (the offline/online contract) and the metric it describes.
+
+``ContractionMetric`` evaluates the dual metric W_θ(x) (a polynomial in the unactuated
+states and the metric parameters), its derivatives, M = W⁻¹ and the controller matrix
+
+    Y_θ(x) = −B_R⁻¹ Z_θ(x),   Z = rows R of  −∂_{F_θ(x,0)}W + He(A_θ W) + 2λW + (1/γ) D Dᵀ,
+
+with the (R, R) block halved and (c/2)I added, R the actuated rows (MATH.md §5, "cancel every
+term of C1 in the matched rows"). With this Y, C1 becomes diag(Q_UU, −cI), so C1 holds
+iff its unmatched block does, which is what the synthesis certifies.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .dynamics import Dynamics
+from .errors import ArccmError, MetricFileError
+from .poly import monomial_values
+from .spec import SystemSpec, parse_spec
+
+FORMAT = "arccm-metric"
+VERSION = 1
+CONVENTIONS = {
+    "lam": "lam is the distance rate; the energy decays at 2*lam; C1 uses 2*lam",
+    "C1": "-d_F W + He(A W + B Y) + 2 lam W + (1/gamma) D D^T <= 0, F = f + D theta (u = 0)",
+    "C2": "W does not depend on actuated states (constant B)",
+    "C3": "-mu W <= dW/dtheta_i <= mu W for each metric parameter",
+    "bounds": "w_lo I <= W <= w_hi I",
+    "gamma": "gamma = alpha^2 = 1/beta",
+    "Y": "Y = -B_R^{-1} Z with Z the actuated rows of the C1 terms, (R,R) block halved, + c/2 I",
+    "dW_dx": "dW_dx[..., k, i, j] = dW_ij / dx_k",
+}
+REQUIRED = ("format", "version", "spec", "mode", "variables", "W", "lam", "mu", "gamma", "w_lo", "w_hi")
+
+
+class ContractionMetric:
+    """W_θ(x), Y_θ(x), M_θ(x) of an aRCCM, evaluated for one point or a batch.
+
+    ``x`` is (n,) or (N, n); ``theta`` is the full parameter vector (p,) or (N, p), in the
+    spec's order. Batched calls return arrays with a leading N axis.
+    """
+
+    def __init__(self, spec: SystemSpec, exps, coefficients, lam, mu, gamma, w_lo, w_hi,
+                 mode="paper", matched_damping=1.0, record: dict | None = None):
+        self.spec = spec
+        self.dynamics = Dynamics(spec)
+        self.exps = np.asarray(exps, dtype=np.int64)
+        self.coefficients = np.asarray(coefficients, dtype=float)
+        self.lam, self.mu, self.gamma = float(lam), float(mu), float(gamma)
+        self.w_lo, self.w_hi = float(w_lo), float(w_hi)
+        self.mode = mode
+        self.matched_damping = float(matched_damping)
+        self.record = dict(record or {})
+        n = spec.n
+        self.n, self.m, self.p = n, spec.m, spec.p
+        self.beta = 0.0 if not math.isfinite(self.gamma) or self.gamma == 0 else 1.0 / self.gamma
+        self.actuated = spec.actuated
+        B = self.dynamics.B
+        self._b = np.array([B[r, j] for j, r in enumerate(self._input_rows())])
+        # derivative polynomials ∂W/∂v for every variable v = (x, θ)
+        self._dexps, self._dcoef = [], []
+        for v in range(n + self.p):
+            e = self.exps[:, v]
+            keep = e > 0
+            de = self.exps[keep].copy()
+            de[:, v] -= 1
+            self._dexps.append(de)
+            self._dcoef.append(self.coefficients[keep] * e[keep, None, None])
+
+    def at(self, theta) -> FrozenMetric:
+        """W_θ(x) for one fixed θ (e.g. the current estimate θ̂), fast for few points."""
+        th = np.asarray(theta, dtype=float).reshape(self.p)
+        if not hasattr(self, "_x_index"):
+            ex = self.exps[:, : self.n]
+            self._x_exps, self._x_index = np.unique(ex, axis=0, return_inverse=True)
+            self._x_index = self._x_index.ravel()
+        th_mono = np.prod(th[None, :] ** self.exps[:, self.n :], axis=1) if self.p else np.ones(len(self.exps))
+        coef = np.zeros((self._x_exps.shape[0], self.n, self.n))
+        np.add.at(coef, self._x_index, th_mono[:, None, None] * self.coefficients)
+        return FrozenMetric(self._x_exps, coef)
+
+    def _input_rows(self):
+        B = self.dynamics.B
+        return [int(np.nonzero(B[:, j])[0][0]) for j in range(self.m)]
+
+    # ---- evaluation ---------------------------------------------------------------------
+    def _points(self, x, theta):
+        x = np.asarray(x, dtype=float)
+        single = x.ndim == 1
+        x = np.atleast_2d(x)
+        th = np.asarray(theta, dtype=float).reshape(-1, self.p) if self.p else np.zeros((1, 0))
+        if th.shape[0] == 1 and x.shape[0] > 1:
+            th = np.broadcast_to(th, (x.shape[0], self.p))
+        if th.shape[0] != x.shape[0]:
+            raise ValueError(f"x has {x.shape[0]} points but theta has {th.shape[0]}")
+        if x.shape[1] != self.n:
+            raise ValueError(f"x must have {self.n} entries, got {x.shape[1]}")
+        return np.hstack([x, th]), single
+
+    def _eval(self, exps, coef, pts):
+        if exps.shape[0] == 0:
+            return np.zeros((pts.shape[0], self.n, self.n))
+        return np.einsum("nt,tij->nij", monomial_values(pts, exps), coef)
+
+    def W(self, x, theta):
+        """Dual metric W_θ(x): (n, n) or (N, n, n)."""
+        pts, single = self._points(x, theta)
+        out = self._eval(self.exps, self.coefficients, pts)
+        return out[0] if single else out
+
+    def dW_dx(self, x, theta):
+        """∂W/∂x_k stacked on axis −3: (n, n, n) or (N, n, n, n)."""
+        pts, single = self._points(x, theta)
+        out = np.stack([self._eval(self._dexps[k], self._dcoef[k], pts) for k in range(self.n)], 1)
+        return out[0] if single else out
+
+    def dW_dtheta(self, x, theta):
+        """∂W/∂θ_i stacked on axis −3: (p, n, n) or (N, p, n, n)."""
+        pts, single = self._points(x, theta)
+        out = np.stack(
+            [self._eval(self._dexps[self.n + i], self._dcoef[self.n + i], pts) for i in range(self.p)],
+            1,
+        ) if self.p else np.zeros((pts.shape[0], 0, self.n, self.n))
+        return out[0] if single else out
+
+    def M(self, x, theta):
+        """Metric M_θ(x) = W_θ(x)⁻¹."""
+        return np.linalg.inv(self.W(x, theta))
+
+    def c1_terms(self, x, theta, W=None, dW=None):
+        """−∂_{F_θ(x,0)}W + He(A_θ W) + 2λW + (1/γ) D Dᵀ (C1 without the B Y terms): (N, n, n)."""
+        pts, _ = self._points(x, theta)
+        xs, th = pts[:, : self.n], pts[:, self.n :]
+        W = self._eval(self.exps, self.coefficients, pts) if W is None else W
+        dW = self.dW_dx(xs, th).reshape(-1, self.n, self.n, self.n) if dW is None else dW
+        F = self.dynamics.drift(xs, th)
+        A = self.dynamics.A(xs, th)
+        D = self.dynamics.D(xs)
+        AW = A @ W
+        Q = -np.einsum("nk,nkij->nij", F, dW) + AW + np.swapaxes(AW, 1, 2) + 2 * self.lam * W
+        if self.p:
+            Q = Q + self.beta * D @ np.swapaxes(D, 1, 2)
+        return Q
+
+    def Y(self, x, theta):
+        """Controller matrix Y_θ(x) (m, n) or (N, m, n), including the cancellation terms."""
+        x_arr = np.asarray(x, dtype=float)
+        single = x_arr.ndim == 1
+        Q = self.c1_terms(x, theta)
+        Y = self.y_from_terms(Q)
+        return Y[0] if single else Y
+
+    def y_from_terms(self, Q):
+        rows = self._input_rows()
+        Z = Q[:, rows, :].copy()
+        Z[:, :, rows] *= 0.5
+        idx = np.arange(len(rows))
+        Z[:, idx, np.array(rows)] += 0.5 * self.matched_damping
+        return -Z / self._b[None, :, None]
+
+    # ---- file ---------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        rec = dict(self.record)
+        rec.update(
+            format=FORMAT,
+            version=VERSION,
+            conventions=CONVENTIONS,
+            mode=self.mode,
+            spec=self.spec.raw,
+            variables=self.spec.states + list(self.spec.parameters),
+            W={"monomials": self.exps.tolist(), "coefficients": self.coefficients.tolist()},
+            Y={"form": "matched_cancellation", "matched_damping": self.matched_damping},
+            lam=self.lam,
+            mu=self.mu,
+            gamma=self.gamma,
+            beta=self.beta,
+            w_lo=self.w_lo,
+            w_hi=self.w_hi,
+        )
+        return rec
+
+    def save(self, path: str | Path) -> None:
+        """Write the coefficient file atomically (temp file + rename)."""
+        write_json_atomic(path, self.to_dict())
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "metric") -> ContractionMetric:
+        if not isinstance(data, dict) or data.get("format") != FORMAT:
+            raise MetricFileError(f"{source}: not an arccm metric file (no \"format\": \"{FORMAT}\")")
+        if data.get("version") != VERSION:
+            raise MetricFileError(
+                f"{source}: file version {data.get('version')!r}, this arccm reads version {VERSION}; "
+                "re-run 'arccm synthesize' to regenerate it"
+            )
+        missing = [k for k in REQUIRED if k not in data]
+        if missing:
+            raise MetricFileError(f"{source}: missing field(s) {missing}; the file is incomplete")
+        try:
+            spec = parse_spec(dict(data["spec"]), f"{source} (embedded spec)")
+        except ArccmError as exc:
+            raise MetricFileError(str(exc)) from None
+        W = data["W"]
+        try:
+            exps = np.array(W["monomials"], dtype=np.int64)
+            coef = np.array(W["coefficients"], dtype=float)
+            scalars = {k: float(data[k]) for k in ("lam", "mu", "gamma", "w_lo", "w_hi")}
+        except (KeyError, TypeError, ValueError) as exc:
+            raise MetricFileError(f"{source}: malformed W or scalar fields ({exc})") from None
+        nv = spec.n + spec.p
+        if exps.ndim != 2 or exps.shape[1] != nv or coef.shape != (exps.shape[0], spec.n, spec.n):
+            raise MetricFileError(f"{source}: W monomials/coefficients do not match the embedded spec")
+        if not np.all(np.isfinite(coef)) or not all(
+            math.isfinite(v) for k, v in scalars.items() if k != "gamma"
+        ) or math.isnan(scalars["gamma"]):
+            raise MetricFileError(f"{source}: non-finite numbers in the coefficients or scalars")
+        if data["variables"] != spec.states + list(spec.parameters):
+            raise MetricFileError(f"{source}: 'variables' does not match the embedded spec")
+        Y = data.get("Y", {})
+        record = {k: v for k, v in data.items() if k not in ("W", "Y")}
+        return cls(
+            spec, exps, coef, mode=data["mode"], matched_damping=float(Y.get("matched_damping", 1.0)),
+            record=record, **scalars,
+        )
+
+
+class FrozenMetric:
+    """W(x) = Σ_t x^{α_t} C_t and ∂W/∂x for a fixed θ, evaluated in one product per call."""
+
+    def __init__(self, exps, coef):
+        self.exps = np.asarray(exps, dtype=np.int64)
+        T, n, _ = coef.shape
+        self.n = n
+        self.deg = int(self.exps.max()) if T else 0
+        # stacked monomials of W and of each ∂W/∂x_k: exponents (1+n)·T and factors
+        blocks, factors = [self.exps], [np.ones(T)]
+        for k in range(n):
+            e = self.exps.copy()
+            factors.append(e[:, k].astype(float))
+            e[:, k] = np.maximum(e[:, k] - 1, 0)
+            blocks.append(e)
+        self._all = np.vstack(blocks)
+        self._factor = np.concatenate(factors)
+        self._used = [j for j in range(n) if np.any(self._all[:, j])]
+        self._C = coef.reshape(T, n * n)
+        self._T = T
+
+    def W_dW(self, points):
+        """W (Q, n, n) and ∂W/∂x (Q, n, n, n) at points (Q, n)."""
+        pts = np.asarray(points, dtype=float)
+        Q = pts.shape[0]
+        pw = np.ones((Q, pts.shape[1], self.deg + 1))
+        for e in range(1, self.deg + 1):
+            pw[:, :, e] = pw[:, :, e - 1] * pts
+        mono = np.ones((Q, self._all.shape[0]))
+        for j in self._used:
+            mono *= pw[:, j, self._all[:, j]]
+        mono *= self._factor
+        out = (mono.reshape(Q * (1 + self.n), self._T) @ self._C).reshape(Q, 1 + self.n, self.n, self.n)
+        return out[:, 0], out[:, 1:]
+
+    def W(self, points):
+        return self.W_dW(np.atleast_2d(points))[0]
+
+
+def load_metric(path: str | Path) -> ContractionMetric:
+    """Load a coefficient file written by ``arccm synthesize``; clear errors for bad files."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise MetricFileError(f"{path}: metric file not found") from None
+    except OSError as exc:
+        raise MetricFileError(f"{path}: cannot be read ({exc.strerror})") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise MetricFileError(f"{path}: corrupted (not valid JSON: {exc.msg} at line {exc.lineno})") from None
+    return ContractionMetric.from_dict(data, str(path))
+
+
+def write_json_atomic(path: str | Path, data: dict) -> None:
+    """Write JSON next to ``path`` and rename it into place: never a half-written file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(data, fh, indent=1, allow_nan=True)
+            fh.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise

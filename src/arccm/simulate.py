@@ -1,0 +1,360 @@
+"""Closed-loop simulation of the paper's example: adaptive vs frozen controller, energy bounds.
+
+Fixed-step RK4 at the control rate with zero-order hold on u; the true system runs with θ*;
+the reference is generated from the current model θ̂(t) (:mod:`arccm.reference`). Along the
+run: the geodesic energy E(t), ρ(t), EB2 and EB3 (:mod:`arccm.bounds`) for each controller.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .bounds import eb3_step, energy_bound, rho
+from .controller import ArccmController
+from .errors import ArccmError
+from .estimator import FrozenEstimate, LinearSchedule
+from .metric import ContractionMetric, load_metric, write_json_atomic
+from .reference import GessowLopezReference
+
+THETA_STAR = np.array([-0.3, 0.8, -0.25, -0.75])
+DEFAULT_OFFSET = np.array([0.4, -0.4, 0.4])
+RTOL, ATOL = 1e-3, 1e-9  # E may exceed a bound by this much before it counts (ZOH, quadrature)
+PACKAGED_METRIC = "gessow_lopez_metric.json"
+
+
+@dataclass
+class Run:
+    """One controller's trajectory, sampled at every control step (K + 1 samples)."""
+
+    name: str
+    t: np.ndarray
+    x: np.ndarray
+    x_d: np.ndarray
+    u: np.ndarray
+    theta_hat: np.ndarray
+    E: np.ndarray
+    EB2: np.ndarray
+    EB3: np.ndarray
+    rho: np.ndarray
+    geodesic_ms: np.ndarray
+    residual: np.ndarray
+    iterations: np.ndarray
+    fallbacks: int
+    left_domain: int
+    geodesic_left_domain: int
+    wall_s: float
+
+    def bound_ratio(self, bound: np.ndarray) -> float:
+        return float(np.max(self.E / np.maximum(bound, 1e-300)))
+
+    def violations(self, bound: np.ndarray) -> int:
+        return int(np.sum(self.E > bound * (1 + RTOL) + ATOL))
+
+
+@dataclass
+class SimulationResult:
+    """Both runs plus settings; ``.plot()`` draws the paper's figures."""
+
+    runs: dict[str, Run]
+    metric: ContractionMetric
+    settings: dict = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> Run:
+        return self.runs[name]
+
+    @property
+    def ok(self) -> bool:
+        return all(r.violations(r.EB2) == 0 and r.violations(r.EB3) == 0 for r in self.runs.values())
+
+    def summary(self) -> dict:
+        m = self.metric
+        out = {"lam": m.lam, "mu": m.mu, "gamma": m.gamma, "alpha": m.gamma**0.5,
+               "mode": m.mode, "lam_convention": "distance rate; energy decays at 2*lam",
+               "tolerance": {"rtol": RTOL, "atol": ATOL}, "ok": self.ok}
+        wall = 0.0
+        for name, r in self.runs.items():
+            ms = r.geodesic_ms
+            wall += r.wall_s
+            out[name] = {
+                "wall_s": r.wall_s,
+                "geodesic_ms_median": float(np.median(ms)),
+                "geodesic_ms_p99": float(np.percentile(ms, 99)),
+                "geodesic_ms_warm_median": float(np.median(ms[1:])) if ms.size > 1 else float(ms[0]),
+                "geodesic_fallbacks": r.fallbacks,
+                "geodesic_residual_median": float(np.median(r.residual)),
+                "geodesic_residual_max": float(np.max(r.residual)),
+                "geodesic_iterations_mean": float(np.mean(r.iterations)),
+                "max_E_over_EB2": r.bound_ratio(r.EB2),
+                "max_E_over_EB3": r.bound_ratio(r.EB3),
+                "EB2_violations": r.violations(r.EB2),
+                "EB3_violations": r.violations(r.EB3),
+                "final_energy": float(r.E[-1]),
+                "initial_energy": float(r.E[0]),
+                "steps_outside_domain": r.left_domain,
+                "geodesics_outside_domain": r.geodesic_left_domain,
+            }
+        out["wall_s"] = wall
+        for key in ("geodesic_ms_median", "geodesic_ms_p99", "geodesic_fallbacks", "max_E_over_EB2",
+                    "max_E_over_EB3", "final_energy"):
+            out[key] = {name: out[name][key] for name in self.runs}
+        out["settings"] = self.settings
+        return out
+
+    def plot(self):
+        """(energy figure, states figure) as matplotlib Figures."""
+        from .figures import energy_figure, states_figure
+
+        return energy_figure(self), states_figure(self)
+
+
+def simulate(metric: ContractionMetric, *, t_final: float = 10.0, rate: float = 1000.0,
+             x0=None, x_offset=None, x2d0: float = 0.0, degree: int = 6, nodes: int | None = None,
+             theta_true=None, adapt_start: float = 3.0, adapt_end: float = 7.0,
+             controllers=("adaptive", "frozen"), progress=None) -> SimulationResult:
+    """Simulate the example with the adaptive and/or frozen controller.
+
+    ``x0`` is the initial state (default: x_d(0) + ``x_offset``, offset [0.4, −0.4, 0.4]).
+    θ̂(0) is the midpoint of Θ; the adaptive estimate moves linearly to ``theta_true`` on
+    [adapt_start, adapt_end]. ``progress`` receives lines of text (default: stderr).
+    """
+    spec = metric.spec
+    say = progress or (lambda s: print(s, file=sys.stderr, flush=True))
+    if rate <= 0 or t_final <= 0:
+        raise ArccmError("rate and t_final must be positive")
+    theta_true = THETA_STAR if theta_true is None else np.asarray(theta_true, dtype=float)
+    lo = np.array([spec.parameters[t][0] for t in spec.parameters])
+    hi = np.array([spec.parameters[t][1] for t in spec.parameters])
+    mid = 0.5 * (lo + hi)
+    half_norm = float(np.linalg.norm(0.5 * (hi - lo)))
+    if np.any(theta_true < lo) or np.any(theta_true > hi):
+        raise ArccmError(f"theta_true {theta_true.tolist()} lies outside Theta")
+    ref0 = GessowLopezReference(x2d0)
+    xd0, _ = ref0.output(0.0, mid, np.zeros_like(mid))
+    if x0 is None:
+        x0 = xd0 + (DEFAULT_OFFSET if x_offset is None else np.asarray(x_offset, dtype=float))
+    x0 = np.asarray(x0, dtype=float)
+    X_lo = np.array([spec.domain[s][0] for s in spec.states])
+    X_hi = np.array([spec.domain[s][1] for s in spec.states])
+    if np.any(x0 < X_lo) or np.any(x0 > X_hi):
+        raise ArccmError(
+            f"initial state {x0.tolist()} is outside the certified domain X "
+            f"{[list(spec.domain[s]) for s in spec.states]}; choose --x0 inside it"
+        )
+    metric_idx = [list(spec.parameters).index(t) for t in spec.metric_parameters]
+    settings = {"t_final": t_final, "rate_hz": rate, "x0": x0.tolist(), "x2d0": x2d0,
+                "geodesic_degree": degree, "geodesic_nodes": nodes or degree + 4,
+                "theta_true": theta_true.tolist(), "theta_hat0": mid.tolist(),
+                "adaptation_window": [adapt_start, adapt_end], "integrator": "RK4, zero-order hold",
+                "metric_file": metric.record.get("source_file", "")}
+    runs = {}
+    for name in controllers:
+        if name == "adaptive":
+            est = LinearSchedule(mid, theta_true, adapt_start, adapt_end)
+        elif name == "frozen":
+            est = FrozenEstimate(mid)
+        else:
+            raise ValueError(f"unknown controller '{name}' (adaptive, frozen)")
+        runs[name] = _run(name, metric, est, GessowLopezReference(x2d0), x0, t_final, rate,
+                          degree, nodes, theta_true, half_norm, metric_idx, X_lo, X_hi, say)
+    return SimulationResult(runs, metric, settings)
+
+
+def _run(name, metric, est, ref, x0, t_final, rate, degree, nodes, theta_true, half_norm,
+         metric_idx, X_lo, X_hi, say) -> Run:
+    dyn = metric.dynamics
+    h = 1.0 / rate
+    K = int(round(t_final * rate))
+    n, m, p = metric.n, metric.m, metric.p
+    ctrl = ArccmController(metric, degree=degree, nodes=nodes)
+    t = np.arange(K + 1) * h
+    X = np.empty((K + 1, n))
+    XD = np.empty((K + 1, n))
+    U = np.empty((K + 1, m))
+    TH = np.empty((K + 1, p))
+    E = np.empty(K + 1)
+    EB3 = np.empty(K + 1)
+    RHO = np.empty(K + 1)
+    ms = np.empty(K + 1)
+    res = np.empty(K + 1)
+    its = np.empty(K + 1, dtype=int)
+    fallbacks = outside = geo_outside = 0
+    x = x0.copy()
+    eb3 = 0.0
+    wall0 = time.perf_counter()
+    next_report = 1.0
+    B = dyn.B
+
+    def f_true(xx, uu):
+        return dyn.drift(xx, theta_true)[0] + B @ uu
+
+    for k in range(K + 1):
+        tk = t[k]
+        th, thd = est.update(tk, x)
+        xd, ud = ref.output(tk, th, thd)
+        t0 = time.perf_counter()
+        u, geo = ctrl(x, xd, ud, th)
+        ms[k] = 1e3 * (time.perf_counter() - t0)
+        X[k], XD[k], U[k], TH[k] = x, xd, u, th
+        E[k], res[k], its[k] = geo.energy, geo.residual, geo.iterations
+        fallbacks += geo.fallback
+        if np.any(x < X_lo) or np.any(x > X_hi):
+            outside += 1
+        if np.any(geo.points < X_lo) or np.any(geo.points > X_hi):
+            geo_outside += 1
+        if k == 0:
+            eb3 = E[0]
+        EB3[k] = eb3
+        RHO[k] = float(rho(metric.lam, metric.mu, np.sum(np.abs(thd[metric_idx]))))
+        if k == K:
+            break
+        # EB3 over [t_k, t_k + h]: ρ from the estimate's rate on the step, |θ̃|² at 3 points
+        th_mid, thd_mid = est.update(tk + h / 2, x)
+        th_end, _ = est.update(tk + h, x)
+        rho_step = float(rho(metric.lam, metric.mu, np.sum(np.abs(thd_mid[metric_idx]))))
+        d = [float(np.sum((v - theta_true) ** 2)) for v in (th, th_mid, th_end)]
+        eb3 = eb3_step(eb3, h, rho_step, d[0], d[1], d[2], metric.gamma)
+        # true system, RK4 with u held
+        k1 = f_true(x, u)
+        k2 = f_true(x + 0.5 * h * k1, u)
+        k3 = f_true(x + 0.5 * h * k2, u)
+        k4 = f_true(x + h * k3, u)
+        x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        ref.advance(tk, h, th)
+        if tk + h >= next_report - 1e-12:
+            say(f"  {name}: t = {tk + h:5.2f} s / {t_final:g} s, E = {E[k]:.3e}, "
+                f"{time.perf_counter() - wall0:5.1f} s wall")
+            next_report += 1.0
+    wall = time.perf_counter() - wall0
+    rate_bound = est.rate_bound(metric_idx)
+    EB2 = energy_bound(t, E[0], metric.lam, metric.mu, metric.gamma, rate_bound, half_norm)
+    if fallbacks:
+        say(f"  {name}: {fallbacks} geodesic solve(s) fell back to the straight line")
+    if outside or geo_outside:
+        say(f"  warning: {name}: the state left the certified domain X at {outside} step(s), "
+            f"a geodesic at {geo_outside} step(s); the bounds are not certified there")
+    return Run(name, t, X, XD, U, TH, E, EB2, EB3, RHO, ms, res, its, fallbacks, outside,
+               geo_outside, wall)
+
+
+# ---- outputs ---------------------------------------------------------------------------------
+def write_csv(result: SimulationResult, path: Path) -> None:
+    """trajectory.csv: the adaptive run's columns, the frozen run's with suffix _frozen."""
+    a, f = result.runs["adaptive"], result.runs["frozen"]
+    p = a.theta_hat.shape[1]
+    cols = {"t": a.t, "E_adaptive": a.E, "E_frozen": f.E, "EB2_adaptive": a.EB2,
+            "EB2_frozen": f.EB2, "EB3_adaptive": a.EB3, "EB3_frozen": f.EB3,
+            "rho_adaptive": a.rho, "rho_frozen": f.rho}
+    for run, suffix in ((a, ""), (f, "_frozen")):
+        for i in range(run.x.shape[1]):
+            cols[f"x{i + 1}{suffix}"] = run.x[:, i]
+        for i in range(run.x.shape[1]):
+            cols[f"x{i + 1}d{suffix}"] = run.x_d[:, i]
+        for j in range(run.u.shape[1]):
+            cols[("u" if run.u.shape[1] == 1 else f"u{j + 1}") + suffix] = run.u[:, j]
+        for i in range(p):
+            cols[f"theta_hat_{i + 1}{suffix}"] = run.theta_hat[:, i]
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(cols)
+    data = np.column_stack(list(cols.values()))
+    w.writerows([[f"{v:.10g}" for v in row] for row in data])
+    _write_text_atomic(path, buf.getvalue())
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with os.fdopen(fd, "w") as fh:
+        fh.write(text)
+    os.replace(tmp, path)
+
+
+def _save_figure_atomic(fig, path: Path) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=200, bbox_inches="tight")
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def packaged_metric_path() -> Path:
+    return Path(str(resources.files("arccm") / "data" / PACKAGED_METRIC))
+
+
+def add_arguments(ap) -> None:
+    ap.add_argument("metric", nargs="?", help="coefficient file (default: the packaged example metric)")
+    ap.add_argument("--out", default="out", help="output folder (default: out)")
+    ap.add_argument("--t-final", type=float, default=10.0, help="simulated time in s (default 10)")
+    ap.add_argument("--rate", type=float, default=1000.0, help="control rate in Hz (default 1000)")
+    ap.add_argument("--x0", type=float, nargs=3, metavar=("X1", "X2", "X3"), help="initial state")
+    ap.add_argument("--offset", type=float, nargs=3, metavar=("D1", "D2", "D3"),
+                    help="initial state = x_d(0) + offset (default 0.4 -0.4 0.4)")
+    ap.add_argument("--x2d0", type=float, default=0.0, help="x2 of the reference at t = 0")
+    ap.add_argument("--degree", type=int, default=6, help="Chebyshev degree of the geodesic")
+    ap.add_argument("--nodes", type=int, help="quadrature nodes (default degree + 4)")
+    ap.add_argument("--no-figures", action="store_true", help="skip energy.png/pdf and states.png")
+
+
+def run_cli(args) -> int:
+    path = Path(args.metric) if args.metric else packaged_metric_path()
+    metric = load_metric(path)
+    metric.record["source_file"] = str(path)
+    GessowLopezReference.check(metric.spec, str(path))
+    if args.degree < 2:
+        raise ArccmError("--degree must be at least 2")
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ArccmError(f"cannot create output folder {out}: {exc.strerror}") from None
+    print(f"arccm simulate: metric {path} (lam = {metric.lam:g}, mu = {metric.mu:g}, "
+          f"gamma = {metric.gamma:.4g}, mode {metric.mode}); {args.t_final:g} s at {args.rate:g} Hz",
+          file=sys.stderr)
+    result = simulate(metric, t_final=args.t_final, rate=args.rate, x0=args.x0,
+                      x_offset=args.offset, x2d0=args.x2d0, degree=args.degree, nodes=args.nodes)
+    summary = result.summary()
+    write_json_atomic(out / "summary.json", summary)
+    write_csv(result, out / "trajectory.csv")
+    if not args.no_figures:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        fig_e, fig_s = result.plot()
+        _save_figure_atomic(fig_e, out / "energy.png")
+        _save_figure_atomic(fig_e, out / "energy.pdf")
+        _save_figure_atomic(fig_s, out / "states.png")
+    print(format_table(summary))
+    print(f"wrote {out}/summary.json, trajectory.csv" + ("" if args.no_figures else ", energy.png, energy.pdf, states.png"))
+    if not result.ok:
+        print(f"arccm: the energy exceeded EB2 or EB3 (tolerance rtol {RTOL:g}, atol {ATOL:g})",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
+def format_table(summary: dict) -> str:
+    names = [k for k in ("adaptive", "frozen") if k in summary]
+    rows = [("wall time [s]", "wall_s", "{:.2f}"), ("geodesic median [ms]", "geodesic_ms_median", "{:.3f}"),
+            ("geodesic p99 [ms]", "geodesic_ms_p99", "{:.3f}"), ("fallbacks", "geodesic_fallbacks", "{:d}"),
+            ("optimality residual (median)", "geodesic_residual_median", "{:.1e}"),
+            ("max E / EB2", "max_E_over_EB2", "{:.4f}"), ("max E / EB3", "max_E_over_EB3", "{:.4f}"),
+            ("E(0)", "initial_energy", "{:.4g}"), ("E(t_final)", "final_energy", "{:.4g}")]
+    lines = [f"lam = {summary['lam']:g} (distance rate), mu = {summary['mu']:g}, "
+             f"gamma = {summary['gamma']:.4g} (alpha = {summary['alpha']:.4g})",
+             f"{'':<30}" + "".join(f"{n:>14}" for n in names)]
+    for label, key, fmt in rows:
+        lines.append(f"{label:<30}" + "".join(f"{fmt.format(summary[n][key]):>14}" for n in names))
+    return "\n".join(lines)
+

@@ -1,0 +1,367 @@
+"""System specs (TOML): ẋ = f(x) + D(x)θ + B u, the state box X, metric and synthesis options.
+
+Reading a spec extracts f, D and B symbolically (MATH.md §1) and checks everything a later
+step relies on, so that a mistake is reported once, as one line naming the file, the field
+and the fix.
+"""
+
+from __future__ import annotations
+
+import keyword
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import sympy
+from sympy.core.function import AppliedUndef
+from sympy.parsing.sympy_parser import parse_expr
+
+from .errors import SpecError
+from .poly import _non_polynomial_part
+
+#: Functions a dynamics expression may use (sympy names).
+FUNCTIONS = {
+    name: getattr(sympy, name)
+    for name in (
+        "sin cos tan tanh sinh cosh exp log sqrt atan asin acos sech cosh Abs".split()
+    )
+}
+FUNCTIONS.update({"abs": sympy.Abs, "pi": sympy.pi})
+
+MODES = ("paper",)
+SOLVERS = ("clarabel", "scs")
+
+
+@dataclass
+class MetricOptions:
+    degree: int = 4
+    parameter_degree: int = 2
+    parameters: list[str] | None = None  # metric parameters; None: those on unmatched rows
+    grid: int = 21
+
+
+@dataclass
+class SynthesisOptions:
+    lam: float | list[float] = 0.5
+    mu: float | list[float] = 0.5
+    adaptation_rate: float | None = None  # r = max Σ|θ̂̇ᵢ| for the (λ, μ) search
+    w_lo: float = 0.01
+    w_hi: float = 1.0
+    margin: float = 1e-3  # ε in C1 ⪯ −εI etc.
+    gamma_min: float = 1e-3  # lower bound on γ (upper bound 1/γ_min on β = 1/γ)
+    matched_damping: float = 1.0  # c: C1's matched block is −c I (MATH.md §5)
+    bisection_steps: int = 7
+    mode: str = "paper"
+    solver: str = "clarabel"
+    multiplier_degree: int | None = None
+
+
+@dataclass
+class SystemSpec:
+    """A parsed, validated system spec."""
+
+    name: str
+    source: str
+    states: list[str]
+    inputs: list[str]
+    parameters: dict[str, tuple[float, float]]
+    dynamics: dict[str, str]
+    domain: dict[str, tuple[float, float]]
+    metric: MetricOptions
+    synthesis: SynthesisOptions
+    raw: dict
+    f: sympy.Matrix = field(repr=False, default=None)
+    D: sympy.Matrix = field(repr=False, default=None)
+    B: sympy.Matrix = field(repr=False, default=None)
+
+    @property
+    def n(self) -> int:
+        return len(self.states)
+
+    @property
+    def m(self) -> int:
+        return len(self.inputs)
+
+    @property
+    def p(self) -> int:
+        return len(self.parameters)
+
+    @property
+    def symbols(self):
+        """(x, θ) sympy symbols in spec order."""
+        return sympy.symbols(self.states), sympy.symbols(list(self.parameters)) if self.p else []
+
+    @property
+    def actuated(self) -> list[int]:
+        """Rows of B with a nonzero entry (the matched, directly actuated states)."""
+        return [i for i in range(self.n) if any(self.B[i, j] != 0 for j in range(self.m))]
+
+    @property
+    def unactuated(self) -> list[int]:
+        return [i for i in range(self.n) if i not in self.actuated]
+
+    @property
+    def metric_parameters(self) -> list[str]:
+        if self.metric.parameters is not None:
+            return list(self.metric.parameters)
+        U = self.unactuated
+        return [th for i, th in enumerate(self.parameters) if any(self.D[r, i] != 0 for r in U)]
+
+
+def load_spec(path: str | Path) -> SystemSpec:
+    """Read and validate a spec file."""
+    path = Path(path)
+    source = path.name
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise SpecError(str(path), "", "file not found") from None
+    except OSError as exc:
+        raise SpecError(str(path), "", f"cannot be read ({exc.strerror})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(source, "", f"is not valid TOML: {exc}") from None
+    data.setdefault("name", path.stem)
+    return parse_spec(data, source)
+
+
+def parse_spec(data: dict, source: str = "spec") -> SystemSpec:
+    """Validate a spec given as a dict (the TOML document) and extract f, D, B."""
+    known = {"name", "states", "inputs", "parameters", "dynamics", "domain", "metric", "synthesis"}
+    extra = sorted(set(data) - known)
+    if extra:
+        raise SpecError(source, "", f"unknown key '{extra[0]}'; known keys: {sorted(known)}")
+    name = data.get("name", "system")
+    if not isinstance(name, str):
+        raise SpecError(source, "name", "must be a string")
+    states = _names(data, "states", source, required=True)
+    inputs = _names(data, "inputs", source, required=True)
+    params_raw = data.get("parameters", {})
+    if not isinstance(params_raw, dict):
+        raise SpecError(source, "parameters", "must be a table of name = [low, high]")
+    parameters = {k: _interval(v, source, "parameters", k) for k, v in params_raw.items()}
+    for k in parameters:
+        _check_identifier(k, source, "parameters")
+    seen: dict[str, str] = {}
+    for kind, names in (("state", states), ("input", inputs), ("parameter", list(parameters))):
+        for nm in names:
+            if nm in seen:
+                raise SpecError(source, "", f"'{nm}' is declared as {seen[nm]} and as {kind}")
+            seen[nm] = kind
+    dyn = data.get("dynamics")
+    if not isinstance(dyn, dict):
+        raise SpecError(source, "dynamics", "missing: give one right-hand side per state")
+    for s in states:
+        if s not in dyn:
+            raise SpecError(source, "dynamics", f"no right-hand side for state '{s}'")
+    for k in dyn:
+        if k not in states:
+            raise SpecError(source, "dynamics", f"'{k}' is not a declared state {states}")
+    dom_raw = data.get("domain")
+    if not isinstance(dom_raw, dict):
+        raise SpecError(source, "domain", "missing: give an interval [low, high] for every state")
+    for k in dom_raw:
+        if k not in states:
+            raise SpecError(source, "domain", f"'{k}' is not a declared state {states}")
+    domain = {}
+    for s in states:
+        if s not in dom_raw:
+            raise SpecError(source, "domain", f"state '{s}' has no interval; add {s} = [low, high]")
+        domain[s] = _interval(dom_raw[s], source, "domain", s)
+    metric = _options(MetricOptions, data.get("metric", {}), source, "metric")
+    synthesis = _options(SynthesisOptions, data.get("synthesis", {}), source, "synthesis")
+    spec = SystemSpec(
+        name=name,
+        source=source,
+        states=states,
+        inputs=inputs,
+        parameters=parameters,
+        dynamics={s: dyn[s] for s in states},
+        domain=domain,
+        metric=metric,
+        synthesis=synthesis,
+        raw=data,
+    )
+    _extract(spec)
+    _check_options(spec)
+    return spec
+
+
+# ---- helpers ------------------------------------------------------------------------------
+def _check_identifier(nm, source, fld):
+    if not isinstance(nm, str) or not nm.isidentifier() or keyword.iskeyword(nm):
+        raise SpecError(source, fld, f"'{nm}' is not a valid name (letters, digits, _)")
+    if nm in FUNCTIONS:
+        raise SpecError(source, fld, f"'{nm}' is the name of a function; choose another name")
+
+
+def _names(data, key, source, required):
+    val = data.get(key)
+    if val is None:
+        if required:
+            raise SpecError(source, key, f"missing: give a list of names, e.g. {key} = [\"...\"]")
+        return []
+    if not isinstance(val, list) or not val:
+        raise SpecError(source, key, "must be a non-empty list of names")
+    for nm in val:
+        _check_identifier(nm, source, key)
+    if len(set(val)) != len(val):
+        raise SpecError(source, key, "names must be unique")
+    return list(val)
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _interval(v, source, fld, key):
+    if not (isinstance(v, list) and len(v) == 2 and all(_number(t) for t in v)):
+        raise SpecError(source, fld, f"{key} must be an interval [low, high] of two numbers")
+    lo, hi = float(v[0]), float(v[1])
+    if not lo < hi:
+        what = "empty" if lo == hi else "inverted"
+        raise SpecError(source, fld, f"{key} = [{v[0]}, {v[1]}] is {what}; write [low, high] with low < high")
+    return lo, hi
+
+
+def _options(cls, raw, source, fld):
+    if not isinstance(raw, dict):
+        raise SpecError(source, fld, "must be a table")
+    defaults = cls()
+    names = set(cls.__dataclass_fields__)
+    for k in raw:
+        if k not in names:
+            raise SpecError(source, fld, f"unknown option '{k}'; known: {sorted(names)}")
+    values = {}
+    for k, v in raw.items():
+        default = getattr(defaults, k)
+        if k in ("lam", "mu"):
+            if _number(v) and v > 0:
+                values[k] = float(v)
+            elif isinstance(v, list) and len(v) == 2 and all(_number(t) and t > 0 for t in v) and v[0] < v[1]:
+                values[k] = [float(v[0]), float(v[1])]
+            else:
+                raise SpecError(source, fld, f"{k} must be a positive number or an interval [low, high]")
+        elif k == "parameters":
+            if not (isinstance(v, list) and all(isinstance(t, str) for t in v)):
+                raise SpecError(source, fld, "parameters must be a list of parameter names")
+            values[k] = list(v)
+        elif k in ("mode", "solver"):
+            allowed = MODES if k == "mode" else SOLVERS
+            if v not in allowed:
+                raise SpecError(source, fld, f"{k} = {v!r} is not one of {list(allowed)}")
+            values[k] = v
+        elif isinstance(default, int) and not isinstance(default, bool) or k == "multiplier_degree":
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
+                raise SpecError(source, fld, f"{k} must be a non-negative integer")
+            values[k] = v
+        else:
+            if not (_number(v) and v >= 0):
+                raise SpecError(source, fld, f"{k} must be a non-negative number")
+            values[k] = float(v)
+    return cls(**{**defaults.__dict__, **values})
+
+
+def _parse(expr_text, spec: SystemSpec, state: str):
+    local = {nm: sympy.Symbol(nm) for nm in spec.states + spec.inputs + list(spec.parameters)}
+    if not isinstance(expr_text, str):
+        raise SpecError(spec.source, "dynamics", f"{state} must be a string expression")
+    try:
+        expr = parse_expr(expr_text, local_dict={**FUNCTIONS, **local}, evaluate=True)
+    except Exception as exc:  # sympy raises many types for bad syntax
+        raise SpecError(
+            spec.source, "dynamics", f"{state} = {expr_text!r} cannot be parsed ({type(exc).__name__})"
+        ) from None
+    expr = sympy.sympify(expr)
+    for fn in expr.atoms(AppliedUndef):
+        raise SpecError(
+            spec.source, "dynamics",
+            f"{state} uses the unknown function '{fn.func}'; known: {sorted(FUNCTIONS)}",
+        )
+    unknown = sorted(str(s) for s in expr.free_symbols if str(s) not in local)
+    if unknown:
+        raise SpecError(
+            spec.source, "dynamics",
+            f"{state} uses '{unknown[0]}', which is not a declared state, input or parameter",
+        )
+    return expr
+
+
+def _extract(spec: SystemSpec) -> None:
+    """f, D, B from the dynamics; checks affinity in u and θ and the supported structure."""
+    u = sympy.symbols(spec.inputs)
+    th = sympy.symbols(list(spec.parameters)) if spec.p else []
+    x = sympy.symbols(spec.states)
+    lin = list(u) + list(th)
+    f = sympy.zeros(spec.n, 1)
+    D = sympy.zeros(spec.n, spec.p)
+    B = sympy.zeros(spec.n, spec.m)
+    for i, s in enumerate(spec.states):
+        expr = sympy.expand(_parse(spec.dynamics[s], spec, s))
+        for a in lin:
+            for b in lin:
+                if sympy.simplify(sympy.diff(expr, a, b)) != 0:
+                    pair = f"'{a}'" if a == b else f"'{a}' and '{b}' together"
+                    raise SpecError(
+                        spec.source, "dynamics",
+                        f"{s} is not affine in {pair}; the dynamics must have the form "
+                        "f(x) + D(x)·theta + B(x)·u",
+                    )
+        for j, a in enumerate(u):
+            B[i, j] = sympy.diff(expr, a)
+        for j, a in enumerate(th):
+            D[i, j] = sympy.diff(expr, a)
+        f[i] = sympy.expand(expr.subs({a: 0 for a in lin}))
+    for i in range(spec.n):
+        for j in range(spec.m):
+            if B[i, j].free_symbols:
+                raise SpecError(
+                    spec.source, "dynamics",
+                    f"input '{spec.inputs[j]}' enters {spec.states[i]} with the state-dependent "
+                    f"factor {B[i, j]}; arccm needs a constant input matrix B",
+                )
+    spec.f, spec.D, spec.B = f, D, B
+    for j in range(spec.m):
+        rows = [i for i in range(spec.n) if B[i, j] != 0]
+        if len(rows) != 1:
+            raise SpecError(
+                spec.source, "dynamics",
+                f"input '{spec.inputs[j]}' must act on exactly one state (it acts on "
+                f"{[spec.states[i] for i in rows]}); C2 is imposed by excluding actuated states from W",
+            )
+    act = spec.actuated
+    if len(act) != spec.m:
+        raise SpecError(spec.source, "dynamics", "two inputs act on the same state; merge them")
+    for i in spec.unactuated:
+        for part, what in ((f[i], "f"), *((D[i, j], f"D[:, {th[j]}]") for j in range(spec.p))):
+            bad = _non_polynomial_part(part, x)
+            if bad is not None:
+                raise SpecError(
+                    spec.source, "dynamics",
+                    f"{spec.states[i]} contains {bad}, which is not polynomial in the states; "
+                    "only rows driven directly by an input "
+                    f"({', '.join(spec.states[k] for k in act)}) may hold non-polynomial terms "
+                    "(Y cancels them exactly). Replace it by a polynomial surrogate on the domain",
+                )
+    if not spec.unactuated:
+        raise SpecError(spec.source, "inputs", "every state is actuated; there is nothing to certify")
+
+
+def _check_options(spec: SystemSpec) -> None:
+    mp = spec.metric.parameters
+    if mp is not None:
+        for t in mp:
+            if t not in spec.parameters:
+                raise SpecError(spec.source, "metric", f"parameters names '{t}', which is not a declared parameter")
+    if spec.metric.grid < 2 and spec.metric_parameters:
+        raise SpecError(spec.source, "metric", "grid must be at least 2 points per metric parameter")
+    syn = spec.synthesis
+    if isinstance(syn.lam, list) and isinstance(syn.mu, list) and syn.adaptation_rate is None:
+        raise SpecError(
+            spec.source, "synthesis",
+            "searching both lam and mu maximises 2*lam - mu*r; give adaptation_rate = r",
+        )
+    if not 0 < syn.w_lo < syn.w_hi:
+        raise SpecError(spec.source, "synthesis", "need 0 < w_lo < w_hi")

@@ -1,0 +1,150 @@
+"""SOS engine against textbook facts: formulation (no solver) and solutions (all backends)."""
+
+import numpy as np
+import pytest
+import sympy
+
+from arccm.poly import from_sympy
+from arccm.sos import SolverError, SOSProgram
+
+x, y = sympy.symbols("x y")
+PARRILO = 2 * x**4 + 2 * x**3 * y - x**2 * y**2 + 5 * y**4
+MOTZKIN = x**4 * y**2 + x**2 * y**4 - 3 * x**2 * y**2 + 1
+BPT_377 = sympy.Matrix([[x**2 - 2 * x + 2, x], [x, x**2]])
+BACKENDS = ["clarabel", "scs", "cvxpy"]
+
+
+def program(expr, variables=("x", "y"), **kw):
+    prog = SOSProgram(variables)
+    con = prog.add_sos(from_sympy(expr, variables), **kw)
+    return prog, con
+
+
+def basis_set(block, names):
+    """Basis of a Gram block as readable strings (y-part first, then monomial)."""
+    out = set()
+    k = block.basis.shape[1] - len(names)
+    for row in block.basis:
+        yi = int(np.argmax(row[:k]))
+        mono = "*".join(f"{n}^{e}" for n, e in zip(names, row[k:], strict=True) if e) or "1"
+        out.add((yi, mono))
+    return out
+
+
+# ---- formulation, no solver -----------------------------------------------------------
+def test_parrilo_basis_is_x2_xy_y2():
+    prog, con = program(PARRILO)
+    assert len(con.blocks) == 1
+    assert basis_set(con.blocks[0], "xy") == {(0, "x^2"), (0, "x^1*y^1"), (0, "y^2")}
+    problem = prog.build()
+    assert problem.n_zero == 5  # x⁴, x³y, x²y², xy³, y⁴
+    assert problem.psd_sizes == [3]
+
+
+def test_motzkin_basis_is_the_half_newton_polytope():
+    prog, con = program(MOTZKIN)
+    assert basis_set(con.blocks[0], "xy") == {
+        (0, "1"), (0, "x^1*y^1"), (0, "x^2*y^1"), (0, "x^1*y^2")
+    }
+    assert prog.build().n_zero == 10
+
+
+def test_bpt_377_matrix_sos_needs_three_monomials():
+    prog, con = program(BPT_377, variables=("x",))
+    assert basis_set(con.blocks[0], "x") == {(0, "1"), (0, "x^1"), (1, "x^1")}
+    problem = prog.build()
+    assert problem.psd_sizes == [3]
+    assert problem.n_zero == 6
+
+
+def test_putinar_blocks_for_an_interval():
+    prog, con = program(1 - x**2, variables=("x",), domain={"x": (-1.0, 1.0)})
+    assert [b.size for b in con.blocks] == [2, 1]  # σ₀ over {1, x}, σ₁ over {1}
+    assert [b.multiplier for b in con.blocks] == [None, "x"]
+    assert prog.build().n_zero == 3
+
+
+def test_rows_scale_with_constraints_sharing_variables():
+    prog = SOSProgram(("x",))
+    t = prog.new_scalar()
+    for k in range(1, 6):
+        prog.add_sos(from_sympy(x**4 + k * x, ("x",)) - t)
+    problem = prog.build()
+    assert problem.A.shape[1] == 1 + 5 * 6  # t and five 3×3 Gram blocks (svec 6)
+    assert problem.n_zero == 5 * 5
+
+
+# ---- solutions ----------------------------------------------------------------------------
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_parrilo_is_sos(solver):
+    prog, con = program(PARRILO)
+    res = prog.solve(solver)
+    assert res.status == "optimal"
+    cert = res.certificate(con)
+    assert cert["min_gram_eig"] > -1e-7
+    assert cert["max_residual"] < 1e-6
+
+
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_motzkin_is_not_sos_but_its_multiple_is(solver):
+    prog, _ = program(MOTZKIN)
+    res = prog.solve(solver)
+    assert res.status.startswith("infeasible")
+    with pytest.raises(SolverError, match="infeasible"):
+        res.require_optimal("Motzkin")
+    prog, con = program(sympy.expand((x**2 + y**2 + 1) * MOTZKIN))
+    res = prog.solve(solver)
+    assert res.status == "optimal"
+    assert res.certificate(con)["max_residual"] < 1e-6
+
+
+def test_bpt_377_is_a_matrix_sos():
+    prog, con = program(BPT_377, variables=("x",))
+    res = prog.solve()
+    assert res.ok
+    (_, Q), = res.gram(con)
+    assert np.linalg.eigvalsh(Q)[0] > -1e-8
+
+
+def test_putinar_certificate_on_an_interval():
+    prog, con = program(1 - x**2, variables=("x",), domain={"x": (-1.0, 1.0)})
+    assert prog.solve().ok
+    prog, _ = program(-(x**2) - sympy.Rational(1, 10), variables=("x",), domain={"x": (-1.0, 1.0)})
+    assert prog.solve().status.startswith("infeasible")
+
+
+def test_putinar_on_a_shifted_box():
+    # (x - 1)(3 - x) >= 0 exactly on [1, 3]; slightly larger box must fail
+    expr = sympy.expand((x - 1) * (3 - x))
+    prog, _ = program(expr, variables=("x",), domain={"x": (1.0, 3.0)})
+    assert prog.solve().ok
+    prog, _ = program(expr, variables=("x",), domain={"x": (0.9, 3.0)})
+    assert not prog.solve().ok
+
+
+@pytest.mark.parametrize("solver", ["clarabel", "cvxpy"])
+def test_global_lower_bound_matches_closed_form(solver):
+    # x⁴ + y⁴ − 4xy + 1 has its minimum −1 at (1, 1): ∇ = 0 gives x³ = y, y³ = x.
+    prog = SOSProgram(("x", "y"))
+    t = prog.new_scalar()
+    prog.add_sos(from_sympy(x**4 + y**4 - 4 * x * y + 1, ("x", "y")) - t)
+    prog.maximize(t)
+    res = prog.solve(solver)
+    assert res.ok
+    assert abs(res.scalar(t) - (-1.0)) < 1e-6
+    assert abs(res.output.objective - (-1.0)) < 1e-6
+
+
+def test_margin_tightens_the_constraint():
+    prog, _ = program(x**2 + sympy.Rational(1, 2), variables=("x",), margin=0.4)
+    assert prog.solve().ok
+    prog, _ = program(x**2 + sympy.Rational(1, 2), variables=("x",), margin=0.6)
+    assert not prog.solve().ok
+
+
+def test_unknown_solver_and_bad_setting_are_rejected():
+    prog, _ = program(PARRILO)
+    with pytest.raises(ValueError, match="unknown solver"):
+        prog.solve("mosek")
+    with pytest.raises(TypeError, match="unknown Clarabel setting"):
+        prog.solve("clarabel", not_a_setting=1)
