@@ -19,7 +19,9 @@ exponent = st.integers(min_value=0, max_value=3)
 
 @st.composite
 def sympy_poly(draw):
-    terms = draw(st.lists(st.tuples(small_int, exponent, exponent, exponent), min_size=0, max_size=5))
+    terms = draw(
+        st.lists(st.tuples(small_int, exponent, exponent, exponent), min_size=0, max_size=5)
+    )
     return sum((c * X**a * Y**b * Z**e for c, a, b, e in terms), sympy.Integer(0))
 
 
@@ -30,9 +32,11 @@ def sympy_matrix(draw, rows, cols):
 
 def same(poly: PolyMatrix, expected: sympy.Matrix) -> bool:
     diff = sympy.expand(poly.to_sympy(sympy.symbols(VARS)) - expected)
-    return all(abs(float(c)) < 1e-9 for e in diff for c in sympy.Poly(e, X, Y, Z).coeffs()) if any(
-        e != 0 for e in diff
-    ) else True
+    return (
+        all(abs(float(c)) < 1e-9 for e in diff for c in sympy.Poly(e, X, Y, Z).coeffs())
+        if any(e != 0 for e in diff)
+        else True
+    )
 
 
 @settings(max_examples=40, deadline=None)

@@ -44,7 +44,10 @@ def test_parrilo_basis_is_x2_xy_y2():
 def test_motzkin_basis_is_the_half_newton_polytope():
     prog, con = program(MOTZKIN)
     assert basis_set(con.blocks[0], "xy") == {
-        (0, "1"), (0, "x^1*y^1"), (0, "x^2*y^1"), (0, "x^1*y^2")
+        (0, "1"),
+        (0, "x^1*y^1"),
+        (0, "x^2*y^1"),
+        (0, "x^1*y^2"),
     }
     assert prog.build().n_zero == 10
 
@@ -102,7 +105,7 @@ def test_bpt_377_is_a_matrix_sos():
     prog, con = program(BPT_377, variables=("x",))
     res = prog.solve()
     assert res.ok
-    (_, Q), = res.gram(con)
+    ((_, Q),) = res.gram(con)
     assert np.linalg.eigvalsh(Q)[0] > -1e-8
 
 

@@ -17,8 +17,9 @@ def rho(lam: float, mu: float, rate_sum) -> np.ndarray:
     return 2.0 * lam - mu * np.asarray(rate_sum, dtype=float)
 
 
-def energy_bound(t, E0: float, lam: float, mu: float, gamma: float, rate_bound: float,
-                 theta_error_bound: float) -> np.ndarray:
+def energy_bound(
+    t, E0: float, lam: float, mu: float, gamma: float, rate_bound: float, theta_error_bound: float
+) -> np.ndarray:
     """EB2 at times ``t`` (known before the run: worst error set and adaptation rate)."""
     rb = float(rho(lam, mu, rate_bound))
     if rb <= 0:
@@ -31,8 +32,9 @@ def energy_bound(t, E0: float, lam: float, mu: float, gamma: float, rate_bound: 
     return E0 * decay + gamma / rb * theta_error_bound**2 * (1.0 - decay)
 
 
-def eb3_step(Eb: float, h: float, rho_step: float, d0: float, dmid: float, d1: float,
-             gamma: float) -> float:
+def eb3_step(
+    Eb: float, h: float, rho_step: float, d0: float, dmid: float, d1: float, gamma: float
+) -> float:
     """One step of EB3 with ρ constant on the step and |θ̃|² = d0, dmid, d1 at its start,
     middle and end: exact exponential factor, Simpson's rule for the forcing integral."""
     a = np.exp(-rho_step * h)

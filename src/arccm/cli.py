@@ -42,17 +42,24 @@ def cmd_synthesize(args) -> int:
 
     spec = load_spec(args.spec)
     metric, result = synthesize(
-        spec, lam=args.lam, mu=args.mu, grid=args.grid, solver=args.solver,
-        verbose=args.solver_log, progress=None if not args.quiet else (lambda s: None),
+        spec,
+        lam=args.lam,
+        mu=args.mu,
+        grid=args.grid,
+        solver=args.solver,
+        verbose=args.solver_log,
+        progress=None if not args.quiet else (lambda s: None),
     )
     report = verify(metric, samples=args.samples, seed=args.seed)
     metric.record["verification"] = report.to_dict()
     metric.save(args.output)
     if not args.quiet:
         print(report.table(metric))
-    print(f"lam = {metric.lam:g}, mu = {metric.mu:g}, gamma = alpha^2 = {metric.gamma:.6g} "
-          f"(alpha = {metric.gamma ** 0.5:.6g}); synthesis {result.timings['total_s']:.1f} s; "
-          f"wrote {args.output}")
+    print(
+        f"lam = {metric.lam:g}, mu = {metric.mu:g}, gamma = alpha^2 = {metric.gamma:.6g} "
+        f"(alpha = {metric.gamma**0.5:.6g}); synthesis {result.timings['total_s']:.1f} s; "
+        f"wrote {args.output}"
+    )
     return 0 if report.ok else 1
 
 
@@ -82,11 +89,17 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("synthesize", help="synthesise an aRCCM from a system spec (TOML)")
     s.add_argument("spec", help="system spec, e.g. examples/gessow_lopez.toml")
     s.add_argument("-o", "--output", default="metric.json", help="coefficient file to write")
-    s.add_argument("--lam", type=_interval_or_number, help="lam, or LOW,HIGH to bisect (overrides spec)")
+    s.add_argument(
+        "--lam", type=_interval_or_number, help="lam, or LOW,HIGH to bisect (overrides spec)"
+    )
     s.add_argument("--mu", type=_interval_or_number, help="mu, or LOW,HIGH (overrides spec)")
-    s.add_argument("--grid", type=_positive_int, help="points per metric parameter (overrides spec)")
+    s.add_argument(
+        "--grid", type=_positive_int, help="points per metric parameter (overrides spec)"
+    )
     s.add_argument("--solver", choices=["clarabel", "scs"], help="SDP solver (overrides spec)")
-    s.add_argument("--samples", type=_positive_int, default=100_000, help="samples of the final check")
+    s.add_argument(
+        "--samples", type=_positive_int, default=100_000, help="samples of the final check"
+    )
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--solver-log", action="store_true", help="print the solver's iteration log")
     s.add_argument("-q", "--quiet", action="store_true", help="only the final line")

@@ -15,10 +15,16 @@ class ArccmController:
     u = u_d + Σ_q w_q Y_θ̂(γ_q) m_q.
     """
 
-    def __init__(self, metric: ContractionMetric, degree: int = 6, nodes: int | None = None,
-                 tol: float = 1e-7):
+    def __init__(
+        self,
+        metric: ContractionMetric,
+        degree: int = 6,
+        nodes: int | None = None,
+        tol: float = 1e-7,
+        solver_class: type[GeodesicSolver] = GeodesicSolver,
+    ):
         self.metric = metric
-        self.geodesic = GeodesicSolver(metric.n, degree=degree, nodes=nodes, tol=tol)
+        self.geodesic = solver_class(metric.n, degree=degree, nodes=nodes, tol=tol)
 
     def __call__(self, x, x_d, u_d, theta_hat) -> tuple[np.ndarray, Geodesic]:
         geo = self.geodesic.solve(self.metric.at(theta_hat), x_d, x)

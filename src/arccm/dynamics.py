@@ -40,6 +40,7 @@ class Dynamics:
         self._D = _lambdify_matrix(spec.D, list(x)) if spec.p else None
         args = list(x) + list(th)
         self._F0 = _lambdify_matrix(F0, args)
+        self._F0_point = sympy.lambdify(args, list(F0), modules="numpy")
         self._A = _lambdify_matrix(F0.jacobian(sympy.Matrix(x)), args)
 
     @staticmethod
@@ -47,7 +48,11 @@ class Dynamics:
         a = np.asarray(a)
         if a.dtype.kind not in "fc":
             a = a.astype(float)
-        return np.atleast_2d(a).reshape(-1, width) if width else np.zeros((np.atleast_2d(a).shape[0], 0))
+        return (
+            np.atleast_2d(a).reshape(-1, width)
+            if width
+            else np.zeros((np.atleast_2d(a).shape[0], 0))
+        )
 
     def D(self, x) -> np.ndarray:
         """D(x): (N, n, p)."""
@@ -61,6 +66,10 @@ class Dynamics:
         x = self._batch(x, self.n)
         th = np.broadcast_to(self._batch(theta, self.p), (x.shape[0], self.p))
         return self._F0(x, th)[:, :, 0]
+
+    def drift_point(self, x, theta) -> np.ndarray:
+        """F_θ(x, 0) at a single point (n,): the fast path for integrating the plant."""
+        return np.array(self._F0_point(*x, *theta), dtype=float)
 
     def F(self, x, theta, u) -> np.ndarray:
         """F_θ(x, u): (N, n)."""

@@ -29,7 +29,7 @@ def energy_figure(result):
     ax.grid(True, which="both", alpha=0.25)
     ax.legend(fontsize=7, ncol=2, loc="lower left")
     m = result.metric
-    ax.set_title(f"lam = {m.lam:g}, mu = {m.mu:g}, alpha = {m.gamma ** 0.5:.3g}", fontsize=9)
+    ax.set_title(f"lam = {m.lam:g}, mu = {m.mu:g}, alpha = {m.gamma**0.5:.3g}", fontsize=9)
     # second panel: the tail on a linear scale — the frozen controller's energy stays away from 0
     for name, run in result.runs.items():
         sel = run.t >= 0.7 * run.t[-1]
@@ -50,8 +50,9 @@ def states_figure(result):
 
     names = [n for n in ("adaptive", "frozen") if n in result.runs]
     n = next(iter(result.runs.values())).x.shape[1]
-    fig, axes = plt.subplots(n, len(names), figsize=(4.6 * len(names), 2.1 * n), sharex=True,
-                             squeeze=False)
+    fig, axes = plt.subplots(
+        n, len(names), figsize=(4.6 * len(names), 2.1 * n), sharex=True, squeeze=False
+    )
     for j, name in enumerate(names):
         run = result.runs[name]
         for i in range(n):

@@ -37,14 +37,46 @@ class Geodesic:
     fallback: bool
 
 
+def _solve_spd(W: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """W_q⁻¹ b_q for a batch; closed-form (adjugate) for n ≤ 3, LAPACK otherwise."""
+    n = W.shape[-1]
+    if n == 3:
+        a, bb, c = W[:, 0, 0], W[:, 0, 1], W[:, 0, 2]
+        d, e, f = W[:, 1, 1], W[:, 1, 2], W[:, 2, 2]
+        A0, A1, A2 = d * f - e * e, c * e - bb * f, bb * e - c * d
+        B1, B2, C2 = a * f - c * c, bb * c - a * e, a * d - bb * bb
+        det = a * A0 + bb * A1 + c * A2
+        if np.any(np.abs(det) <= 1e-14 * np.abs(a * d * f)):
+            raise np.linalg.LinAlgError("singular metric")
+        x0, x1, x2 = b[:, 0], b[:, 1], b[:, 2]
+        return (
+            np.stack(
+                [
+                    A0 * x0 + A1 * x1 + A2 * x2,
+                    A1 * x0 + B1 * x1 + B2 * x2,
+                    A2 * x0 + B2 * x1 + C2 * x2,
+                ],
+                axis=1,
+            )
+            / det[:, None]
+        )
+    return np.linalg.solve(W, b[:, :, None])[:, :, 0]
+
+
 class GeodesicSolver:
     """Minimum-energy curves for a dual metric ``metric`` with ``metric.W_dW(points)``.
 
     ``metric.W_dW`` maps (Q, n) points to W (Q, n, n) and ∂W/∂x (Q, n, n, n) (axis 1 = x_k).
     """
 
-    def __init__(self, n: int, degree: int = 6, nodes: int | None = None, tol: float = 1e-7,
-                 max_iter: int = 50):
+    def __init__(
+        self,
+        n: int,
+        degree: int = 6,
+        nodes: int | None = None,
+        tol: float = 1e-7,
+        max_iter: int = 50,
+    ):
         if degree < 1:
             raise ValueError("geodesic degree must be at least 1")
         self.n, self.N = n, degree
@@ -86,7 +118,7 @@ class GeodesicSolver:
         g_pts = (c_line @ self.T.T + z @ self.TZ.T).T  # (Q, n)
         g_s = (c_line @ self.dT.T + z @ self.dTZ.T).T
         W, dW = metric.W_dW(g_pts)
-        m = np.linalg.solve(W, g_s[:, :, None])[:, :, 0]
+        m = _solve_spd(W, g_s)
         speed = np.einsum("qi,qi->q", g_s, m)
         E = float(self.w @ speed)
         quad = np.einsum("qa,qiab,qb->qi", m, dW, m)
@@ -103,15 +135,18 @@ class GeodesicSolver:
         z = self._z if (warm and self._z is not None) else np.zeros((self.n, self.Z.shape[1]))
         H = self._H if (warm and self._H is not None) else None
         it = 0
+        converged = False
         try:
             E, g, nodes = self._evaluate(metric, c_line, z)
             speed = nodes[3]
-            E_line = E if not np.any(z) else None
             scale = max(E, 1e-300)
-            if H is None:
-                H = np.eye(nz) * 0.5 / max(float(np.mean(np.abs(speed))), 1e-12) if nz else None
+            if H is None and nz:
+                H = np.eye(nz) * 0.5 / max(float(np.mean(np.abs(speed))), 1e-12)
             gf = g.ravel()
-            while nz and it < self.max_iter and np.linalg.norm(gf) > self.tol * np.sqrt(scale):
+            while nz and it < self.max_iter:
+                if np.linalg.norm(gf) <= self.tol * np.sqrt(scale):
+                    converged = True
+                    break
                 p = -H @ gf
                 slope = gf @ p
                 if slope >= 0:  # not a descent direction: restart the Hessian estimate
@@ -133,16 +168,17 @@ class GeodesicSolver:
                 if sy > 1e-16 * np.linalg.norm(s_vec) * np.linalg.norm(y_vec):
                     rho = 1.0 / sy
                     Hy = H @ y_vec
-                    H = H + ((sy + y_vec @ Hy) * rho * rho) * np.outer(s_vec, s_vec) - rho * (
-                        np.outer(Hy, s_vec) + np.outer(s_vec, Hy)
+                    H = (
+                        H
+                        + ((sy + y_vec @ Hy) * rho * rho) * np.outer(s_vec, s_vec)
+                        - rho * (np.outer(Hy, s_vec) + np.outer(s_vec, Hy))
                     )
                 z, E, g, nodes = zn, En, gn, nodes_n
                 gf = g.ravel()
                 it += 1
-            ok = np.isfinite(E) and E >= 0
-            if E_line is None and ok:
-                E_line_val = self._evaluate(metric, c_line, np.zeros_like(z))[0]
-                ok = E <= E_line_val * (1 + 1e-9) + 1e-15
+            ok = bool(np.isfinite(E) and E >= 0 and np.all(nodes[3] > 0))
+            if ok and not converged and nz:  # accept an unconverged curve only if it beats the line
+                ok = E <= self._evaluate(metric, c_line, np.zeros_like(z))[0]
         except np.linalg.LinAlgError:
             ok = False
         if not ok:

@@ -12,6 +12,7 @@ iff its unmatched block does, which is what the synthesis certifies.
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import os
@@ -37,7 +38,19 @@ CONVENTIONS = {
     "Y": "Y = -B_R^{-1} Z with Z the actuated rows of the C1 terms, (R,R) block halved, + c/2 I",
     "dW_dx": "dW_dx[..., k, i, j] = dW_ij / dx_k",
 }
-REQUIRED = ("format", "version", "spec", "mode", "variables", "W", "lam", "mu", "gamma", "w_lo", "w_hi")
+REQUIRED = (
+    "format",
+    "version",
+    "spec",
+    "mode",
+    "variables",
+    "W",
+    "lam",
+    "mu",
+    "gamma",
+    "w_lo",
+    "w_hi",
+)
 
 
 class ContractionMetric:
@@ -47,8 +60,20 @@ class ContractionMetric:
     spec's order. Batched calls return arrays with a leading N axis.
     """
 
-    def __init__(self, spec: SystemSpec, exps, coefficients, lam, mu, gamma, w_lo, w_hi,
-                 mode="paper", matched_damping=1.0, record: dict | None = None):
+    def __init__(
+        self,
+        spec: SystemSpec,
+        exps,
+        coefficients,
+        lam,
+        mu,
+        gamma,
+        w_lo,
+        w_hi,
+        mode="paper",
+        matched_damping=1.0,
+        record: dict | None = None,
+    ):
         self.spec = spec
         self.dynamics = Dynamics(spec)
         self.exps = np.asarray(exps, dtype=np.int64)
@@ -62,6 +87,8 @@ class ContractionMetric:
         self.n, self.m, self.p = n, spec.m, spec.p
         self.beta = 0.0 if not math.isfinite(self.gamma) or self.gamma == 0 else 1.0 / self.gamma
         self.actuated = spec.actuated
+        self._flat = self.coefficients.reshape(len(self.coefficients), n * n)
+        self._frozen = None
         B = self.dynamics.B
         self._b = np.array([B[r, j] for j, r in enumerate(self._input_rows())])
         # derivative polynomials ∂W/∂v for every variable v = (x, θ)
@@ -77,14 +104,22 @@ class ContractionMetric:
     def at(self, theta) -> FrozenMetric:
         """W_θ(x) for one fixed θ (e.g. the current estimate θ̂), fast for few points."""
         th = np.asarray(theta, dtype=float).reshape(self.p)
-        if not hasattr(self, "_x_index"):
+        if self._frozen is None:
             ex = self.exps[:, : self.n]
-            self._x_exps, self._x_index = np.unique(ex, axis=0, return_inverse=True)
+            x_exps, self._x_index = np.unique(ex, axis=0, return_inverse=True)
             self._x_index = self._x_index.ravel()
-        th_mono = np.prod(th[None, :] ** self.exps[:, self.n :], axis=1) if self.p else np.ones(len(self.exps))
-        coef = np.zeros((self._x_exps.shape[0], self.n, self.n))
-        np.add.at(coef, self._x_index, th_mono[:, None, None] * self.coefficients)
-        return FrozenMetric(self._x_exps, coef)
+            self._frozen = FrozenMetric(x_exps, np.zeros((x_exps.shape[0], self.n, self.n)))
+            self._frozen_theta = None
+        if self._frozen_theta is None or not np.array_equal(th, self._frozen_theta):
+            th_mono = (
+                np.prod(th ** self.exps[:, self.n :], axis=1) if self.p else np.ones(len(self.exps))
+            )
+            coef = np.zeros(self._frozen._C.shape)
+            np.add.at(coef, self._x_index, th_mono[:, None] * self._flat)
+            self._frozen = copy.copy(self._frozen)  # shares the monomial structure
+            self._frozen._C = coef
+            self._frozen_theta = th.copy()
+        return self._frozen
 
     def _input_rows(self):
         B = self.dynamics.B
@@ -124,10 +159,17 @@ class ContractionMetric:
     def dW_dtheta(self, x, theta):
         """∂W/∂θ_i stacked on axis −3: (p, n, n) or (N, p, n, n)."""
         pts, single = self._points(x, theta)
-        out = np.stack(
-            [self._eval(self._dexps[self.n + i], self._dcoef[self.n + i], pts) for i in range(self.p)],
-            1,
-        ) if self.p else np.zeros((pts.shape[0], 0, self.n, self.n))
+        out = (
+            np.stack(
+                [
+                    self._eval(self._dexps[self.n + i], self._dcoef[self.n + i], pts)
+                    for i in range(self.p)
+                ],
+                1,
+            )
+            if self.p
+            else np.zeros((pts.shape[0], 0, self.n, self.n))
+        )
         return out[0] if single else out
 
     def M(self, x, theta):
@@ -193,7 +235,7 @@ class ContractionMetric:
     @classmethod
     def from_dict(cls, data: dict, source: str = "metric") -> ContractionMetric:
         if not isinstance(data, dict) or data.get("format") != FORMAT:
-            raise MetricFileError(f"{source}: not an arccm metric file (no \"format\": \"{FORMAT}\")")
+            raise MetricFileError(f'{source}: not an arccm metric file (no "format": "{FORMAT}")')
         if data.get("version") != VERSION:
             raise MetricFileError(
                 f"{source}: file version {data.get('version')!r}, this arccm reads version {VERSION}; "
@@ -215,18 +257,27 @@ class ContractionMetric:
             raise MetricFileError(f"{source}: malformed W or scalar fields ({exc})") from None
         nv = spec.n + spec.p
         if exps.ndim != 2 or exps.shape[1] != nv or coef.shape != (exps.shape[0], spec.n, spec.n):
-            raise MetricFileError(f"{source}: W monomials/coefficients do not match the embedded spec")
-        if not np.all(np.isfinite(coef)) or not all(
-            math.isfinite(v) for k, v in scalars.items() if k != "gamma"
-        ) or math.isnan(scalars["gamma"]):
+            raise MetricFileError(
+                f"{source}: W monomials/coefficients do not match the embedded spec"
+            )
+        if (
+            not np.all(np.isfinite(coef))
+            or not all(math.isfinite(v) for k, v in scalars.items() if k != "gamma")
+            or math.isnan(scalars["gamma"])
+        ):
             raise MetricFileError(f"{source}: non-finite numbers in the coefficients or scalars")
         if data["variables"] != spec.states + list(spec.parameters):
             raise MetricFileError(f"{source}: 'variables' does not match the embedded spec")
         Y = data.get("Y", {})
         record = {k: v for k, v in data.items() if k not in ("W", "Y")}
         return cls(
-            spec, exps, coef, mode=data["mode"], matched_damping=float(Y.get("matched_damping", 1.0)),
-            record=record, **scalars,
+            spec,
+            exps,
+            coef,
+            mode=data["mode"],
+            matched_damping=float(Y.get("matched_damping", 1.0)),
+            record=record,
+            **scalars,
         )
 
 
@@ -262,7 +313,9 @@ class FrozenMetric:
         for j in self._used:
             mono *= pw[:, j, self._all[:, j]]
         mono *= self._factor
-        out = (mono.reshape(Q * (1 + self.n), self._T) @ self._C).reshape(Q, 1 + self.n, self.n, self.n)
+        out = (mono.reshape(Q * (1 + self.n), self._T) @ self._C).reshape(
+            Q, 1 + self.n, self.n, self.n
+        )
         return out[:, 0], out[:, 1:]
 
     def W(self, points):
@@ -281,7 +334,9 @@ def load_metric(path: str | Path) -> ContractionMetric:
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise MetricFileError(f"{path}: corrupted (not valid JSON: {exc.msg} at line {exc.lineno})") from None
+        raise MetricFileError(
+            f"{path}: corrupted (not valid JSON: {exc.msg} at line {exc.lineno})"
+        ) from None
     return ContractionMetric.from_dict(data, str(path))
 
 

@@ -231,7 +231,11 @@ class PolyMatrix:
         inv = inv.ravel().reshape(a.nterms, b.nterms)
         U = uniq.shape[0]
         ta, tb, i, j, l = np.meshgrid(
-            np.arange(a.nterms), np.arange(b.nterms), np.arange(r), np.arange(c), np.arange(k),
+            np.arange(a.nterms),
+            np.arange(b.nterms),
+            np.arange(r),
+            np.arange(c),
+            np.arange(k),
             indexing="ij",
         )
         ta, tb, i, j, l = (z.ravel() for z in (ta, tb, i, j, l))
@@ -283,13 +287,16 @@ class PolyMatrix:
                 h, w = b.shape
                 if (h, w) != (heights[bi], widths[bj]):
                     raise ValueError("block sizes are inconsistent")
-                t, i, j = np.meshgrid(np.arange(b.nterms), np.arange(h), np.arange(w), indexing="ij")
+                t, i, j = np.meshgrid(
+                    np.arange(b.nterms), np.arange(h), np.arange(w), indexing="ij"
+                )
                 dst = ((i + r0) * C + (j + c0)).ravel()
                 src = (t * h * w + i * w + j).ravel()
                 # place each term of the block into a full-size term
                 full_rows = np.repeat(np.arange(b.nterms), h * w) * R * C + dst
                 S = sp.csr_array(
-                    (np.ones(src.size), (full_rows, src)), shape=(b.nterms * R * C, b.nterms * h * w)
+                    (np.ones(src.size), (full_rows, src)),
+                    shape=(b.nterms * R * C, b.nterms * h * w),
                 )
                 parts_e.append(b.exps)
                 parts_c.append(S @ b.coef)
@@ -390,7 +397,7 @@ class PolyMatrix:
         C = self.coefficients(decision_values)
         out = sympy.zeros(*self.shape)
         for t in range(self.nterms):
-            mono = sympy.Mul(*[s**int(e) for s, e in zip(syms, self.exps[t], strict=True)])
+            mono = sympy.Mul(*[s ** int(e) for s, e in zip(syms, self.exps[t], strict=True)])
             out += sympy.Matrix(C[t]) * mono
         return out
 

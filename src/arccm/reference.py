@@ -26,13 +26,20 @@ class GessowLopezReference:
         th = sympy.symbols("theta1:5")
         ok = spec.n == 3 and spec.m == 1 and spec.p == 4
         if ok:
-            sub = dict(zip(spec.symbols[0], x, strict=True)) | dict(zip(spec.symbols[1], th, strict=True))
+            sub = dict(zip(spec.symbols[0], x, strict=True)) | dict(
+                zip(spec.symbols[1], th, strict=True)
+            )
             f = spec.f.subs(sub)
             D = spec.D.subs(sub)
-            D_exp = sympy.Matrix([[-x[0], 0, 0, 0], [0, -x[0] ** 2, 0, 0], [0, 0, -x[2], -x[0] ** 2]])
-            ok = (sympy.simplify(f - sympy.Matrix([x[2], -x[1], sympy.tanh(x[1])])) == sympy.zeros(3, 1)
-                  and sympy.simplify(D - D_exp) == sympy.zeros(3, 4)
-                  and list(spec.B) == [0, 0, 1])
+            D_exp = sympy.Matrix(
+                [[-x[0], 0, 0, 0], [0, -(x[0] ** 2), 0, 0], [0, 0, -x[2], -(x[0] ** 2)]]
+            )
+            ok = (
+                sympy.simplify(f - sympy.Matrix([x[2], -x[1], sympy.tanh(x[1])]))
+                == sympy.zeros(3, 1)
+                and sympy.simplify(D - D_exp) == sympy.zeros(3, 4)
+                and list(spec.B) == [0, 0, 1]
+            )
         if not ok:
             raise ArccmError(
                 f"{source}: the metric is for system '{spec.name}', but 'arccm simulate' reproduces "
@@ -51,6 +58,7 @@ class GessowLopezReference:
 
     def advance(self, t: float, h: float, theta_hat) -> None:
         """Integrate x2d over [t, t+h] (RK4, θ̂ held)."""
+
         def f(tt, v):
             return -v - theta_hat[1] * np.sin(tt) ** 2
 

@@ -23,6 +23,7 @@ from .bounds import eb3_step, energy_bound, rho
 from .controller import ArccmController
 from .errors import ArccmError
 from .estimator import FrozenEstimate, LinearSchedule
+from .geodesic import GeodesicSolver
 from .metric import ContractionMetric, load_metric, write_json_atomic
 from .reference import GessowLopezReference
 
@@ -55,7 +56,8 @@ class Run:
     wall_s: float
 
     def bound_ratio(self, bound: np.ndarray) -> float:
-        return float(np.max(self.E / np.maximum(bound, 1e-300)))
+        """max E/bound over t > 0 (at t = 0 both bounds equal E(0) by construction)."""
+        return float(np.max(self.E[1:] / np.maximum(bound[1:], 1e-300)))
 
     def violations(self, bound: np.ndarray) -> int:
         return int(np.sum(self.E > bound * (1 + RTOL) + ATOL))
@@ -74,13 +76,22 @@ class SimulationResult:
 
     @property
     def ok(self) -> bool:
-        return all(r.violations(r.EB2) == 0 and r.violations(r.EB3) == 0 for r in self.runs.values())
+        return all(
+            r.violations(r.EB2) == 0 and r.violations(r.EB3) == 0 for r in self.runs.values()
+        )
 
     def summary(self) -> dict:
         m = self.metric
-        out = {"lam": m.lam, "mu": m.mu, "gamma": m.gamma, "alpha": m.gamma**0.5,
-               "mode": m.mode, "lam_convention": "distance rate; energy decays at 2*lam",
-               "tolerance": {"rtol": RTOL, "atol": ATOL}, "ok": self.ok}
+        out = {
+            "lam": m.lam,
+            "mu": m.mu,
+            "gamma": m.gamma,
+            "alpha": m.gamma**0.5,
+            "mode": m.mode,
+            "lam_convention": "distance rate; energy decays at 2*lam",
+            "tolerance": {"rtol": RTOL, "atol": ATOL},
+            "ok": self.ok,
+        }
         wall = 0.0
         for name, r in self.runs.items():
             ms = r.geodesic_ms
@@ -89,7 +100,9 @@ class SimulationResult:
                 "wall_s": r.wall_s,
                 "geodesic_ms_median": float(np.median(ms)),
                 "geodesic_ms_p99": float(np.percentile(ms, 99)),
-                "geodesic_ms_warm_median": float(np.median(ms[1:])) if ms.size > 1 else float(ms[0]),
+                "geodesic_ms_warm_median": float(np.median(ms[1:]))
+                if ms.size > 1
+                else float(ms[0]),
                 "geodesic_fallbacks": r.fallbacks,
                 "geodesic_residual_median": float(np.median(r.residual)),
                 "geodesic_residual_max": float(np.max(r.residual)),
@@ -104,8 +117,14 @@ class SimulationResult:
                 "geodesics_outside_domain": r.geodesic_left_domain,
             }
         out["wall_s"] = wall
-        for key in ("geodesic_ms_median", "geodesic_ms_p99", "geodesic_fallbacks", "max_E_over_EB2",
-                    "max_E_over_EB3", "final_energy"):
+        for key in (
+            "geodesic_ms_median",
+            "geodesic_ms_p99",
+            "geodesic_fallbacks",
+            "max_E_over_EB2",
+            "max_E_over_EB3",
+            "final_energy",
+        ):
             out[key] = {name: out[name][key] for name in self.runs}
         out["settings"] = self.settings
         return out
@@ -117,15 +136,29 @@ class SimulationResult:
         return energy_figure(self), states_figure(self)
 
 
-def simulate(metric: ContractionMetric, *, t_final: float = 10.0, rate: float = 1000.0,
-             x0=None, x_offset=None, x2d0: float = 0.0, degree: int = 6, nodes: int | None = None,
-             theta_true=None, adapt_start: float = 3.0, adapt_end: float = 7.0,
-             controllers=("adaptive", "frozen"), progress=None) -> SimulationResult:
+def simulate(
+    metric: ContractionMetric,
+    *,
+    t_final: float = 10.0,
+    rate: float = 1000.0,
+    x0=None,
+    x_offset=None,
+    x2d0: float = 0.0,
+    degree: int = 6,
+    nodes: int | None = None,
+    theta_true=None,
+    adapt_start: float = 3.0,
+    adapt_end: float = 7.0,
+    controllers=("adaptive", "frozen"),
+    progress=None,
+    geodesic_solver=GeodesicSolver,
+) -> SimulationResult:
     """Simulate the example with the adaptive and/or frozen controller.
 
     ``x0`` is the initial state (default: x_d(0) + ``x_offset``, offset [0.4, −0.4, 0.4]).
     θ̂(0) is the midpoint of Θ; the adaptive estimate moves linearly to ``theta_true`` on
     [adapt_start, adapt_end]. ``progress`` receives lines of text (default: stderr).
+    ``geodesic_solver`` is the class used for the geodesics (a GeodesicSolver subclass).
     """
     spec = metric.spec
     say = progress or (lambda s: print(s, file=sys.stderr, flush=True))
@@ -151,11 +184,23 @@ def simulate(metric: ContractionMetric, *, t_final: float = 10.0, rate: float = 
             f"{[list(spec.domain[s]) for s in spec.states]}; choose --x0 inside it"
         )
     metric_idx = [list(spec.parameters).index(t) for t in spec.metric_parameters]
-    settings = {"t_final": t_final, "rate_hz": rate, "x0": x0.tolist(), "x2d0": x2d0,
-                "geodesic_degree": degree, "geodesic_nodes": nodes or degree + 4,
-                "theta_true": theta_true.tolist(), "theta_hat0": mid.tolist(),
-                "adaptation_window": [adapt_start, adapt_end], "integrator": "RK4, zero-order hold",
-                "metric_file": metric.record.get("source_file", "")}
+    say(
+        f"arccm simulate: lam = {metric.lam:g}, mu = {metric.mu:g}, gamma = {metric.gamma:.4g} "
+        f"(mode {metric.mode}); {t_final:g} s at {rate:g} Hz, x(0) = {np.round(x0, 4).tolist()}"
+    )
+    settings = {
+        "t_final": t_final,
+        "rate_hz": rate,
+        "x0": x0.tolist(),
+        "x2d0": x2d0,
+        "geodesic_degree": degree,
+        "geodesic_nodes": nodes or degree + 4,
+        "theta_true": theta_true.tolist(),
+        "theta_hat0": mid.tolist(),
+        "adaptation_window": [adapt_start, adapt_end],
+        "integrator": "RK4, zero-order hold",
+        "metric_file": metric.record.get("source_file", ""),
+    }
     runs = {}
     for name in controllers:
         if name == "adaptive":
@@ -164,18 +209,50 @@ def simulate(metric: ContractionMetric, *, t_final: float = 10.0, rate: float = 
             est = FrozenEstimate(mid)
         else:
             raise ValueError(f"unknown controller '{name}' (adaptive, frozen)")
-        runs[name] = _run(name, metric, est, GessowLopezReference(x2d0), x0, t_final, rate,
-                          degree, nodes, theta_true, half_norm, metric_idx, X_lo, X_hi, say)
+        runs[name] = _run(
+            name,
+            metric,
+            est,
+            GessowLopezReference(x2d0),
+            x0,
+            t_final,
+            rate,
+            degree,
+            nodes,
+            theta_true,
+            half_norm,
+            metric_idx,
+            X_lo,
+            X_hi,
+            say,
+            geodesic_solver,
+        )
     return SimulationResult(runs, metric, settings)
 
 
-def _run(name, metric, est, ref, x0, t_final, rate, degree, nodes, theta_true, half_norm,
-         metric_idx, X_lo, X_hi, say) -> Run:
+def _run(
+    name,
+    metric,
+    est,
+    ref,
+    x0,
+    t_final,
+    rate,
+    degree,
+    nodes,
+    theta_true,
+    half_norm,
+    metric_idx,
+    X_lo,
+    X_hi,
+    say,
+    solver_class,
+) -> Run:
     dyn = metric.dynamics
     h = 1.0 / rate
     K = int(round(t_final * rate))
     n, m, p = metric.n, metric.m, metric.p
-    ctrl = ArccmController(metric, degree=degree, nodes=nodes)
+    ctrl = ArccmController(metric, degree=degree, nodes=nodes, solver_class=solver_class)
     t = np.arange(K + 1) * h
     X = np.empty((K + 1, n))
     XD = np.empty((K + 1, n))
@@ -195,7 +272,7 @@ def _run(name, metric, est, ref, x0, t_final, rate, degree, nodes, theta_true, h
     B = dyn.B
 
     def f_true(xx, uu):
-        return dyn.drift(xx, theta_true)[0] + B @ uu
+        return dyn.drift_point(xx, theta_true) + B @ uu
 
     for k in range(K + 1):
         tk = t[k]
@@ -231,8 +308,10 @@ def _run(name, metric, est, ref, x0, t_final, rate, degree, nodes, theta_true, h
         x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         ref.advance(tk, h, th)
         if tk + h >= next_report - 1e-12:
-            say(f"  {name}: t = {tk + h:5.2f} s / {t_final:g} s, E = {E[k]:.3e}, "
-                f"{time.perf_counter() - wall0:5.1f} s wall")
+            say(
+                f"  {name}: t = {tk + h:5.2f} s / {t_final:g} s, E = {E[k]:.3e}, "
+                f"{time.perf_counter() - wall0:5.1f} s wall"
+            )
             next_report += 1.0
     wall = time.perf_counter() - wall0
     rate_bound = est.rate_bound(metric_idx)
@@ -240,10 +319,13 @@ def _run(name, metric, est, ref, x0, t_final, rate, degree, nodes, theta_true, h
     if fallbacks:
         say(f"  {name}: {fallbacks} geodesic solve(s) fell back to the straight line")
     if outside or geo_outside:
-        say(f"  warning: {name}: the state left the certified domain X at {outside} step(s), "
-            f"a geodesic at {geo_outside} step(s); the bounds are not certified there")
-    return Run(name, t, X, XD, U, TH, E, EB2, EB3, RHO, ms, res, its, fallbacks, outside,
-               geo_outside, wall)
+        say(
+            f"  warning: {name}: the state left the certified domain X at {outside} step(s), "
+            f"a geodesic at {geo_outside} step(s); the bounds are not certified there"
+        )
+    return Run(
+        name, t, X, XD, U, TH, E, EB2, EB3, RHO, ms, res, its, fallbacks, outside, geo_outside, wall
+    )
 
 
 # ---- outputs ---------------------------------------------------------------------------------
@@ -251,9 +333,17 @@ def write_csv(result: SimulationResult, path: Path) -> None:
     """trajectory.csv: the adaptive run's columns, the frozen run's with suffix _frozen."""
     a, f = result.runs["adaptive"], result.runs["frozen"]
     p = a.theta_hat.shape[1]
-    cols = {"t": a.t, "E_adaptive": a.E, "E_frozen": f.E, "EB2_adaptive": a.EB2,
-            "EB2_frozen": f.EB2, "EB3_adaptive": a.EB3, "EB3_frozen": f.EB3,
-            "rho_adaptive": a.rho, "rho_frozen": f.rho}
+    cols = {
+        "t": a.t,
+        "E_adaptive": a.E,
+        "E_frozen": f.E,
+        "EB2_adaptive": a.EB2,
+        "EB2_frozen": f.EB2,
+        "EB3_adaptive": a.EB3,
+        "EB3_frozen": f.EB3,
+        "rho_adaptive": a.rho,
+        "rho_frozen": f.rho,
+    }
     for run, suffix in ((a, ""), (f, "_frozen")):
         for i in range(run.x.shape[1]):
             cols[f"x{i + 1}{suffix}"] = run.x[:, i]
@@ -294,13 +384,20 @@ def packaged_metric_path() -> Path:
 
 
 def add_arguments(ap) -> None:
-    ap.add_argument("metric", nargs="?", help="coefficient file (default: the packaged example metric)")
+    ap.add_argument(
+        "metric", nargs="?", help="coefficient file (default: the packaged example metric)"
+    )
     ap.add_argument("--out", default="out", help="output folder (default: out)")
     ap.add_argument("--t-final", type=float, default=10.0, help="simulated time in s (default 10)")
     ap.add_argument("--rate", type=float, default=1000.0, help="control rate in Hz (default 1000)")
     ap.add_argument("--x0", type=float, nargs=3, metavar=("X1", "X2", "X3"), help="initial state")
-    ap.add_argument("--offset", type=float, nargs=3, metavar=("D1", "D2", "D3"),
-                    help="initial state = x_d(0) + offset (default 0.4 -0.4 0.4)")
+    ap.add_argument(
+        "--offset",
+        type=float,
+        nargs=3,
+        metavar=("D1", "D2", "D3"),
+        help="initial state = x_d(0) + offset (default 0.4 -0.4 0.4)",
+    )
     ap.add_argument("--x2d0", type=float, default=0.0, help="x2 of the reference at t = 0")
     ap.add_argument("--degree", type=int, default=6, help="Chebyshev degree of the geodesic")
     ap.add_argument("--nodes", type=int, help="quadrature nodes (default degree + 4)")
@@ -319,11 +416,16 @@ def run_cli(args) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ArccmError(f"cannot create output folder {out}: {exc.strerror}") from None
-    print(f"arccm simulate: metric {path} (lam = {metric.lam:g}, mu = {metric.mu:g}, "
-          f"gamma = {metric.gamma:.4g}, mode {metric.mode}); {args.t_final:g} s at {args.rate:g} Hz",
-          file=sys.stderr)
-    result = simulate(metric, t_final=args.t_final, rate=args.rate, x0=args.x0,
-                      x_offset=args.offset, x2d0=args.x2d0, degree=args.degree, nodes=args.nodes)
+    result = simulate(
+        metric,
+        t_final=args.t_final,
+        rate=args.rate,
+        x0=args.x0,
+        x_offset=args.offset,
+        x2d0=args.x2d0,
+        degree=args.degree,
+        nodes=args.nodes,
+    )
     summary = result.summary()
     write_json_atomic(out / "summary.json", summary)
     write_csv(result, out / "trajectory.csv")
@@ -336,25 +438,37 @@ def run_cli(args) -> int:
         _save_figure_atomic(fig_e, out / "energy.pdf")
         _save_figure_atomic(fig_s, out / "states.png")
     print(format_table(summary))
-    print(f"wrote {out}/summary.json, trajectory.csv" + ("" if args.no_figures else ", energy.png, energy.pdf, states.png"))
+    print(
+        f"wrote {out}/summary.json, trajectory.csv"
+        + ("" if args.no_figures else ", energy.png, energy.pdf, states.png")
+    )
     if not result.ok:
-        print(f"arccm: the energy exceeded EB2 or EB3 (tolerance rtol {RTOL:g}, atol {ATOL:g})",
-              file=sys.stderr)
+        print(
+            f"arccm: the energy exceeded EB2 or EB3 (tolerance rtol {RTOL:g}, atol {ATOL:g})",
+            file=sys.stderr,
+        )
         return 1
     return 0
 
 
 def format_table(summary: dict) -> str:
     names = [k for k in ("adaptive", "frozen") if k in summary]
-    rows = [("wall time [s]", "wall_s", "{:.2f}"), ("geodesic median [ms]", "geodesic_ms_median", "{:.3f}"),
-            ("geodesic p99 [ms]", "geodesic_ms_p99", "{:.3f}"), ("fallbacks", "geodesic_fallbacks", "{:d}"),
-            ("optimality residual (median)", "geodesic_residual_median", "{:.1e}"),
-            ("max E / EB2", "max_E_over_EB2", "{:.4f}"), ("max E / EB3", "max_E_over_EB3", "{:.4f}"),
-            ("E(0)", "initial_energy", "{:.4g}"), ("E(t_final)", "final_energy", "{:.4g}")]
-    lines = [f"lam = {summary['lam']:g} (distance rate), mu = {summary['mu']:g}, "
-             f"gamma = {summary['gamma']:.4g} (alpha = {summary['alpha']:.4g})",
-             f"{'':<30}" + "".join(f"{n:>14}" for n in names)]
+    rows = [
+        ("wall time [s]", "wall_s", "{:.2f}"),
+        ("geodesic median [ms]", "geodesic_ms_median", "{:.3f}"),
+        ("geodesic p99 [ms]", "geodesic_ms_p99", "{:.3f}"),
+        ("fallbacks", "geodesic_fallbacks", "{:d}"),
+        ("optimality residual (median)", "geodesic_residual_median", "{:.1e}"),
+        ("max E / EB2", "max_E_over_EB2", "{:.4f}"),
+        ("max E / EB3", "max_E_over_EB3", "{:.4f}"),
+        ("E(0)", "initial_energy", "{:.4g}"),
+        ("E(t_final)", "final_energy", "{:.4g}"),
+    ]
+    lines = [
+        f"lam = {summary['lam']:g} (distance rate), mu = {summary['mu']:g}, "
+        f"gamma = {summary['gamma']:.4g} (alpha = {summary['alpha']:.4g})",
+        f"{'':<30}" + "".join(f"{n:>14}" for n in names),
+    ]
     for label, key, fmt in rows:
         lines.append(f"{label:<30}" + "".join(f"{fmt.format(summary[n][key]):>14}" for n in names))
     return "\n".join(lines)
-

@@ -23,9 +23,7 @@ from .poly import _non_polynomial_part
 #: Functions a dynamics expression may use (sympy names).
 FUNCTIONS = {
     name: getattr(sympy, name)
-    for name in (
-        "sin cos tan tanh sinh cosh exp log sqrt atan asin acos sech cosh Abs".split()
-    )
+    for name in ("sin cos tan tanh sinh cosh exp log sqrt atan asin acos sech cosh Abs".split())
 }
 FUNCTIONS.update({"abs": sympy.Abs, "pi": sympy.pi})
 
@@ -54,7 +52,9 @@ class SynthesisOptions:
     bisection_steps: int = 7
     mode: str = "paper"
     solver: str = "clarabel"
-    multiplier_degree: int | None = None
+    # degree in x of the Putinar multipliers σ_k: 2 loses nothing measurable on the example
+    # (same γ as the full degree on a 5×5 grid) and makes C1's Gram blocks 12 instead of 20
+    multiplier_degree: int | None = 2
 
 
 @dataclass
@@ -201,7 +201,7 @@ def _names(data, key, source, required):
     val = data.get(key)
     if val is None:
         if required:
-            raise SpecError(source, key, f"missing: give a list of names, e.g. {key} = [\"...\"]")
+            raise SpecError(source, key, f'missing: give a list of names, e.g. {key} = ["..."]')
         return []
     if not isinstance(val, list) or not val:
         raise SpecError(source, key, "must be a non-empty list of names")
@@ -222,7 +222,9 @@ def _interval(v, source, fld, key):
     lo, hi = float(v[0]), float(v[1])
     if not lo < hi:
         what = "empty" if lo == hi else "inverted"
-        raise SpecError(source, fld, f"{key} = [{v[0]}, {v[1]}] is {what}; write [low, high] with low < high")
+        raise SpecError(
+            source, fld, f"{key} = [{v[0]}, {v[1]}] is {what}; write [low, high] with low < high"
+        )
     return lo, hi
 
 
@@ -240,10 +242,17 @@ def _options(cls, raw, source, fld):
         if k in ("lam", "mu"):
             if _number(v) and v > 0:
                 values[k] = float(v)
-            elif isinstance(v, list) and len(v) == 2 and all(_number(t) and t > 0 for t in v) and v[0] < v[1]:
+            elif (
+                isinstance(v, list)
+                and len(v) == 2
+                and all(_number(t) and t > 0 for t in v)
+                and v[0] < v[1]
+            ):
                 values[k] = [float(v[0]), float(v[1])]
             else:
-                raise SpecError(source, fld, f"{k} must be a positive number or an interval [low, high]")
+                raise SpecError(
+                    source, fld, f"{k} must be a positive number or an interval [low, high]"
+                )
         elif k == "parameters":
             if not (isinstance(v, list) and all(isinstance(t, str) for t in v)):
                 raise SpecError(source, fld, "parameters must be a list of parameter names")
@@ -272,18 +281,22 @@ def _parse(expr_text, spec: SystemSpec, state: str):
         expr = parse_expr(expr_text, local_dict={**FUNCTIONS, **local}, evaluate=True)
     except Exception as exc:  # sympy raises many types for bad syntax
         raise SpecError(
-            spec.source, "dynamics", f"{state} = {expr_text!r} cannot be parsed ({type(exc).__name__})"
+            spec.source,
+            "dynamics",
+            f"{state} = {expr_text!r} cannot be parsed ({type(exc).__name__})",
         ) from None
     expr = sympy.sympify(expr)
     for fn in expr.atoms(AppliedUndef):
         raise SpecError(
-            spec.source, "dynamics",
+            spec.source,
+            "dynamics",
             f"{state} uses the unknown function '{fn.func}'; known: {sorted(FUNCTIONS)}",
         )
     unknown = sorted(str(s) for s in expr.free_symbols if str(s) not in local)
     if unknown:
         raise SpecError(
-            spec.source, "dynamics",
+            spec.source,
+            "dynamics",
             f"{state} uses '{unknown[0]}', which is not a declared state, input or parameter",
         )
     return expr
@@ -305,7 +318,8 @@ def _extract(spec: SystemSpec) -> None:
                 if sympy.simplify(sympy.diff(expr, a, b)) != 0:
                     pair = f"'{a}'" if a == b else f"'{a}' and '{b}' together"
                     raise SpecError(
-                        spec.source, "dynamics",
+                        spec.source,
+                        "dynamics",
                         f"{s} is not affine in {pair}; the dynamics must have the form "
                         "f(x) + D(x)·theta + B(x)·u",
                     )
@@ -318,7 +332,8 @@ def _extract(spec: SystemSpec) -> None:
         for j in range(spec.m):
             if B[i, j].free_symbols:
                 raise SpecError(
-                    spec.source, "dynamics",
+                    spec.source,
+                    "dynamics",
                     f"input '{spec.inputs[j]}' enters {spec.states[i]} with the state-dependent "
                     f"factor {B[i, j]}; arccm needs a constant input matrix B",
                 )
@@ -327,7 +342,8 @@ def _extract(spec: SystemSpec) -> None:
         rows = [i for i in range(spec.n) if B[i, j] != 0]
         if len(rows) != 1:
             raise SpecError(
-                spec.source, "dynamics",
+                spec.source,
+                "dynamics",
                 f"input '{spec.inputs[j]}' must act on exactly one state (it acts on "
                 f"{[spec.states[i] for i in rows]}); C2 is imposed by excluding actuated states from W",
             )
@@ -335,18 +351,21 @@ def _extract(spec: SystemSpec) -> None:
     if len(act) != spec.m:
         raise SpecError(spec.source, "dynamics", "two inputs act on the same state; merge them")
     for i in spec.unactuated:
-        for part, what in ((f[i], "f"), *((D[i, j], f"D[:, {th[j]}]") for j in range(spec.p))):
+        for part in (f[i], *(D[i, j] for j in range(spec.p))):
             bad = _non_polynomial_part(part, x)
             if bad is not None:
                 raise SpecError(
-                    spec.source, "dynamics",
+                    spec.source,
+                    "dynamics",
                     f"{spec.states[i]} contains {bad}, which is not polynomial in the states; "
                     "only rows driven directly by an input "
                     f"({', '.join(spec.states[k] for k in act)}) may hold non-polynomial terms "
                     "(Y cancels them exactly). Replace it by a polynomial surrogate on the domain",
                 )
     if not spec.unactuated:
-        raise SpecError(spec.source, "inputs", "every state is actuated; there is nothing to certify")
+        raise SpecError(
+            spec.source, "inputs", "every state is actuated; there is nothing to certify"
+        )
 
 
 def _check_options(spec: SystemSpec) -> None:
@@ -354,13 +373,20 @@ def _check_options(spec: SystemSpec) -> None:
     if mp is not None:
         for t in mp:
             if t not in spec.parameters:
-                raise SpecError(spec.source, "metric", f"parameters names '{t}', which is not a declared parameter")
+                raise SpecError(
+                    spec.source,
+                    "metric",
+                    f"parameters names '{t}', which is not a declared parameter",
+                )
     if spec.metric.grid < 2 and spec.metric_parameters:
-        raise SpecError(spec.source, "metric", "grid must be at least 2 points per metric parameter")
+        raise SpecError(
+            spec.source, "metric", "grid must be at least 2 points per metric parameter"
+        )
     syn = spec.synthesis
     if isinstance(syn.lam, list) and isinstance(syn.mu, list) and syn.adaptation_rate is None:
         raise SpecError(
-            spec.source, "synthesis",
+            spec.source,
+            "synthesis",
             "searching both lam and mu maximises 2*lam - mu*r; give adaptation_rate = r",
         )
     if not 0 < syn.w_lo < syn.w_hi:

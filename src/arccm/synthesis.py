@@ -67,8 +67,15 @@ class _Formulation:
         self.other_params = [t for t in spec.parameters if t not in self.metric_params]
         idx = {v: i for i, v in enumerate(self.vars)}
         mx = monomials(len(self.vars), spec.metric.degree, only=self.U)
-        mp = monomials(len(self.vars), spec.metric.parameter_degree,
-                       only=[idx[t] for t in self.metric_params]) if self.metric_params else mx[:1] * 0
+        mp = (
+            monomials(
+                len(self.vars),
+                spec.metric.parameter_degree,
+                only=[idx[t] for t in self.metric_params],
+            )
+            if self.metric_params
+            else mx[:1] * 0
+        )
         self.W_monomials = (mx[:, None, :] + mp[None, :, :]).reshape(-1, len(self.vars))
         x, th = spec.symbols
         F = spec.f + (spec.D * sympy.Matrix(th) if spec.p else sympy.zeros(n, 1))
@@ -79,7 +86,9 @@ class _Formulation:
         self.DDt = from_sympy(DU * DU.T, self.vars) if DU is not None and any(DU) else None
         self.box_U = {spec.states[i]: spec.domain[spec.states[i]] for i in self.U}
         axes = [np.linspace(*spec.parameters[t], grid) for t in self.metric_params]
-        self.grid = [dict(zip(self.metric_params, pt, strict=True)) for pt in itertools.product(*axes)]
+        self.grid = [
+            dict(zip(self.metric_params, pt, strict=True)) for pt in itertools.product(*axes)
+        ]
 
     def program(self, lam: float, mu: float, opts, progress=None):
         """The SOS program for fixed (λ, μ); returns (program, W, β or None)."""
@@ -87,41 +96,54 @@ class _Formulation:
         prog = SOSProgram(self.vars)
         W = prog.new_poly(self.W_monomials, (spec.n, spec.n), symmetric=True)
         beta = prog.new_scalar() if self.DDt is not None else None
-        eps = opts.margin
+        eps, md = opts.margin, opts.multiplier_degree
         I = np.eye(spec.n)
         lo = PolyMatrix.constant(opts.w_lo * I, self.vars)
         hi = PolyMatrix.constant(opts.w_hi * I, self.vars)
         dW = [W.diff(t) for t in self.metric_params]
         for g, point in enumerate(self.grid):
-            # local copies W_g = W(θ_g), ∂W/∂θ_i(θ_g): each grid point's blocks then couple to
-            # these few variables instead of all of W's coefficients (a sparser KKT system)
-            Wg = self._local(prog, W.subs(point))
+            Wg = W.subs(point)
             Qg = self._c1_unmatched(Wg, point, lam, beta)
             for vertex in self._vertices(Qg):
-                prog.add_sos(-Qg.subs(vertex), domain=self._domain(Qg, vertex), margin=eps,
-                             name=f"C1@{g}", multiplier_degree=opts.multiplier_degree)
-            prog.add_sos(Wg - lo, domain=self.box_U, margin=eps, name=f"W>=w_lo@{g}")
-            prog.add_sos(hi - Wg, domain=self.box_U, margin=eps, name=f"W<=w_hi@{g}")
+                prog.add_sos(
+                    -Qg.subs(vertex),
+                    domain=self._domain(Qg, vertex),
+                    margin=eps,
+                    name=f"C1@{g}",
+                    multiplier_degree=md,
+                )
+            prog.add_sos(
+                Wg - lo, domain=self.box_U, margin=eps, name=f"W>=w_lo@{g}", multiplier_degree=md
+            )
+            prog.add_sos(
+                hi - Wg, domain=self.box_U, margin=eps, name=f"W<=w_hi@{g}", multiplier_degree=md
+            )
             for t, dWt in zip(self.metric_params, dW, strict=True):
-                dg = self._local(prog, dWt.subs(point))
-                prog.add_sos(mu * Wg - dg, domain=self.box_U, margin=eps, name=f"C3+{t}@{g}")
-                prog.add_sos(mu * Wg + dg, domain=self.box_U, margin=eps, name=f"C3-{t}@{g}")
+                dg = dWt.subs(point)
+                prog.add_sos(
+                    mu * Wg - dg,
+                    domain=self.box_U,
+                    margin=eps,
+                    name=f"C3+{t}@{g}",
+                    multiplier_degree=md,
+                )
+                prog.add_sos(
+                    mu * Wg + dg,
+                    domain=self.box_U,
+                    margin=eps,
+                    name=f"C3-{t}@{g}",
+                    multiplier_degree=md,
+                )
             if progress and (g + 1) % max(1, len(self.grid) // 10) == 0:
                 progress(f"  formulated grid point {g + 1}/{len(self.grid)}")
         if beta is not None:
             prog.add_sos(beta, name="beta>=0")
-            prog.add_sos(PolyMatrix.constant(1.0 / opts.gamma_min, self.vars) - beta, name="beta<=1/gamma_min")
+            prog.add_sos(
+                PolyMatrix.constant(1.0 / opts.gamma_min, self.vars) - beta,
+                name="beta<=1/gamma_min",
+            )
             prog.maximize(beta)
         return prog, W, beta
-
-    def _local(self, prog: SOSProgram, P: PolyMatrix) -> PolyMatrix:
-        """A new symmetric decision polynomial tied to P by equality (same monomials)."""
-        import os
-        if os.environ.get("NOAUX"):
-            return P
-        L = prog.new_poly(P.exps, P.shape, symmetric=True)
-        prog.add_equality(L - P)
-        return L
 
     def _c1_unmatched(self, W: PolyMatrix, point: dict, lam: float, beta):
         """Q_UU = −Σ_j ∂W_UU/∂x_j F_j + He(A_U W_{:,U}) + 2λW_UU + β D_U D_Uᵀ at θ = point."""
@@ -140,7 +162,10 @@ class _Formulation:
         used = [v for v in names if Q.exps[:, self.vars.index(v)].max(initial=0) >= 1]
         affine = [v for v in used if Q.exps[:, self.vars.index(v)].max() == 1]
         ranges = {**self.spec.domain, **self.spec.parameters}
-        return [dict(zip(affine, c, strict=True)) for c in itertools.product(*(ranges[v] for v in affine))]
+        return [
+            dict(zip(affine, c, strict=True))
+            for c in itertools.product(*(ranges[v] for v in affine))
+        ]
 
     def _domain(self, Q: PolyMatrix, vertex: dict):
         """Box of the SOS indeterminates: x_U, plus actuated states Q is not affine in."""
@@ -151,18 +176,30 @@ class _Formulation:
                 dom[s] = self.spec.domain[s]
         for t in self.other_params:
             if t not in vertex and Q.exps[:, self.vars.index(t)].max(initial=0) > 0:
-                raise ArccmError(f"parameter {t} enters C1 non-affinely; make it a metric parameter")
+                raise ArccmError(
+                    f"parameter {t} enters C1 non-affinely; make it a metric parameter"
+                )
         return dom
 
 
-def synthesize(spec: SystemSpec, *, lam=None, mu=None, grid: int | None = None,
-               solver: str | None = None, verbose: bool = False, progress=None):
+def synthesize(
+    spec: SystemSpec,
+    *,
+    lam=None,
+    mu=None,
+    grid: int | None = None,
+    solver: str | None = None,
+    verbose: bool = False,
+    progress=None,
+    solver_options: dict | None = None,
+):
     """Synthesise an aRCCM for ``spec``; returns ``(ContractionMetric, SynthesisResult)``.
 
     ``lam`` and ``mu`` (a number or [low, high]) and ``grid`` override the spec. With an
     interval, λ is bisected for fixed μ (largest feasible), μ for fixed λ (smallest
     feasible), and with both intervals ρ̄ = 2λ − μ·r is maximised over a μ grid.
-    ``progress`` is a callable taking a line of text (default: print to stderr).
+    ``progress`` is a callable taking a line of text (default: print to stderr);
+    ``solver_options`` are passed to the backend (e.g. Clarabel settings).
     """
     t_start = time.perf_counter()
     say = progress or (lambda s: print(s, file=sys.stderr, flush=True))
@@ -173,23 +210,31 @@ def synthesize(spec: SystemSpec, *, lam=None, mu=None, grid: int | None = None,
     if not spec.metric_parameters:
         mu = 0.0  # no metric parameter: C3 is void
     form = _Formulation(spec, grid or spec.metric.grid)
-    say(f"arccm synthesize: {spec.name}: {len(form.grid)} grid point(s), metric parameters "
-        f"{form.metric_params or 'none'}, W degree {spec.metric.degree}/{spec.metric.parameter_degree}")
+    say(
+        f"arccm synthesize: {spec.name}: {len(form.grid)} grid point(s), metric parameters "
+        f"{form.metric_params or 'none'}, W degree {spec.metric.degree}/{spec.metric.parameter_degree}"
+    )
     search: list[dict] = []
 
     def attempt(lv, mv, final=False):
         t0 = time.perf_counter()
         prog, W, beta = form.program(lv, mv, opts, progress=say if final or not search else None)
         t_form = time.perf_counter() - t0
-        res = prog.solve(solver, verbose=verbose)
+        res = prog.solve(solver, verbose=verbose, **(solver_options or {}))
         step = {
-            "lam": lv, "mu": mv, "status": res.status, "iterations": res.output.iterations,
-            "formulate_s": round(t_form, 3), "build_s": round(res.build_time, 3),
+            "lam": lv,
+            "mu": mv,
+            "status": res.status,
+            "iterations": res.output.iterations,
+            "formulate_s": round(t_form, 3),
+            "build_s": round(res.build_time, 3),
             "solve_s": round(res.output.solve_time, 3),
         }
         search.append(step)
-        say(f"  step {len(search)}: lam={lv:.4g} mu={mv:.4g} -> {res.status} "
-            f"({res.output.iterations} it, formulate {t_form:.1f} s, solve {res.output.solve_time:.1f} s)")
+        say(
+            f"  step {len(search)}: lam={lv:.4g} mu={mv:.4g} -> {res.status} "
+            f"({res.output.iterations} it, formulate {t_form:.1f} s, solve {res.output.solve_time:.1f} s)"
+        )
         return prog, W, beta, res
 
     lam_search = isinstance(lam, list)
@@ -198,7 +243,9 @@ def synthesize(spec: SystemSpec, *, lam=None, mu=None, grid: int | None = None,
         r = opts.adaptation_rate
         best = None
         for mv in np.linspace(mu[0], mu[1], 4):
-            lv = _bisect(lambda v, mv=mv: attempt(v, mv)[3].ok, lam[0], lam[1], opts.bisection_steps, True)
+            lv = _bisect(
+                lambda v, mv=mv: attempt(v, mv)[3].ok, lam[0], lam[1], opts.bisection_steps, True
+            )
             if lv is not None:
                 rho = 2 * lv - mv * r
                 say(f"  mu={mv:.4g}: lam*={lv:.4g}, rho_bar = 2 lam - mu r = {rho:.4g}")
@@ -210,7 +257,9 @@ def synthesize(spec: SystemSpec, *, lam=None, mu=None, grid: int | None = None,
     elif lam_search:
         lv = _bisect(lambda v: attempt(v, mu)[3].ok, lam[0], lam[1], opts.bisection_steps, True)
         if lv is None:
-            raise ArccmError(f"{spec.source}: infeasible at lam = {lam[0]}; lower the interval or mu")
+            raise ArccmError(
+                f"{spec.source}: infeasible at lam = {lam[0]}; lower the interval or mu"
+            )
         lam = lv
     elif mu_search:
         mv = _bisect(lambda v: attempt(lam, v)[3].ok, mu[0], mu[1], opts.bisection_steps, False)
@@ -233,36 +282,70 @@ def synthesize(spec: SystemSpec, *, lam=None, mu=None, grid: int | None = None,
     Wn = res.value(W)
     coef = Wn.coefficients()
     keep = np.abs(coef).max(axis=(1, 2)) > 0
-    timings = {"total_s": round(time.perf_counter() - t_start, 3),
-               "final_solve_s": round(res.output.solve_time, 3),
-               "final_build_s": round(res.build_time, 3)}
+    timings = {
+        "total_s": round(time.perf_counter() - t_start, 3),
+        "final_solve_s": round(res.output.solve_time, 3),
+        "final_build_s": round(res.build_time, 3),
+    }
     problem = prog.build()
     result = SynthesisResult(
-        lam=float(lam), mu=mu, gamma=gamma, status=res.status, search=search,
-        solver={"name": solver, "status": res.status, "raw_status": res.output.raw_status,
-                "iterations": res.output.iterations, "objective_beta": b},
+        lam=float(lam),
+        mu=mu,
+        gamma=gamma,
+        status=res.status,
+        search=search,
+        solver={
+            "name": solver,
+            "status": res.status,
+            "raw_status": res.output.raw_status,
+            "iterations": res.output.iterations,
+            "objective_beta": b,
+        },
         sos_certificate={
-            "constraints": len(cert), "certified": certified, "margin": margin,
+            "constraints": len(cert),
+            "certified": certified,
+            "margin": margin,
             "worst_deficit": float(deficits.max()) if deficits.size else 0.0,
             "min_gram_eig": float(min(c["min_gram_eig"] for c in cert)),
             "max_residual": float(max(c["max_residual"] for c in cert)),
             "meaning": "each SOS constraint P - margin*I = Gram + residual; certified when "
-                       "sum_blocks N*max(0,-eig_min) + sum|residual| <= margin (unit box)",
+            "sum_blocks N*max(0,-eig_min) + sum|residual| <= margin (unit box)",
         },
-        problem={"rows": int(problem.A.shape[0]), "columns": int(problem.A.shape[1]),
-                 "psd_blocks": len(problem.psd_sizes), "largest_block": max(problem.psd_sizes),
-                 "grid_points": len(form.grid), "decision_variables": prog.ndec},
+        problem={
+            "rows": int(problem.A.shape[0]),
+            "columns": int(problem.A.shape[1]),
+            "psd_blocks": len(problem.psd_sizes),
+            "largest_block": max(problem.psd_sizes),
+            "grid_points": len(form.grid),
+            "decision_variables": prog.ndec,
+        },
         timings=timings,
     )
-    say(f"  SOS certificates: {certified}/{len(cert)} checked within margin {margin:g} "
-        f"(worst deficit {result.sos_certificate['worst_deficit']:.2e})")
+    say(
+        f"  SOS certificates: {certified}/{len(cert)} checked within margin {margin:g} "
+        f"(worst deficit {result.sos_certificate['worst_deficit']:.2e})"
+    )
     metric = ContractionMetric(
-        spec, Wn.exps[keep], coef[keep], lam=lam, mu=mu, gamma=gamma,
-        w_lo=opts.w_lo, w_hi=opts.w_hi, mode=opts.mode, matched_damping=opts.matched_damping,
+        spec,
+        Wn.exps[keep],
+        coef[keep],
+        lam=lam,
+        mu=mu,
+        gamma=gamma,
+        w_lo=opts.w_lo,
+        w_hi=opts.w_hi,
+        mode=opts.mode,
+        matched_damping=opts.matched_damping,
         record={
-            "degrees": {"W_states": spec.metric.degree, "W_parameters": spec.metric.parameter_degree},
-            "grid": {"parameters": form.metric_params, "points_per_parameter": grid or spec.metric.grid,
-                     "values": {t: sorted({p[t] for p in form.grid}) for t in form.metric_params}},
+            "degrees": {
+                "W_states": spec.metric.degree,
+                "W_parameters": spec.metric.parameter_degree,
+            },
+            "grid": {
+                "parameters": form.metric_params,
+                "points_per_parameter": grid or spec.metric.grid,
+                "values": {t: sorted({p[t] for p in form.grid}) for t in form.metric_params},
+            },
             "certificate_basis": "SOS on the grid points only; between grid points: sampling (verify)",
             **result.to_dict(),
         },

@@ -50,8 +50,12 @@ class VerificationReport:
 
     def to_dict(self) -> dict:
         return {
-            "samples": self.samples, "seed": self.seed, "tol": self.tol, "ok": self.ok,
-            "realised_lam": self.realised_lam, "realised_mu": self.realised_mu,
+            "samples": self.samples,
+            "seed": self.seed,
+            "tol": self.tol,
+            "ok": self.ok,
+            "realised_lam": self.realised_lam,
+            "realised_mu": self.realised_mu,
             "seconds": round(self.seconds, 3),
             "conditions": [c.__dict__ for c in self.conditions],
         }
@@ -63,12 +67,19 @@ class VerificationReport:
             f"{'condition':<10} {'max eig':>12} {'violations':>11}  claimed",
         ]
         for c in self.conditions:
-            lines.append(f"{c.name:<10} {c.max_eig:>12.4e} {c.violations:>11d}  {'yes' if c.claimed else 'no (reported)'}")
-        lines.append(f"realised lam = {self.realised_lam:.4f} (claimed {metric.lam:g}, distance rate; "
-                     f"C1 uses 2*lam), realised mu = {self.realised_mu:.4f} (claimed {metric.mu:g})")
+            lines.append(
+                f"{c.name:<10} {c.max_eig:>12.4e} {c.violations:>11d}  {'yes' if c.claimed else 'no (reported)'}"
+            )
+        lines.append(
+            f"realised lam = {self.realised_lam:.4f} (claimed {metric.lam:g}, distance rate; "
+            f"C1 uses 2*lam), realised mu = {self.realised_mu:.4f} (claimed {metric.mu:g})"
+        )
         lines += self.notes
-        lines.append("PASS: every claimed condition holds at every sample" if self.ok
-                     else "FAIL: a claimed condition is violated at some sample")
+        lines.append(
+            "PASS: every claimed condition holds at every sample"
+            if self.ok
+            else "FAIL: a claimed condition is violated at some sample"
+        )
         return "\n".join(lines)
 
 
@@ -84,8 +95,15 @@ def _sym_max_eig(X):
     return np.linalg.eigvalsh(0.5 * (X + np.swapaxes(X, -1, -2)))[..., -1]
 
 
-def verify(metric: ContractionMetric, samples: int = 100_000, seed: int = 0,
-           chunk: int = 25_000) -> VerificationReport:
+def _generalised_eigs(C, L):
+    """Eigenvalues of the pencil (C, W) with W = L Lᵀ: eig(L⁻¹ C L⁻ᵀ), ascending."""
+    S = np.linalg.solve(L, np.swapaxes(np.linalg.solve(L, C), 1, 2))
+    return np.linalg.eigvalsh(0.5 * (S + np.swapaxes(S, 1, 2)))
+
+
+def verify(
+    metric: ContractionMetric, samples: int = 100_000, seed: int = 0, chunk: int = 25_000
+) -> VerificationReport:
     """Check C1, C1-R, C3 and the bounds at random points (see module docstring)."""
     t0 = time.perf_counter()
     spec, dyn = metric.spec, metric.dynamics
@@ -105,6 +123,8 @@ def verify(metric: ContractionMetric, samples: int = 100_000, seed: int = 0,
         th = sample_box(rng, TH, N)
         vth = sample_box(rng, TH, N)
         W = metric.W(x, th).reshape(N, n, n)
+        pd = np.linalg.eigvalsh(W)[:, 0] > 0  # realised λ, μ use the samples where W ≻ 0
+        L = np.linalg.cholesky(W[pd])
         dW = metric.dW_dx(x, th).reshape(N, n, n, n)
         Y = metric.Y(x, th).reshape(N, metric.m, n)
         BY = dyn.B @ Y
@@ -119,11 +139,9 @@ def verify(metric: ContractionMetric, samples: int = 100_000, seed: int = 0,
             e = _sym_max_eig(C)
             worst[name] = max(worst[name], float(e.max()))
             bad[name] += int(np.sum(e > TOL))
-            if name == "C1":
-                L = np.linalg.cholesky(W)
-                C0 = C - 2 * metric.lam * W
-                S = np.linalg.solve(L, np.swapaxes(np.linalg.solve(L, -C0), 1, 2))
-                lam_min = min(lam_min, 0.5 * float(np.linalg.eigvalsh(0.5 * (S + np.swapaxes(S, 1, 2)))[:, 0].min()))
+            if name == "C1" and pd.any():
+                C0 = C[pd] - 2 * metric.lam * W[pd]
+                lam_min = min(lam_min, 0.5 * float(_generalised_eigs(-C0, L)[:, 0].min()))
         if metric_idx:
             dth = metric.dW_dtheta(x, th).reshape(N, spec.p, n, n)
             for i in metric_idx:
@@ -131,8 +149,8 @@ def verify(metric: ContractionMetric, samples: int = 100_000, seed: int = 0,
                 e = np.maximum(_sym_max_eig(G - metric.mu * W), _sym_max_eig(-G - metric.mu * W))
                 worst["C3"] = max(worst["C3"], float(e.max()))
                 bad["C3"] += int(np.sum(e > TOL))
-                S = np.linalg.solve(L, np.swapaxes(np.linalg.solve(L, G), 1, 2))
-                mu_max = max(mu_max, float(np.abs(np.linalg.eigvalsh(0.5 * (S + np.swapaxes(S, 1, 2)))).max()))
+                if pd.any():
+                    mu_max = max(mu_max, float(np.abs(_generalised_eigs(G[pd], L)).max()))
         eb = np.maximum(_sym_max_eig(metric.w_lo * I - W), _sym_max_eig(W - metric.w_hi * I))
         worst["bounds"] = max(worst["bounds"], float(eb.max()))
         bad["bounds"] += int(np.sum(eb > TOL))
@@ -147,7 +165,19 @@ def verify(metric: ContractionMetric, samples: int = 100_000, seed: int = 0,
     conditions.append(Condition("bounds", worst["bounds"], bad["bounds"], True))
     notes = []
     if not rigorous:
-        notes.append("C1-R (MATH.md sec. 4: metric at theta_hat, dynamics at an independent theta) "
-                     "is reported, not claimed: this metric was synthesised in paper mode")
-    return VerificationReport(samples, seed, conditions, lam_min, mu_max if metric_idx else 0.0,
-                              time.perf_counter() - t0, notes=notes)
+        notes.append(
+            "C1-R (MATH.md sec. 4: metric at theta_hat, dynamics at an independent theta) "
+            "is reported, not claimed: this metric was synthesised in paper mode"
+        )
+    if not np.isfinite(lam_min):
+        notes.append("W is not positive definite at any sample: realised lam is undefined")
+        lam_min = float("nan")
+    return VerificationReport(
+        samples,
+        seed,
+        conditions,
+        lam_min,
+        mu_max if metric_idx else 0.0,
+        time.perf_counter() - t0,
+        notes=notes,
+    )

@@ -44,8 +44,12 @@ def solve(problem: ConicProblem, verbose: bool = False, **options) -> SolverOutp
     P = sp.csc_matrix((n, n))
     t0 = time.perf_counter()
     solver = clarabel.DefaultSolver(
-        P, np.asarray(problem.c, float), sp.csc_matrix(problem.A), np.asarray(problem.b, float),
-        cones, settings,
+        P,
+        np.asarray(problem.c, float),
+        sp.csc_matrix(problem.A),
+        np.asarray(problem.b, float),
+        cones,
+        settings,
     )
     sol = solver.solve()
     elapsed = time.perf_counter() - t0

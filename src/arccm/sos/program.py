@@ -106,7 +106,9 @@ class SOSResult:
         """Gram matrices (in unit-box coordinates) of a constraint."""
         self.require_optimal()
         x = self.output.x
-        return [(b, smat(x[b.column : b.column + svec_size(b.size)], b.size)) for b in constraint.blocks]
+        return [
+            (b, smat(x[b.column : b.column + svec_size(b.size)], b.size)) for b in constraint.blocks
+        ]
 
     def certificate(self, constraint: SOSConstraint) -> dict:
         """Smallest Gram eigenvalue and largest coefficient-matching residual."""
@@ -208,7 +210,11 @@ class SOSProgram:
         box = [self.variables.index(v) for v in domain]
         active = sorted(set(np.nonzero(P.exps.any(axis=0))[0]) | set(box))
         key = b"|".join(
-            [joint_exps.tobytes(), np.array(box).tobytes(), bytes(f"{k},{n},{multiplier_degree}", "ascii")]
+            [
+                joint_exps.tobytes(),
+                np.array(box).tobytes(),
+                bytes(f"{k},{n},{multiplier_degree}", "ascii"),
+            ]
         )
         template = self._templates.get(key)
         if template is None:

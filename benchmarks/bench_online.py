@@ -1,0 +1,111 @@
+"""Online speed: warm geodesic solves and the 10 s closed-loop run, against a scipy baseline.
+
+The baseline is the straightforward implementation: the same Chebyshev energy and analytic
+gradient, minimised by scipy.optimize.minimize(method="BFGS") warm-started from the previous
+curve (but not from its Hessian estimate). Both are measured in this run on this machine;
+the table reports times, ratios and the optimality residual (so speed costs no accuracy).
+
+    python benchmarks/bench_online.py [METRIC] [--t-final 10] [--rate 1000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from scipy.optimize import minimize
+
+from arccm import load_metric, simulate
+from arccm.geodesic import Geodesic, GeodesicSolver
+from arccm.simulate import packaged_metric_path
+
+
+class ScipyBFGSGeodesic(GeodesicSolver):
+    """Baseline: scipy's BFGS on the same discretisation."""
+
+    def solve(self, metric, x_d, x, warm=True):
+        c_line = self._line(np.asarray(x_d, float), np.asarray(x, float))
+        shape = (self.n, self.Z.shape[1])
+        z0 = self._z if (warm and self._z is not None) else np.zeros(shape)
+
+        def fun(zf):
+            E, g, _ = self._evaluate(metric, c_line, zf.reshape(shape))
+            return E, g.ravel()
+
+        res = minimize(fun, z0.ravel(), jac=True, method="BFGS", options={"gtol": 1e-7})
+        z = res.x.reshape(shape)
+        self._z = z
+        E, _, nodes = self._evaluate(metric, c_line, z)
+        pts, vel, m, speed, W, dW = nodes
+        residual = float(np.sqrt(self.w @ (speed - E) ** 2) / E) if E > 0 else 0.0
+        return Geodesic(
+            c_line + z @ self.Z.T, E, pts, vel, m, self.w, W, dW, residual, res.nit, False
+        )
+
+
+def geodesic_table(metric, degrees, steps=2000):
+    theta = np.array([0.0, 1.0, 0.075, -0.625])
+    fm = metric.at(theta)
+    print(f"warm geodesic solves along a 1 kHz reference ({steps} steps), median / p99 in ms")
+    print(
+        f"{'N':>3} {'arccm':>8} {'p99':>7} {'scipy':>8} {'p99':>7} {'speed-up':>9} "
+        f"{'resid arccm':>12} {'resid scipy':>12} {'|dE|/E':>9}"
+    )
+    for N in degrees:
+        out = {}
+        for name, cls in (("arccm", GeodesicSolver), ("scipy", ScipyBFGSGeodesic)):
+            gs = cls(3, degree=N)
+            times, res, E = [], [], []
+            for k in range(steps):
+                t = k * 1e-3
+                xd = np.array([np.sin(t), -0.3 * np.sin(t) ** 2, np.cos(t)])
+                x = xd + np.array([0.4, -0.4, 0.4]) * np.exp(-t)
+                t0 = time.perf_counter()
+                g = gs.solve(fm, xd, x)
+                times.append(1e3 * (time.perf_counter() - t0))
+                res.append(g.residual)
+                E.append(g.energy)
+            out[name] = (np.array(times[1:]), np.median(res), np.array(E))
+        a, s = out["arccm"], out["scipy"]
+        dE = np.max(np.abs(a[2] - s[2]) / s[2])
+        print(
+            f"{N:>3} {np.median(a[0]):>8.3f} {np.percentile(a[0], 99):>7.3f} {np.median(s[0]):>8.3f} "
+            f"{np.percentile(s[0], 99):>7.3f} {np.median(s[0]) / np.median(a[0]):>8.1f}x "
+            f"{a[1]:>12.1e} {s[1]:>12.1e} {dE:>9.1e}"
+        )
+
+
+def simulation_table(metric, t_final, rate):
+    print(f"\nclosed loop, {t_final:g} s at {rate:g} Hz (RK4, both controllers)")
+    print(
+        f"{'implementation':<16} {'adaptive s':>11} {'frozen s':>9} {'total s':>8} {'geo median ms':>14}"
+    )
+    rows = {}
+    for name, cls in (("arccm", GeodesicSolver), ("scipy-BFGS", ScipyBFGSGeodesic)):
+        r = simulate(
+            metric, t_final=t_final, rate=rate, progress=lambda s: None, geodesic_solver=cls
+        )
+        s = r.summary()
+        rows[name] = s["wall_s"]
+        print(
+            f"{name:<16} {s['adaptive']['wall_s']:>11.2f} {s['frozen']['wall_s']:>9.2f} "
+            f"{s['wall_s']:>8.2f} {s['adaptive']['geodesic_ms_median']:>14.3f}"
+        )
+    print(f"speed-up of the whole run: {rows['scipy-BFGS'] / rows['arccm']:.1f}x")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("metric", nargs="?", default=str(packaged_metric_path()))
+    ap.add_argument("--degrees", type=int, nargs="+", default=[4, 6, 8])
+    ap.add_argument("--t-final", type=float, default=10.0)
+    ap.add_argument("--rate", type=float, default=1000.0)
+    args = ap.parse_args()
+    metric = load_metric(args.metric)
+    geodesic_table(metric, args.degrees)
+    simulation_table(metric, args.t_final, args.rate)
+
+
+if __name__ == "__main__":
+    main()

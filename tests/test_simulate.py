@@ -1,0 +1,101 @@
+"""A short adaptive run obeys EB2/EB3; outputs and bad input of ``arccm simulate``."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from arccm import simulate
+from arccm.simulate import THETA_STAR
+
+from .conftest import run_cli
+from .test_controller import constant_metric
+
+
+@pytest.fixture(scope="module")
+def short_run(packaged_metric):
+    return simulate(
+        packaged_metric,
+        t_final=2.0,
+        rate=500,
+        adapt_start=0.5,
+        adapt_end=1.5,
+        progress=lambda s: None,
+    )
+
+
+def test_short_adaptive_run_stays_under_eb2_and_eb3(short_run):
+    for name, run in short_run.runs.items():
+        assert run.violations(run.EB2) == 0, name
+        assert run.violations(run.EB3) == 0, name
+        assert run.fallbacks == 0
+        assert np.median(run.residual) < 1e-4
+    a = short_run["adaptive"]
+    np.testing.assert_allclose(a.theta_hat[-1], THETA_STAR)
+    # during adaptation ρ = 2λ − μ Σ|θ̂̇_metric|, with |θ̂̇| = |θ* − mid| per second here
+    m = short_run.metric
+    k = np.searchsorted(a.t, 1.0)
+    assert a.rho[k] == pytest.approx(2 * m.lam - m.mu * (0.3 + 0.2))
+    assert short_run.ok
+
+
+def test_energy_is_the_geodesic_energy_at_the_initial_state(short_run):
+    run = short_run["adaptive"]
+    dx = run.x[0] - run.x_d[0]
+    M = short_run.metric.M(run.x_d[0], run.theta_hat[0])
+    assert run.E[0] <= dx @ M @ dx * (1 + 1e-9)  # a geodesic is no longer than any curve
+
+
+def test_cli_writes_every_output(tmp_path):
+    res = run_cli("simulate", "--out", tmp_path, "--t-final", "1.0", "--rate", "200")
+    assert res.returncode == 0, res.stderr
+    for f in ("energy.png", "energy.pdf", "states.png", "trajectory.csv", "summary.json"):
+        assert (tmp_path / f).stat().st_size > 0, f
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    for key in (
+        "lam",
+        "mu",
+        "gamma",
+        "wall_s",
+        "geodesic_ms_median",
+        "geodesic_ms_p99",
+        "geodesic_fallbacks",
+        "max_E_over_EB2",
+        "max_E_over_EB3",
+        "final_energy",
+        "settings",
+    ):
+        assert key in summary, key
+    assert set(summary["max_E_over_EB2"]) == {"adaptive", "frozen"}
+    with open(tmp_path / "trajectory.csv") as fh:
+        header = next(csv.reader(fh))
+    needed = (
+        "t E_adaptive E_frozen EB2_adaptive EB2_frozen EB3_adaptive EB3_frozen rho_adaptive "
+        "x1 x2 x3 x1d x2d x3d u theta_hat_1 theta_hat_4 x1_frozen u_frozen"
+    ).split()
+    assert set(needed) <= set(header)
+    assert "max E / EB2" in res.stdout
+
+
+def test_bad_inputs_exit_2_with_one_line(tmp_path, packaged_metric):
+    cases = {}
+    cases["missing"] = [tmp_path / "none.json"]
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    cases["corrupted"] = [bad]
+    other = tmp_path / "other.json"
+    constant_metric(np.eye(2)).save(other)
+    cases["other system"] = [other]
+    cases["outside"] = ["--x0", "5", "0", "0"]
+    expect = {
+        "missing": "metric file not found",
+        "corrupted": "corrupted",
+        "other system": "the metric is for system 'linear'",
+        "outside": "outside the certified domain",
+    }
+    for key, args in cases.items():
+        res = run_cli("simulate", *args, "--out", tmp_path / "o", "--t-final", "0.1")
+        assert res.returncode == 2, (key, res.stderr)
+        lines = res.stderr.strip().splitlines()
+        assert expect[key] in lines[-1] and "Traceback" not in res.stderr, key

@@ -1,0 +1,111 @@
+"""Spec reading: f, D, B of the example against hand-derived matrices; every bad-spec error."""
+
+import sympy
+
+from arccm.spec import load_spec
+
+from .conftest import EXAMPLE, run_cli
+
+x1, x2, x3 = sympy.symbols("x1 x2 x3")
+
+GOOD = """
+name = "toy"
+states = ["x1", "x2"]
+inputs = ["u"]
+[parameters]
+a = [0.0, 1.0]
+[dynamics]
+x1 = "-x1 + a*x2"
+x2 = "u"
+[domain]
+x1 = [-1.0, 1.0]
+x2 = [-1.0, 1.0]
+"""
+
+
+def test_example_extraction_matches_hand_derivation():
+    spec = load_spec(EXAMPLE)
+    assert spec.f == sympy.Matrix([x3, -x2, sympy.tanh(x2)])
+    assert spec.D == sympy.Matrix([[-x1, 0, 0, 0], [0, -(x1**2), 0, 0], [0, 0, -x3, -(x1**2)]])
+    assert spec.B == sympy.Matrix([0, 0, 1])
+    assert spec.actuated == [2]
+    assert spec.metric_parameters == ["theta1", "theta2"]
+    assert spec.metric.grid == 21 and spec.synthesis.lam == 0.5
+
+
+def test_plain_ccm_spec_has_no_parameters(tmp_path):
+    p = tmp_path / "ccm.toml"
+    p.write_text(GOOD.replace("[parameters]\na = [0.0, 1.0]\n", "").replace("a*x2", "x2"))
+    spec = load_spec(p)
+    assert spec.p == 0 and spec.metric_parameters == []
+
+
+def _bad(tmp_path, text):
+    p = tmp_path / "spec.toml"
+    p.write_text(text)
+    res = run_cli("synthesize", p, "-o", tmp_path / "m.json")
+    assert res.returncode == 2, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in res.stderr
+    assert not (tmp_path / "m.json").exists()
+    return lines[0]
+
+
+def test_undeclared_symbol(tmp_path):
+    msg = _bad(tmp_path, GOOD.replace('x1 = "-x1 + a*x2"', 'x1 = "-x1 + b*x2"'))
+    assert msg == (
+        "arccm: spec.toml: [dynamics] x1 uses 'b', which is not a declared state, "
+        "input or parameter"
+    )
+
+
+def test_not_affine_in_input(tmp_path):
+    msg = _bad(tmp_path, GOOD.replace('x2 = "u"', 'x2 = "u**2"'))
+    assert "[dynamics] x2 is not affine in 'u'" in msg
+
+
+def test_not_affine_in_parameter(tmp_path):
+    msg = _bad(tmp_path, GOOD.replace("a*x2", "a**2*x2"))
+    assert "[dynamics] x1 is not affine in 'a'" in msg
+
+
+def test_product_of_input_and_parameter(tmp_path):
+    msg = _bad(tmp_path, GOOD.replace('x2 = "u"', 'x2 = "a*u"'))
+    assert (
+        "not affine in 'u' and 'a' together" in msg or "not affine in 'a' and 'u' together" in msg
+    )
+
+
+def test_empty_and_inverted_intervals(tmp_path):
+    assert "a = [1.0, 1.0] is empty" in _bad(
+        tmp_path, GOOD.replace("a = [0.0, 1.0]", "a = [1.0, 1.0]")
+    )
+    msg = _bad(tmp_path, GOOD.replace("x2 = [-1.0, 1.0]", "x2 = [1.0, -1.0]"))
+    assert "[domain] x2 = [1.0, -1.0] is inverted" in msg
+
+
+def test_domain_missing_a_state(tmp_path):
+    msg = _bad(tmp_path, GOOD.replace("x2 = [-1.0, 1.0]\n", ""))
+    assert "[domain] state 'x2' has no interval; add x2 = [low, high]" in msg
+
+
+def test_non_polynomial_unmatched_term(tmp_path):
+    msg = _bad(tmp_path, GOOD.replace("-x1 + a*x2", "-sin(x1) + a*x2"))
+    assert "x1 contains sin(x1), which is not polynomial" in msg and "surrogate" in msg
+
+
+def test_state_dependent_input_matrix(tmp_path):
+    msg = _bad(tmp_path, GOOD.replace('x2 = "u"', 'x2 = "x1*u"'))
+    assert "state-dependent factor x1" in msg
+
+
+def test_unknown_function_and_option_and_bad_toml(tmp_path):
+    assert "unknown function 'foo'" in _bad(tmp_path, GOOD.replace("-x1 + a*x2", "foo(x1)"))
+    assert "unknown option 'degre'" in _bad(tmp_path, GOOD + "[metric]\ndegre = 2\n")
+    assert "is not valid TOML" in _bad(tmp_path, GOOD + "[[[")
+
+
+def test_missing_spec_file(tmp_path):
+    res = run_cli("synthesize", tmp_path / "nope.toml")
+    assert res.returncode == 2
+    assert "nope.toml: file not found" in res.stderr and "Traceback" not in res.stderr

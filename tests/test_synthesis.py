@@ -1,0 +1,252 @@
+"""Synthesis and verification against independent facts.
+
+* plain CCM of ẋ1 = −x1 − x1³, ẋ2 = u: W cannot depend on x2 (C2) and the x1-dynamics is
+  uncontrollable, so the best rate is λ* = −∂f1/∂x1(0) = 1 (any metric: at x1 = 0 C1 reads
+  2(λ − 1)W11 ≤ 0);
+* C1–C3 of a synthesised metric re-evaluated with the dynamics written out by hand here and
+  derivatives by finite differences of W (no code shared with the synthesis path);
+* verify fails (exit 1) on perturbed coefficients.
+"""
+
+import json
+import re
+import tomllib
+
+import numpy as np
+import pytest
+
+from arccm import load_metric, parse_spec, synthesize, verify
+
+from .conftest import EXAMPLE, run_cli
+
+CUBIC = {
+    "name": "cubic",
+    "states": ["x1", "x2"],
+    "inputs": ["u"],
+    "dynamics": {"x1": "-x1 - x1**3", "x2": "u"},
+    "domain": {"x1": [-1.0, 1.0], "x2": [-1.0, 1.0]},
+    "metric": {"degree": 2},
+    "synthesis": {"lam": [0.5, 1.5], "bisection_steps": 6},
+}
+
+
+def quiet(_):
+    pass
+
+
+def test_plain_ccm_rate_matches_closed_form():
+    metric, result = synthesize(parse_spec(dict(CUBIC)), progress=quiet)
+    assert 1.0 - 1.5 / 2**6 - 1e-9 <= metric.lam <= 1.0  # bisection resolution 1/64
+    assert [s["status"] for s in result.search][:2] == ["infeasible", "optimal"]  # 1.5 no, 0.5 yes
+    assert result.sos_certificate["certified"] == result.sos_certificate["constraints"]
+    assert metric.gamma == 0.0 and metric.spec.p == 0
+    report = verify(metric, samples=5000)
+    assert report.ok
+    assert report.realised_lam >= metric.lam - 1e-9
+
+
+# ---- the example on a small grid, checked by hand-written code ----------------------------
+def example_dynamics(x, th, u=0.0):
+    x1, x2, x3 = x
+    return np.array(
+        [x3 - th[0] * x1, -x2 - th[1] * x1**2, np.tanh(x2) - th[2] * x3 - th[3] * x1**2 + u]
+    )
+
+
+def example_D(x):
+    return np.array([[-x[0], 0, 0, 0], [0, -(x[0] ** 2), 0, 0], [0, 0, -x[2], -(x[0] ** 2)]])
+
+
+def fd_jacobian(f, x, h=1e-6):
+    return np.column_stack([(f(x + h * e) - f(x - h * e)) / (2 * h) for e in np.eye(len(x))])
+
+
+@pytest.fixture(scope="module")
+def small_metric():
+    data = tomllib.loads(EXAMPLE.read_text())
+    data["metric"].update(degree=2, parameter_degree=1, grid=2)
+    data["synthesis"].update(lam=0.3, mu=1.0)
+    metric, result = synthesize(parse_spec(data, "example-small"), progress=quiet)
+    return metric, result
+
+
+def test_small_example_certificate_and_hand_check(small_metric):
+    metric, result = small_metric
+    cert = result.sos_certificate
+    assert cert["certified"] == cert["constraints"]
+    rng = np.random.default_rng(1)
+    grid = metric.record["grid"]["values"]
+    worst_c1 = worst_c3 = worst_b = -np.inf
+    for _ in range(300):
+        x = rng.uniform([-2, -2, -3], [2, 2, 3])
+        th = np.array(
+            [
+                rng.choice(grid["theta1"]),
+                rng.choice(grid["theta2"]),
+                rng.uniform(-0.6, 0.75),
+                rng.uniform(-1.75, 0.5),
+            ]
+        )
+        W = metric.W(x, th)
+        Y = metric.Y(x, th)
+        A = fd_jacobian(lambda z, th=th: example_dynamics(z, th), x)
+        F = example_dynamics(x, th)
+        dW_F = (metric.W(x + 1e-6 * F, th) - metric.W(x - 1e-6 * F, th)) / 2e-6
+        B = np.array([[0.0], [0.0], [1.0]])
+        C1 = (
+            -dW_F
+            + A @ W
+            + W @ A.T
+            + B @ Y
+            + Y.T @ B.T
+            + 2 * metric.lam * W
+            + example_D(x) @ example_D(x).T / metric.gamma
+        )
+        worst_c1 = max(worst_c1, np.linalg.eigvalsh(C1)[-1])
+        for i in range(2):
+            e = np.zeros(4)
+            e[i] = 1e-6
+            dth = (metric.W(x, th + e) - metric.W(x, th - e)) / 2e-6
+            for s in (1, -1):
+                worst_c3 = max(worst_c3, np.linalg.eigvalsh(s * dth - metric.mu * W)[-1])
+        ev = np.linalg.eigvalsh(W)
+        worst_b = max(worst_b, metric.w_lo - ev[0], ev[-1] - metric.w_hi)
+    assert worst_c1 < 1e-6  # FD error ~1e-8; the synthesis margin is 1e-3
+    assert worst_c3 < 1e-6
+    assert worst_b < 0
+
+
+def test_verify_fails_on_perturbed_coefficients(small_metric, tmp_path):
+    metric, _ = small_metric
+    good = tmp_path / "good.json"
+    metric.save(good)
+    res = run_cli("verify", good, "--samples", "3000")
+    assert "C3" in res.stdout and "realised lam" in res.stdout
+    data = json.loads(good.read_text())
+    coef = np.array(data["W"]["coefficients"])
+    coef[0] *= -1.0  # flip the constant term: W is no longer positive definite
+    data["W"]["coefficients"] = coef.tolist()
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(data))
+    res = run_cli("verify", bad, "--samples", "3000")
+    assert res.returncode == 1, res.stdout
+    assert "FAIL" in res.stdout
+
+
+def test_packaged_metric_verifies_and_perturbation_fails(packaged_metric, tmp_path):
+    report = verify(packaged_metric, samples=20000, seed=3)
+    assert report.ok, report.table(packaged_metric)
+    assert report.realised_lam >= 0.9 * packaged_metric.lam
+    m = packaged_metric
+    data = m.to_dict()
+    coef = np.array(data["W"]["coefficients"])
+    coef *= 1.5  # scaled W breaks W <= w_hi I
+    data["W"]["coefficients"] = coef.tolist()
+    p = tmp_path / "scaled.json"
+    p.write_text(json.dumps(data))
+    assert run_cli("verify", p, "--samples", "2000").returncode == 1
+
+
+def test_metric_derivatives_match_finite_differences(packaged_metric):
+    m = packaged_metric
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1, 1, (5, 3))
+    th = rng.uniform(-0.5, 0.5, (5, 4)) + np.array([0, 1, 0, 0])
+    h = 1e-6
+    dW = m.dW_dx(x, th)
+    dT = m.dW_dtheta(x, th)
+    for k in range(3):
+        e = np.zeros(3)
+        e[k] = h
+        np.testing.assert_allclose(dW[:, k], (m.W(x + e, th) - m.W(x - e, th)) / (2 * h), atol=1e-7)
+    for i in range(4):
+        e = np.zeros(4)
+        e[i] = h
+        np.testing.assert_allclose(dT[:, i], (m.W(x, th + e) - m.W(x, th - e)) / (2 * h), atol=1e-7)
+    np.testing.assert_allclose(
+        m.M(x, th) @ m.W(x, th), np.broadcast_to(np.eye(3), (5, 3, 3)), atol=1e-9
+    )
+    np.testing.assert_allclose(m.at(th[0]).W(x), m.W(x, th[0]), atol=1e-12)
+
+
+def test_y_leaves_only_the_matched_damping_in_the_matched_rows(packaged_metric):
+    m = packaged_metric
+    rng = np.random.default_rng(2)
+    x = rng.uniform(-1, 1, (4, 3))
+    th = np.array([0.2, 0.9, 0.1, -0.4])
+    C = (
+        m.c1_terms(x, th)
+        + (m.dynamics.B @ m.Y(x, th))
+        + np.swapaxes(m.dynamics.B @ m.Y(x, th), 1, 2)
+    )
+    np.testing.assert_allclose(C[:, 2, :], np.tile([0, 0, -m.matched_damping], (4, 1)), atol=1e-9)
+
+
+# ---- coefficient files -----------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (lambda d: d.update(version=99), "file version 99"),
+        (lambda d: d.pop("lam"), "missing field(s) ['lam']"),
+        (lambda d: d.update(format="other"), "not an arccm metric file"),
+        (lambda d: d["W"]["coefficients"][0][0].__setitem__(0, float("nan")), "non-finite"),
+    ],
+)
+def test_bad_metric_files_fail_clearly(packaged_metric, tmp_path, mutate, message):
+    data = json.loads(json.dumps(packaged_metric.to_dict()))
+    mutate(data)
+    p = tmp_path / "m.json"
+    p.write_text(json.dumps(data))
+    from arccm.errors import MetricFileError
+
+    with pytest.raises(MetricFileError, match=re.escape(message)):
+        load_metric(p)
+    res = run_cli("verify", p)
+    assert res.returncode == 2 and "Traceback" not in res.stderr and message in res.stderr
+
+
+def test_corrupted_and_missing_metric_files(tmp_path):
+    p = tmp_path / "m.json"
+    p.write_text('{"format": "arccm-metric", "vers')
+    res = run_cli("verify", p)
+    assert res.returncode == 2 and "corrupted" in res.stderr
+    res = run_cli("verify", tmp_path / "none.json")
+    assert res.returncode == 2 and "metric file not found" in res.stderr
+
+
+def test_synthesize_cli_writes_a_self_describing_file(tmp_path):
+    spec = tmp_path / "cubic.toml"
+    spec.write_text(
+        'name = "cubic"\nstates = ["x1", "x2"]\ninputs = ["u"]\n'
+        '[dynamics]\nx1 = "-x1 - x1**3"\nx2 = "u"\n'
+        "[domain]\nx1 = [-1.0, 1.0]\nx2 = [-1.0, 1.0]\n"
+        "[metric]\ndegree = 2\n[synthesis]\nlam = 0.8\n"
+    )
+    out = tmp_path / "m.json"
+    res = run_cli("synthesize", spec, "-o", out, "--samples", "2000")
+    assert res.returncode == 0, res.stderr
+    data = json.loads(out.read_text())
+    for key in (
+        "format",
+        "version",
+        "spec",
+        "conventions",
+        "mode",
+        "degrees",
+        "grid",
+        "W",
+        "Y",
+        "lam",
+        "mu",
+        "gamma",
+        "w_lo",
+        "w_hi",
+        "solver",
+        "timings",
+        "sos_certificate",
+        "verification",
+    ):
+        assert key in data, key
+    assert data["conventions"]["lam"].startswith("lam is the distance rate")
+    assert data["verification"]["ok"] is True and data["lam"] == 0.8
+    assert not list(tmp_path.glob(".m.json.*"))  # no temp file left behind
