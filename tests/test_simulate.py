@@ -40,11 +40,15 @@ def test_short_adaptive_run_stays_under_eb2_and_eb3(short_run):
     assert short_run.ok
 
 
-def test_energy_is_the_geodesic_energy_at_the_initial_state(short_run):
+def test_initial_energy_lies_between_independent_bounds(short_run):
     run = short_run["adaptive"]
+    m = short_run.metric
     dx = run.x[0] - run.x_d[0]
-    M = short_run.metric.M(run.x_d[0], run.theta_hat[0])
-    assert run.E[0] <= dx @ M @ dx * (1 + 1e-9)  # a geodesic is no longer than any curve
+    s = np.linspace(0.0, 1.0, 2001)
+    M = m.M(run.x_d[0] + s[:, None] * dx, run.theta_hat[0])
+    line = np.trapezoid(np.einsum("i,sij,j->s", dx, M, dx), s)
+    assert run.E[0] <= line * (1 + 1e-6)  # a geodesic is no longer than the straight line
+    assert run.E[0] >= dx @ dx / m.w_hi  # M ⪰ I / w_hi
 
 
 def test_cli_writes_every_output(tmp_path):

@@ -250,3 +250,26 @@ def test_synthesize_cli_writes_a_self_describing_file(tmp_path):
     assert data["conventions"]["lam"].startswith("lam is the distance rate")
     assert data["verification"]["ok"] is True and data["lam"] == 0.8
     assert not list(tmp_path.glob(".m.json.*"))  # no temp file left behind
+
+
+@pytest.mark.slow
+def test_example_on_a_3x3_grid_at_full_degree():
+    """The paper's degrees (W quartic in x, quadratic in θ) on a 3×3 grid (about 10 s)."""
+    metric, result = synthesize(parse_spec(tomllib.loads(EXAMPLE.read_text())), grid=3, progress=quiet)
+    assert result.sos_certificate["certified"] == result.sos_certificate["constraints"]
+    assert 0 < metric.gamma < 100
+    report = verify(metric, samples=20000)
+    assert report.conditions[0].name == "C1" and report.realised_lam > 0.45
+
+
+def test_mu_bisection_finds_the_smallest_feasible_mu():
+    data = tomllib.loads(EXAMPLE.read_text())
+    data["metric"].update(degree=2, parameter_degree=1, grid=2)
+    data["synthesis"].update(lam=0.3, mu=[1e-4, 3.0], bisection_steps=3)
+    metric, result = synthesize(parse_spec(data, "example-small"), progress=quiet)
+    tried = [(s["mu"], s["accepted"]) for s in result.search[:-1]]
+    assert tried[0] == (1e-4, False) and tried[1] == (3.0, True)  # hard end fails, easy end works
+    infeasible = [m for m, ok in tried if not ok]
+    assert metric.mu > max(infeasible)  # the answer is above every μ that failed
+    report = verify(metric, samples=5000)
+    assert report.realised_mu <= metric.mu + 1e-9

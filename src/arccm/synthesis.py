@@ -55,6 +55,11 @@ class SynthesisResult:
         }
 
 
+# Clarabel's 1e-8 defaults stall near the end on large grids ("AlmostSolved"); the certificate
+# check (deficit <= margin = 1e-3) is what a result rests on, and 1e-7 leaves it ample room.
+_SOLVER_DEFAULTS = {"clarabel": {"tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "tol_feas": 1e-7}}
+
+
 class _Formulation:
     """The symbolic parts of C1–C3, computed once and reused for every (λ, μ) and grid point."""
 
@@ -220,7 +225,11 @@ def synthesize(
         t0 = time.perf_counter()
         prog, W, beta = form.program(lv, mv, opts, progress=say if final or not search else None)
         t_form = time.perf_counter() - t0
-        res = prog.solve(solver, verbose=verbose, **(solver_options or {}))
+        res = prog.solve(
+            solver,
+            verbose=verbose,
+            **{**_SOLVER_DEFAULTS.get(solver, {}), **(solver_options or {})},
+        )
         step = {
             "lam": lv,
             "mu": mv,
@@ -230,12 +239,17 @@ def synthesize(
             "build_s": round(res.build_time, 3),
             "solve_s": round(res.output.solve_time, 3),
         }
+        cert = [res.certificate(c) for c in prog.constraints] if res.output.x is not None else []
+        # "inaccurate" is accepted only when every SOS certificate checks out on its own
+        accepted = res.ok or (res.status == "inaccurate" and _all_certified(cert, opts.margin))
+        step["accepted"] = accepted
         search.append(step)
+        note = " (accepted: every certificate checked)" if accepted and not res.ok else ""
         say(
-            f"  step {len(search)}: lam={lv:.4g} mu={mv:.4g} -> {res.status} "
+            f"  step {len(search)}: lam={lv:.4g} mu={mv:.4g} -> {res.status}{note} "
             f"({res.output.iterations} it, formulate {t_form:.1f} s, solve {res.output.solve_time:.1f} s)"
         )
-        return prog, W, beta, res
+        return prog, W, beta, res, cert, accepted
 
     lam_search = isinstance(lam, list)
     mu_search = isinstance(mu, list) and bool(spec.metric_parameters)
@@ -244,7 +258,7 @@ def synthesize(
         best = None
         for mv in np.linspace(mu[0], mu[1], 4):
             lv = _bisect(
-                lambda v, mv=mv: attempt(v, mv)[3].ok, lam[0], lam[1], opts.bisection_steps, True
+                lambda v, mv=mv: attempt(v, mv)[5], lam[0], lam[1], opts.bisection_steps, True
             )
             if lv is not None:
                 rho = 2 * lv - mv * r
@@ -255,25 +269,25 @@ def synthesize(
             raise ArccmError(f"{spec.source}: no feasible (lam, mu) in the given intervals")
         lam, mu = best[1], best[2]
     elif lam_search:
-        lv = _bisect(lambda v: attempt(v, mu)[3].ok, lam[0], lam[1], opts.bisection_steps, True)
+        lv = _bisect(lambda v: attempt(v, mu)[5], lam[0], lam[1], opts.bisection_steps, True)
         if lv is None:
             raise ArccmError(
                 f"{spec.source}: infeasible at lam = {lam[0]}; lower the interval or mu"
             )
         lam = lv
     elif mu_search:
-        mv = _bisect(lambda v: attempt(lam, v)[3].ok, mu[0], mu[1], opts.bisection_steps, False)
+        mv = _bisect(lambda v: attempt(lam, v)[5], mu[0], mu[1], opts.bisection_steps, False)
         if mv is None:
             raise ArccmError(f"{spec.source}: infeasible at mu = {mu[1]}; raise mu or lower lam")
         mu = mv
     mu = float(mu) if not isinstance(mu, list) else float(mu[1])
-    prog, W, beta, res = attempt(float(lam), mu, final=True)
-    if not res.ok:
+    prog, W, beta, res, cert, accepted = attempt(float(lam), mu, final=True)
+    if not accepted:
+        why = " and its certificates do not check out" if res.status == "inaccurate" else ""
         raise ArccmError(
             f"{spec.source}: synthesis at lam = {lam:g}, mu = {mu:g} ended '{res.status}' "
-            f"({res.output.raw_status}); lower lam, raise mu, enlarge the degree or shrink the domain"
+            f"({res.output.raw_status}){why}; lower lam, raise mu, enlarge the degree or shrink the domain"
         )
-    cert = [res.certificate(c) for c in prog.constraints]
     deficits = np.array([c["deficit"] for c in cert])
     margin = opts.margin
     certified = int(np.sum(deficits <= margin))
@@ -287,7 +301,7 @@ def synthesize(
         "final_solve_s": round(res.output.solve_time, 3),
         "final_build_s": round(res.build_time, 3),
     }
-    problem = prog.build()
+    size = prog.size()
     result = SynthesisResult(
         lam=float(lam),
         mu=mu,
@@ -312,10 +326,7 @@ def synthesize(
             "sum_blocks N*max(0,-eig_min) + sum|residual| <= margin (unit box)",
         },
         problem={
-            "rows": int(problem.A.shape[0]),
-            "columns": int(problem.A.shape[1]),
-            "psd_blocks": len(problem.psd_sizes),
-            "largest_block": max(problem.psd_sizes),
+            **size,
             "grid_points": len(form.grid),
             "decision_variables": prog.ndec,
         },
@@ -351,6 +362,10 @@ def synthesize(
         },
     )
     return metric, result
+
+
+def _all_certified(cert: list[dict], margin: float) -> bool:
+    return bool(cert) and all(c["deficit"] <= margin for c in cert)
 
 
 def _bisect(feasible, lo, hi, steps, larger_is_harder):

@@ -91,7 +91,9 @@ class SOSResult:
 
     @property
     def decision_values(self) -> np.ndarray:
-        self.require_optimal()
+        """d at the solver's answer (also for 'inaccurate': check its certificates)."""
+        if self.output.x is None:
+            self.require_optimal()
         return self.output.x[: self.program.ndec]
 
     def value(self, poly: PolyMatrix) -> PolyMatrix:
@@ -104,8 +106,9 @@ class SOSResult:
 
     def gram(self, constraint: SOSConstraint) -> list[tuple[GramBlock, np.ndarray]]:
         """Gram matrices (in unit-box coordinates) of a constraint."""
-        self.require_optimal()
         x = self.output.x
+        if x is None:
+            self.require_optimal()
         return [
             (b, smat(x[b.column : b.column + svec_size(b.size)], b.size)) for b in constraint.blocks
         ]
@@ -249,6 +252,14 @@ class SOSProgram:
                 b.column = col
                 col += svec_size(b.size)
         return col
+
+    def size(self) -> dict:
+        """Rows, columns and PSD blocks of the conic problem, without building it."""
+        cols = self.layout()
+        sizes = [b.size for con in self.constraints for b in con.blocks]
+        rows = sum(c.n_rows for c in self.constraints) + sum(E.shape[0] for _, E in self.equalities)
+        return {"rows": int(rows + cols - self.ndec), "columns": int(cols),
+                "psd_blocks": len(sizes), "largest_block": max(sizes, default=0)}
 
     def build(self) -> ConicProblem:
         """The conic problem: x = [d; svec(Q_1); svec(Q_2); ...]."""
