@@ -87,4 +87,6 @@ def test_closed_form_3x3_solve_matches_lapack():
     A = rng.normal(size=(20, 3, 3))
     W = A @ np.swapaxes(A, 1, 2) + 0.1 * np.eye(3)
     b = rng.normal(size=(20, 3))
-    np.testing.assert_allclose(_solve_spd(W, b), np.linalg.solve(W, b[:, :, None])[:, :, 0], rtol=1e-10)
+    np.testing.assert_allclose(
+        _solve_spd(W, b), np.linalg.solve(W, b[:, :, None])[:, :, 0], rtol=1e-10
+    )

@@ -255,7 +255,9 @@ def test_synthesize_cli_writes_a_self_describing_file(tmp_path):
 @pytest.mark.slow
 def test_example_on_a_3x3_grid_at_full_degree():
     """The paper's degrees (W quartic in x, quadratic in θ) on a 3×3 grid (about 10 s)."""
-    metric, result = synthesize(parse_spec(tomllib.loads(EXAMPLE.read_text())), grid=3, progress=quiet)
+    metric, result = synthesize(
+        parse_spec(tomllib.loads(EXAMPLE.read_text())), grid=3, progress=quiet
+    )
     assert result.sos_certificate["certified"] == result.sos_certificate["constraints"]
     assert 0 < metric.gamma < 100
     report = verify(metric, samples=20000)

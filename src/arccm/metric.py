@@ -15,14 +15,13 @@ from __future__ import annotations
 import copy
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from .dynamics import Dynamics
 from .errors import ArccmError, MetricFileError
+from .files import write_json_atomic
 from .poly import monomial_values
 from .spec import SystemSpec, parse_spec
 
@@ -85,7 +84,7 @@ class ContractionMetric:
         self.record = dict(record or {})
         n = spec.n
         self.n, self.m, self.p = n, spec.m, spec.p
-        self.beta = 0.0 if not math.isfinite(self.gamma) or self.gamma == 0 else 1.0 / self.gamma
+        self.beta = 0.0 if self.gamma == 0 else 1.0 / self.gamma  # γ = 0: no parameters
         self.actuated = spec.actuated
         self._flat = self.coefficients.reshape(len(self.coefficients), n * n)
         self._frozen = None
@@ -260,11 +259,7 @@ class ContractionMetric:
             raise MetricFileError(
                 f"{source}: W monomials/coefficients do not match the embedded spec"
             )
-        if (
-            not np.all(np.isfinite(coef))
-            or not all(math.isfinite(v) for k, v in scalars.items() if k != "gamma")
-            or math.isnan(scalars["gamma"])
-        ):
+        if not np.all(np.isfinite(coef)) or not all(math.isfinite(v) for v in scalars.values()):
             raise MetricFileError(f"{source}: non-finite numbers in the coefficients or scalars")
         if data["variables"] != spec.states + list(spec.parameters):
             raise MetricFileError(f"{source}: 'variables' does not match the embedded spec")
@@ -338,19 +333,3 @@ def load_metric(path: str | Path) -> ContractionMetric:
             f"{path}: corrupted (not valid JSON: {exc.msg} at line {exc.lineno})"
         ) from None
     return ContractionMetric.from_dict(data, str(path))
-
-
-def write_json_atomic(path: str | Path, data: dict) -> None:
-    """Write JSON next to ``path`` and rename it into place: never a half-written file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(data, fh, indent=1, allow_nan=True)
-            fh.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise

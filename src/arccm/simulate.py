@@ -9,9 +9,7 @@ from __future__ import annotations
 
 import csv
 import io
-import os
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from importlib import resources
@@ -23,8 +21,9 @@ from .bounds import eb3_step, energy_bound, rho
 from .controller import ArccmController
 from .errors import ArccmError
 from .estimator import FrozenEstimate, LinearSchedule
+from .files import write_atomic, write_json_atomic
 from .geodesic import GeodesicSolver
-from .metric import ContractionMetric, load_metric, write_json_atomic
+from .metric import ContractionMetric, load_metric
 from .reference import GessowLopezReference
 
 THETA_STAR = np.array([-0.3, 0.8, -0.25, -0.75])
@@ -201,6 +200,21 @@ def simulate(
         "integrator": "RK4, zero-order hold",
         "metric_file": metric.record.get("source_file", ""),
     }
+    ctx = _Context(
+        metric,
+        x0,
+        t_final,
+        rate,
+        degree,
+        nodes,
+        theta_true,
+        half_norm,
+        metric_idx,
+        X_lo,
+        X_hi,
+        say,
+        geodesic_solver,
+    )
     runs = {}
     for name in controllers:
         if name == "adaptive":
@@ -209,50 +223,45 @@ def simulate(
             est = FrozenEstimate(mid)
         else:
             raise ValueError(f"unknown controller '{name}' (adaptive, frozen)")
-        runs[name] = _run(
-            name,
-            metric,
-            est,
-            GessowLopezReference(x2d0),
-            x0,
-            t_final,
-            rate,
-            degree,
-            nodes,
-            theta_true,
-            half_norm,
-            metric_idx,
-            X_lo,
-            X_hi,
-            say,
-            geodesic_solver,
-        )
+        runs[name] = _run(name, est, GessowLopezReference(x2d0), ctx)
     return SimulationResult(runs, metric, settings)
 
 
-def _run(
-    name,
-    metric,
-    est,
-    ref,
-    x0,
-    t_final,
-    rate,
-    degree,
-    nodes,
-    theta_true,
-    half_norm,
-    metric_idx,
-    X_lo,
-    X_hi,
-    say,
-    solver_class,
-) -> Run:
+@dataclass
+class _Context:
+    """What both runs share."""
+
+    metric: ContractionMetric
+    x0: np.ndarray
+    t_final: float
+    rate: float
+    degree: int
+    nodes: int | None
+    theta_true: np.ndarray
+    half_norm: float  # max |θ̃|₂ over the estimation-error set (half-widths of Θ)
+    metric_idx: list[int]
+    X_lo: np.ndarray
+    X_hi: np.ndarray
+    say: object
+    solver_class: type
+
+
+def _run(name, est, ref, ctx: _Context) -> Run:
+    metric, x0, t_final, rate = ctx.metric, ctx.x0, ctx.t_final, ctx.rate
+    theta_true, metric_idx, X_lo, X_hi, say = (
+        ctx.theta_true,
+        ctx.metric_idx,
+        ctx.X_lo,
+        ctx.X_hi,
+        ctx.say,
+    )
     dyn = metric.dynamics
     h = 1.0 / rate
     K = int(round(t_final * rate))
     n, m, p = metric.n, metric.m, metric.p
-    ctrl = ArccmController(metric, degree=degree, nodes=nodes, solver_class=solver_class)
+    ctrl = ArccmController(
+        metric, degree=ctx.degree, nodes=ctx.nodes, solver_class=ctx.solver_class
+    )
     t = np.arange(K + 1) * h
     X = np.empty((K + 1, n))
     XD = np.empty((K + 1, n))
@@ -315,7 +324,7 @@ def _run(
             next_report += 1.0
     wall = time.perf_counter() - wall0
     rate_bound = est.rate_bound(metric_idx)
-    EB2 = energy_bound(t, E[0], metric.lam, metric.mu, metric.gamma, rate_bound, half_norm)
+    EB2 = energy_bound(t, E[0], metric.lam, metric.mu, metric.gamma, rate_bound, ctx.half_norm)
     if fallbacks:
         say(f"  {name}: {fallbacks} geodesic solve(s) fell back to the straight line")
     if outside or geo_outside:
@@ -358,25 +367,7 @@ def write_csv(result: SimulationResult, path: Path) -> None:
     w.writerow(cols)
     data = np.column_stack(list(cols.values()))
     w.writerows([[f"{v:.10g}" for v in row] for row in data])
-    _write_text_atomic(path, buf.getvalue())
-
-
-def _write_text_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as fh:
-        fh.write(text)
-    os.replace(tmp, path)
-
-
-def _save_figure_atomic(fig, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=200, bbox_inches="tight")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    write_atomic(path, lambda tmp: tmp.write_text(buf.getvalue()))
 
 
 def packaged_metric_path() -> Path:
@@ -434,9 +425,10 @@ def run_cli(args) -> int:
 
         matplotlib.use("Agg")
         fig_e, fig_s = result.plot()
-        _save_figure_atomic(fig_e, out / "energy.png")
-        _save_figure_atomic(fig_e, out / "energy.pdf")
-        _save_figure_atomic(fig_s, out / "states.png")
+        for fig, name in ((fig_e, "energy.png"), (fig_e, "energy.pdf"), (fig_s, "states.png")):
+            write_atomic(
+                out / name, lambda tmp, fig=fig: fig.savefig(tmp, dpi=200, bbox_inches="tight")
+            )
     print(format_table(summary))
     print(
         f"wrote {out}/summary.json, trajectory.csv"

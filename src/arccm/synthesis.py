@@ -292,7 +292,12 @@ def synthesize(
     margin = opts.margin
     certified = int(np.sum(deficits <= margin))
     b = res.scalar(beta) if beta is not None else 0.0
-    gamma = 1.0 / b if beta is not None and b > 0 else (0.0 if beta is None else float("inf"))
+    if beta is not None and b <= 1e-12:
+        raise ArccmError(
+            f"{spec.source}: the unmatched uncertainty cannot be absorbed at lam = {lam:g} "
+            "(beta = 1/gamma = 0, gamma unbounded); lower lam or shrink the parameter box"
+        )
+    gamma = 1.0 / b if beta is not None else 0.0
     Wn = res.value(W)
     coef = Wn.coefficients()
     keep = np.abs(coef).max(axis=(1, 2)) > 0

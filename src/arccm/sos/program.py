@@ -258,8 +258,12 @@ class SOSProgram:
         cols = self.layout()
         sizes = [b.size for con in self.constraints for b in con.blocks]
         rows = sum(c.n_rows for c in self.constraints) + sum(E.shape[0] for _, E in self.equalities)
-        return {"rows": int(rows + cols - self.ndec), "columns": int(cols),
-                "psd_blocks": len(sizes), "largest_block": max(sizes, default=0)}
+        return {
+            "rows": int(rows + cols - self.ndec),
+            "columns": int(cols),
+            "psd_blocks": len(sizes),
+            "largest_block": max(sizes, default=0),
+        }
 
     def build(self) -> ConicProblem:
         """The conic problem: x = [d; svec(Q_1); svec(Q_2); ...]."""
