@@ -78,15 +78,3 @@ def test_straight_line_fallback_when_the_metric_is_not_positive():
     g = gs.solve(bad, np.array([0.0, -1.0]), np.array([0.0, 1.0]), warm=False)
     assert g.fallback
     np.testing.assert_allclose(g.points[:, 1], -1 + 2 * gs.s, atol=1e-12)
-
-
-def test_closed_form_3x3_solve_matches_lapack():
-    from arccm.geodesic import _solve_spd
-
-    rng = np.random.default_rng(4)
-    A = rng.normal(size=(20, 3, 3))
-    W = A @ np.swapaxes(A, 1, 2) + 0.1 * np.eye(3)
-    b = rng.normal(size=(20, 3))
-    np.testing.assert_allclose(
-        _solve_spd(W, b), np.linalg.solve(W, b[:, :, None])[:, :, 0], rtol=1e-10
-    )

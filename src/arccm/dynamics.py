@@ -41,6 +41,10 @@ class Dynamics:
         args = list(x) + list(th)
         self._F0 = _lambdify_matrix(F0, args)
         self._F0_point = sympy.lambdify(args, list(F0), modules="numpy")
+        Dm = spec.D if spec.p else sympy.zeros(spec.n, 0)
+        self._FAD = _lambdify_matrix(
+            sympy.Matrix.hstack(F0, F0.jacobian(sympy.Matrix(x)), Dm), args
+        )
         self._A = _lambdify_matrix(F0.jacobian(sympy.Matrix(x)), args)
 
     @staticmethod
@@ -81,6 +85,13 @@ class Dynamics:
         x = self._batch(x, self.n)
         th = np.broadcast_to(self._batch(theta, self.p), (x.shape[0], self.p))
         return self._A(x, th)
+
+    def drift_jacobian_D(self, x, theta):
+        """(F_θ(x, 0), A_θ(x), D(x)) in one call: (N, n), (N, n, n), (N, n, p)."""
+        x = self._batch(x, self.n)
+        th = np.broadcast_to(self._batch(theta, self.p), (x.shape[0], self.p))
+        out = self._FAD(x, th)
+        return out[:, :, 0], out[:, :, 1 : 1 + self.n], out[:, :, 1 + self.n :]
 
     def A_complex_step(self, x, theta, h: float = 1e-30) -> np.ndarray:
         """∂F/∂x by complex-step differentiation (exact to rounding, independent of sympy's)."""

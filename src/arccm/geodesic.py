@@ -37,32 +37,6 @@ class Geodesic:
     fallback: bool
 
 
-def _solve_spd(W: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """W_q⁻¹ b_q for a batch; closed-form (adjugate) for n ≤ 3, LAPACK otherwise."""
-    n = W.shape[-1]
-    if n == 3:
-        a, bb, c = W[:, 0, 0], W[:, 0, 1], W[:, 0, 2]
-        d, e, f = W[:, 1, 1], W[:, 1, 2], W[:, 2, 2]
-        A0, A1, A2 = d * f - e * e, c * e - bb * f, bb * e - c * d
-        B1, B2, C2 = a * f - c * c, bb * c - a * e, a * d - bb * bb
-        det = a * A0 + bb * A1 + c * A2
-        if np.any(np.abs(det) <= 1e-14 * np.abs(a * d * f)):
-            raise np.linalg.LinAlgError("singular metric")
-        x0, x1, x2 = b[:, 0], b[:, 1], b[:, 2]
-        return (
-            np.stack(
-                [
-                    A0 * x0 + A1 * x1 + A2 * x2,
-                    A1 * x0 + B1 * x1 + B2 * x2,
-                    A2 * x0 + B2 * x1 + C2 * x2,
-                ],
-                axis=1,
-            )
-            / det[:, None]
-        )
-    return np.linalg.solve(W, b[:, :, None])[:, :, 0]
-
-
 class GeodesicSolver:
     """Minimum-energy curves for a dual metric ``metric`` with ``metric.W_dW(points)``.
 
@@ -100,12 +74,11 @@ class GeodesicSolver:
         self.TZ = self.T @ self.Z  # (Q, N−1)
         self.dTZ = self.dT @ self.Z
         self.tol, self.max_iter = tol, max_iter
-        self._z = None
-        self._H = None
+        self.reset()
 
     def reset(self) -> None:
         """Forget the warm start."""
-        self._z, self._H = None, None
+        self._z, self._z_prev, self._H = None, None, None
 
     def _line(self, x_d, x):
         c = np.zeros((self.n, self.N + 1))
@@ -118,7 +91,7 @@ class GeodesicSolver:
         g_pts = (c_line @ self.T.T + z @ self.TZ.T).T  # (Q, n)
         g_s = (c_line @ self.dT.T + z @ self.dTZ.T).T
         W, dW = metric.W_dW(g_pts)
-        m = _solve_spd(W, g_s)
+        m = np.linalg.solve(W, g_s[:, :, None])[:, :, 0]
         speed = np.einsum("qi,qi->q", g_s, m)
         E = float(self.w @ speed)
         quad = np.einsum("qa,qiab,qb->qi", m, dW, m)
@@ -132,7 +105,11 @@ class GeodesicSolver:
         x = np.asarray(x, dtype=float)
         c_line = self._line(x_d, x)
         nz = self.n * self.Z.shape[1]
-        z = self._z if (warm and self._z is not None) else np.zeros((self.n, self.Z.shape[1]))
+        if warm and self._z is not None:
+            # linear extrapolation of the interior coefficients from the last two solves
+            z = 2.0 * self._z - self._z_prev if self._z_prev is not None else self._z
+        else:
+            z = np.zeros((self.n, self.Z.shape[1]))
         H = self._H if (warm and self._H is not None) else None
         it = 0
         converged = False
@@ -186,6 +163,7 @@ class GeodesicSolver:
             E, g, nodes = self._evaluate(metric, c_line, z)
             self.reset()
         else:
+            self._z_prev = self._z if warm else None
             self._z, self._H = z, H
         pts, vel, m, speed, W, dW = nodes
         residual = float(np.sqrt(self.w @ (speed - E) ** 2) / E) if E > 0 else 0.0

@@ -181,9 +181,7 @@ class ContractionMetric:
         xs, th = pts[:, : self.n], pts[:, self.n :]
         W = self._eval(self.exps, self.coefficients, pts) if W is None else W
         dW = self.dW_dx(xs, th).reshape(-1, self.n, self.n, self.n) if dW is None else dW
-        F = self.dynamics.drift(xs, th)
-        A = self.dynamics.A(xs, th)
-        D = self.dynamics.D(xs)
+        F, A, D = self.dynamics.drift_jacobian_D(xs, th)
         AW = A @ W
         Q = -np.einsum("nk,nkij->nij", F, dW) + AW + np.swapaxes(AW, 1, 2) + 2 * self.lam * W
         if self.p:
