@@ -132,13 +132,6 @@ class PolyMatrix:
     def is_numeric(self) -> bool:
         return self.coef[:, 1:].nnz == 0
 
-    def degree(self, var_indices: Sequence[int] | None = None) -> int:
-        """Largest total degree over the terms (in the given variables only)."""
-        if self.nterms == 0:
-            return 0
-        e = self.exps if var_indices is None else self.exps[:, list(var_indices)]
-        return int(e.sum(axis=1).max())
-
     def dense(self) -> np.ndarray:
         """Numeric coefficients (T, r, c); raises if decision variables appear."""
         if not self.is_numeric:
@@ -383,13 +376,6 @@ class PolyMatrix:
     def substitute_decisions(self, decision_values) -> PolyMatrix:
         """The numeric polynomial obtained by fixing all decision variables."""
         return PolyMatrix.from_terms(self.exps, self.coefficients(decision_values), self.variables)
-
-    def prune(self, tol: float = 0.0) -> PolyMatrix:
-        """Drop coefficient entries with |value| <= tol."""
-        coef = self.coef.copy()
-        coef.data[np.abs(coef.data) <= tol] = 0.0
-        coef.eliminate_zeros()
-        return PolyMatrix(self.exps, coef, self.shape, self.variables)
 
     def to_sympy(self, symbols: Sequence | None = None, decision_values=None) -> sympy.Matrix:
         """A sympy Matrix (numeric, at the given decision values) for display."""

@@ -23,7 +23,7 @@ from .poly import _non_polynomial_part
 #: Functions a dynamics expression may use (sympy names).
 FUNCTIONS = {
     name: getattr(sympy, name)
-    for name in ("sin cos tan tanh sinh cosh exp log sqrt atan asin acos sech cosh Abs".split())
+    for name in ("sin cos tan tanh sinh cosh exp log sqrt atan asin acos sech Abs".split())
 }
 FUNCTIONS.update({"abs": sympy.Abs, "pi": sympy.pi})
 

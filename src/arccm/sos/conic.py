@@ -58,10 +58,6 @@ class ConicProblem:
     psd_sizes: list[int]
     objective_offset: float = 0.0
 
-    @property
-    def shape(self):
-        return self.A.shape
-
 
 @dataclass
 class SolverOutput:
