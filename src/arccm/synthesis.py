@@ -55,9 +55,10 @@ class SynthesisResult:
         }
 
 
-# Clarabel's 1e-8 defaults stall near the end on large grids ("AlmostSolved"); the certificate
-# check (deficit <= margin = 1e-3) is what a result rests on, and 1e-7 leaves it ample room.
-_SOLVER_DEFAULTS = {"clarabel": {"tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "tol_feas": 1e-7}}
+# Clarabel's 1e-8 defaults stall near the end on large grids ("AlmostSolved" after 22
+# iterations on the 21×21 example); 1e-6 ends "Solved" in 18. What a result rests on is the
+# certificate check (deficit <= margin = 1e-3), which 1e-6 passes with deficits of 1e-13.
+_SOLVER_DEFAULTS = {"clarabel": {"tol_gap_abs": 1e-6, "tol_gap_rel": 1e-6, "tol_feas": 1e-6}}
 
 
 class _Formulation:
