@@ -21,7 +21,7 @@ from arccm import parse_spec, synthesize
 grid, md, method = int(sys.argv[1]), sys.argv[2], sys.argv[3]
 data = tomllib.loads(open(sys.argv[4]).read())
 if md != "default":
-    data["synthesis"]["multiplier_degree"] = None if md == "full" else int(md)
+    data["synthesis"]["multiplier_degree"] = md if md == "full" else int(md)
 t0 = time.perf_counter()
 m, r = synthesize(parse_spec(data, "example"), grid=grid, progress=lambda s: None,
                   solver_options={"direct_solve_method": method})

@@ -262,9 +262,12 @@ def _options(cls, raw, source, fld):
             if v not in allowed:
                 raise SpecError(source, fld, f"{k} = {v!r} is not one of {list(allowed)}")
             values[k] = v
+        elif k == "multiplier_degree" and v == "full":
+            values[k] = None  # the largest degree that keeps the certificate's degree
         elif isinstance(default, int) and not isinstance(default, bool) or k == "multiplier_degree":
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
-                raise SpecError(source, fld, f"{k} must be a non-negative integer")
+                extra = ' (or "full")' if k == "multiplier_degree" else ""
+                raise SpecError(source, fld, f"{k} must be a non-negative integer{extra}")
             values[k] = v
         else:
             if not (_number(v) and v >= 0):
