@@ -27,6 +27,15 @@ FUNCTIONS = {
 }
 FUNCTIONS.update({"abs": sympy.Abs, "pi": sympy.pi})
 
+# only what sympy's parser itself needs: every other name is a user symbol (and must be declared)
+_PARSER_GLOBALS = {
+    "Integer": sympy.Integer,
+    "Float": sympy.Float,
+    "Rational": sympy.Rational,
+    "Symbol": sympy.Symbol,
+    "Function": sympy.Function,
+}
+
 MODES = ("paper",)
 SOLVERS = ("clarabel", "scs")
 
@@ -281,7 +290,7 @@ def _parse(expr_text, spec: SystemSpec, state: str):
     if not isinstance(expr_text, str):
         raise SpecError(spec.source, "dynamics", f"{state} must be a string expression")
     try:
-        expr = parse_expr(expr_text, local_dict={**FUNCTIONS, **local}, evaluate=True)
+        expr = parse_expr(expr_text, local_dict={**FUNCTIONS, **local}, global_dict=_PARSER_GLOBALS)
     except Exception as exc:  # sympy raises many types for bad syntax
         raise SpecError(
             spec.source,
