@@ -151,6 +151,7 @@ def simulate(
     controllers=("adaptive", "frozen"),
     progress=None,
     geodesic_solver=GeodesicSolver,
+    check_domain: bool = True,
 ) -> SimulationResult:
     """Simulate the example with the adaptive and/or frozen controller.
 
@@ -158,6 +159,8 @@ def simulate(
     θ̂(0) is the midpoint of Θ; the adaptive estimate moves linearly to ``theta_true`` on
     [adapt_start, adapt_end]. ``progress`` receives lines of text (default: stderr).
     ``geodesic_solver`` is the class used for the geodesics (a GeodesicSolver subclass).
+    ``check_domain=False`` lets x(0) lie outside X (a warning instead of an error); leaving
+    X during the run is always counted and reported.
     """
     spec = metric.spec
     say = progress or (lambda s: print(s, file=sys.stderr, flush=True))
@@ -178,10 +181,13 @@ def simulate(
     X_lo = np.array([spec.domain[s][0] for s in spec.states])
     X_hi = np.array([spec.domain[s][1] for s in spec.states])
     if np.any(x0 < X_lo) or np.any(x0 > X_hi):
-        raise ArccmError(
+        message = (
             f"initial state {x0.tolist()} is outside the certified domain X "
-            f"{[list(spec.domain[s]) for s in spec.states]}; choose --x0 inside it"
+            f"{[list(spec.domain[s]) for s in spec.states]}"
         )
+        if check_domain:
+            raise ArccmError(message + "; choose --x0 inside it (or pass --no-domain-check)")
+        say(f"  warning: {message}; the bounds are not certified there")
     metric_idx = [list(spec.parameters).index(t) for t in spec.metric_parameters]
     say(
         f"arccm simulate: lam = {metric.lam:g}, mu = {metric.mu:g}, gamma = {metric.gamma:.4g} "
@@ -393,6 +399,11 @@ def add_arguments(ap) -> None:
     ap.add_argument("--degree", type=int, default=6, help="Chebyshev degree of the geodesic")
     ap.add_argument("--nodes", type=int, help="quadrature nodes (default degree + 4)")
     ap.add_argument("--no-figures", action="store_true", help="skip energy.png/pdf and states.png")
+    ap.add_argument(
+        "--no-domain-check",
+        action="store_true",
+        help="allow an initial state outside the certified domain (a warning, not an error)",
+    )
 
 
 def run_cli(args) -> int:
@@ -416,6 +427,7 @@ def run_cli(args) -> int:
         x2d0=args.x2d0,
         degree=args.degree,
         nodes=args.nodes,
+        check_domain=not args.no_domain_check,
     )
     summary = result.summary()
     write_json_atomic(out / "summary.json", summary)
