@@ -104,19 +104,17 @@ class ContractionMetric:
         """W_θ(x) for one fixed θ (e.g. the current estimate θ̂), fast for few points."""
         th = np.asarray(theta, dtype=float).reshape(self.p)
         if self._frozen is None:
-            ex = self.exps[:, : self.n]
-            x_exps, self._x_index = np.unique(ex, axis=0, return_inverse=True)
-            self._x_index = self._x_index.ravel()
+            x_exps, index = np.unique(self.exps[:, : self.n], axis=0, return_inverse=True)
+            self._collapse = np.zeros((x_exps.shape[0], len(self.exps)))
+            self._collapse[index.ravel(), np.arange(len(self.exps))] = 1.0
             self._frozen = FrozenMetric(x_exps, np.zeros((x_exps.shape[0], self.n, self.n)))
             self._frozen_theta = None
         if self._frozen_theta is None or not np.array_equal(th, self._frozen_theta):
             th_mono = (
                 np.prod(th ** self.exps[:, self.n :], axis=1) if self.p else np.ones(len(self.exps))
             )
-            coef = np.zeros(self._frozen._C.shape)
-            np.add.at(coef, self._x_index, th_mono[:, None] * self._flat)
             self._frozen = copy.copy(self._frozen)  # shares the monomial structure
-            self._frozen._C = coef
+            self._frozen._C = self._collapse @ (th_mono[:, None] * self._flat)
             self._frozen_theta = th.copy()
         return self._frozen
 
