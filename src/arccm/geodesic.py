@@ -54,7 +54,7 @@ class GeodesicSolver:
         if degree < 1:
             raise ValueError("geodesic degree must be at least 1")
         self.n, self.N = n, degree
-        Q = nodes or degree + 4
+        Q = nodes or degree + 2  # Gauss: exact for polynomial integrands of degree 2N + 3
         xi, w = legendre.leggauss(Q)
         self.s = 0.5 * (xi + 1.0)
         self.w = 0.5 * w

@@ -199,7 +199,7 @@ def simulate(
         "x0": x0.tolist(),
         "x2d0": x2d0,
         "geodesic_degree": degree,
-        "geodesic_nodes": nodes or degree + 4,
+        "geodesic_nodes": nodes or degree + 2,
         "theta_true": theta_true.tolist(),
         "theta_hat0": mid.tolist(),
         "adaptation_window": [adapt_start, adapt_end],
@@ -397,7 +397,7 @@ def add_arguments(ap) -> None:
     )
     ap.add_argument("--x2d0", type=float, default=0.0, help="x2 of the reference at t = 0")
     ap.add_argument("--degree", type=int, default=6, help="Chebyshev degree of the geodesic")
-    ap.add_argument("--nodes", type=int, help="quadrature nodes (default degree + 4)")
+    ap.add_argument("--nodes", type=int, help="quadrature nodes (default degree + 2)")
     ap.add_argument("--no-figures", action="store_true", help="skip energy.png/pdf and states.png")
     ap.add_argument(
         "--no-domain-check",
