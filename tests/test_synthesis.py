@@ -275,3 +275,20 @@ def test_mu_bisection_finds_the_smallest_feasible_mu():
     assert metric.mu > max(infeasible)  # the answer is above every μ that failed
     report = verify(metric, samples=5000)
     assert report.realised_mu <= metric.mu + 1e-9
+
+
+def test_joint_search_maximises_rho_bar():
+    data = tomllib.loads(EXAMPLE.read_text())
+    data["metric"].update(degree=2, parameter_degree=1, grid=2)
+    data["synthesis"].update(lam=[0.1, 0.6], mu=[0.2, 2.0], adaptation_rate=0.5, bisection_steps=2)
+    metric, result = synthesize(parse_spec(data, "example-small"), progress=quiet)
+    steps = result.search[:-1]
+    best = {}
+    for s in steps:  # largest accepted λ for each μ tried
+        if s["accepted"]:
+            best[s["mu"]] = max(best.get(s["mu"], 0.0), s["lam"])
+    assert len(best) >= 2
+    rho = {mu: 2 * lam - mu * 0.5 for mu, lam in best.items()}
+    assert metric.mu == pytest.approx(max(rho, key=rho.get))
+    assert 2 * metric.lam - 0.5 * metric.mu == pytest.approx(max(rho.values()))
+    assert result.search[-1]["accepted"] and verify(metric, samples=3000).ok
