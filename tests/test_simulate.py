@@ -103,3 +103,25 @@ def test_bad_inputs_exit_2_with_one_line(tmp_path, packaged_metric):
         assert res.returncode == 2, (key, res.stderr)
         lines = res.stderr.strip().splitlines()
         assert expect[key] in lines[-1] and "Traceback" not in res.stderr, key
+
+
+def test_summary_reports_the_gain_cost_and_the_mode(short_run):
+    s = short_run.summary()
+    assert s["mode"] == short_run.metric.mode == "rigorous"
+    assert s["matched_damping"] == short_run.metric.matched_damping
+    for name, run in short_run.runs.items():
+        assert s[name]["peak_abs_u"] == pytest.approx(np.abs(run.u).max())
+        assert 0 < s[name]["rms_u"] <= s[name]["peak_abs_u"]
+        assert s[name]["steps_outside_estimation_error"] == 0
+
+
+def test_rigorous_metric_refuses_an_estimate_outside_its_estimation_error(packaged_metric):
+    from arccm.errors import ArccmError
+    from arccm.metric import ContractionMetric
+
+    data = packaged_metric.to_dict()
+    data["estimation_error"] = {"theta3": 0.01}  # |midpoint − θ*3| = 0.325
+    metric = ContractionMetric.from_dict(data)
+    assert metric.estimation_error["theta3"] == 0.01
+    with pytest.raises(ArccmError, match="exceeds the estimation error"):
+        simulate(metric, t_final=0.1, progress=lambda s: None)

@@ -18,6 +18,7 @@ import pytest
 from arccm import load_metric, parse_spec, synthesize, verify
 
 from .conftest import EXAMPLE, run_cli
+from .test_rigorous import toy_spec
 
 CUBIC = {
     "name": "cubic",
@@ -64,8 +65,8 @@ def fd_jacobian(f, x, h=1e-6):
 @pytest.fixture(scope="module")
 def small_metric():
     data = tomllib.loads(EXAMPLE.read_text())
-    data["metric"].update(degree=2, parameter_degree=1, grid=2)
-    data["synthesis"].update(lam=0.3, mu=1.0)
+    data["metric"].update(degree=2, parameter_degree=1, grid=2, parameters_as="grid")
+    data["synthesis"].update(lam=0.3, mu=1.0, mode="paper")
     metric, result = synthesize(parse_spec(data, "example-small"), progress=quiet)
     return metric, result
 
@@ -256,7 +257,11 @@ def test_synthesize_cli_writes_a_self_describing_file(tmp_path):
 def test_example_on_a_3x3_grid_at_full_degree():
     """The paper's degrees (W quartic in x, quadratic in θ) on a 3×3 grid (about 10 s)."""
     metric, result = synthesize(
-        parse_spec(tomllib.loads(EXAMPLE.read_text())), grid=3, progress=quiet
+        parse_spec(tomllib.loads(EXAMPLE.read_text())),
+        grid=3,
+        mode="paper",
+        parameters_as="grid",
+        progress=quiet,
     )
     assert result.sos_certificate["certified"] == result.sos_certificate["constraints"]
     assert 0 < metric.gamma < 100
@@ -265,10 +270,9 @@ def test_example_on_a_3x3_grid_at_full_degree():
 
 
 def test_mu_bisection_finds_the_smallest_feasible_mu():
-    data = tomllib.loads(EXAMPLE.read_text())
-    data["metric"].update(degree=2, parameter_degree=1, grid=2)
-    data["synthesis"].update(lam=0.3, mu=[1e-4, 3.0], bisection_steps=3)
-    metric, result = synthesize(parse_spec(data, "example-small"), progress=quiet)
+    metric, result = synthesize(
+        toy_spec(lam=0.3, mu=[1e-4, 3.0], bisection_steps=3), progress=quiet
+    )
     tried = [(s["mu"], s["accepted"]) for s in result.search[:-1]]
     assert tried[0] == (1e-4, False) and tried[1] == (3.0, True)  # hard end fails, easy end works
     infeasible = [m for m, ok in tried if not ok]
@@ -278,10 +282,10 @@ def test_mu_bisection_finds_the_smallest_feasible_mu():
 
 
 def test_joint_search_maximises_rho_bar():
-    data = tomllib.loads(EXAMPLE.read_text())
-    data["metric"].update(degree=2, parameter_degree=1, grid=2)
-    data["synthesis"].update(lam=[0.1, 0.6], mu=[0.2, 2.0], adaptation_rate=0.5, bisection_steps=2)
-    metric, result = synthesize(parse_spec(data, "example-small"), progress=quiet)
+    metric, result = synthesize(
+        toy_spec(lam=[0.1, 0.9], mu=[0.2, 2.0], adaptation_rate=0.5, bisection_steps=2),
+        progress=quiet,
+    )
     steps = result.search[:-1]
     best = {}
     for s in steps:  # largest accepted λ for each μ tried

@@ -29,7 +29,11 @@ def energy_figure(result):
     ax.grid(True, which="both", alpha=0.25)
     ax.legend(fontsize=7, ncol=2, loc="lower left")
     m = result.metric
-    ax.set_title(f"lam = {m.lam:g}, mu = {m.mu:g}, alpha = {m.gamma**0.5:.3g}", fontsize=9)
+    ax.set_title(
+        f"{m.mode} metric: lam = {m.lam:g}, mu = {m.mu:g}, alpha = {m.gamma**0.5:.3g}, "
+        f"c = {m.matched_damping:.3g}",
+        fontsize=9,
+    )
     # second panel: the tail on a linear scale — the frozen controller's energy stays away from 0
     for name, run in result.runs.items():
         sel = run.t >= 0.7 * run.t[-1]

@@ -15,6 +15,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -30,11 +31,14 @@ VERSION = 1
 CONVENTIONS = {
     "lam": "lam is the distance rate; the energy decays at 2*lam; C1 uses 2*lam",
     "C1": "-d_F W + He(A W + B Y) + 2 lam W + (1/gamma) D D^T <= 0, F = f + D theta (u = 0)",
+    "C1-R": "C1 with W, Y at theta_hat and F, A at any vartheta in Theta with "
+    "|theta_hat_i - vartheta_i| <= estimation_error_i (rigorous mode)",
     "C2": "W does not depend on actuated states (constant B)",
     "C3": "-mu W <= dW/dtheta_i <= mu W for each metric parameter",
     "bounds": "w_lo I <= W <= w_hi I",
     "gamma": "gamma = alpha^2 = 1/beta",
-    "Y": "Y = -B_R^{-1} Z with Z the actuated rows of the C1 terms, (R,R) block halved, + c/2 I",
+    "Y": "Y = -B_R^{-1} Z with Z the actuated rows of the C1 terms at theta_hat, (R,R) block "
+    "halved, + c/2 I (c = Y.matched_damping)",
     "dW_dx": "dW_dx[..., k, i, j] = dW_ij / dx_k",
 }
 REQUIRED = (
@@ -50,6 +54,9 @@ REQUIRED = (
     "w_lo",
     "w_hi",
 )
+MODES = ("rigorous", "paper")
+MAX_EXPONENT = 64
+Y_FORMS = ("matched_cancellation",)
 
 
 class ContractionMetric:
@@ -87,6 +94,10 @@ class ContractionMetric:
         self.beta = 0.0 if self.gamma == 0 else 1.0 / self.gamma  # γ = 0: no parameters
         self.actuated = spec.actuated
         self._flat = self.coefficients.reshape(len(self.coefficients), n * n)
+        X = np.array([spec.domain[v] for v in spec.states]).T
+        T = np.array([spec.parameters[t] for t in spec.parameters]).reshape(-1, 2).T
+        self._box = ((X[0] - 1e-9, X[1] + 1e-9), (T[0] - 1e-9, T[1] + 1e-9))
+        self._warned = False
         self._frozen = None
         B = self.dynamics.B
         self._b = np.array([B[r, j] for j, r in enumerate(self._input_rows())])
@@ -99,6 +110,19 @@ class ContractionMetric:
             de[:, v] -= 1
             self._dexps.append(de)
             self._dcoef.append(self.coefficients[keep] * e[keep, None, None])
+
+    def __repr__(self) -> str:
+        return (
+            f"ContractionMetric({self.spec.name!r}, mode={self.mode!r}, lam={self.lam:g}, "
+            f"mu={self.mu:g}, gamma={self.gamma:.5g}, c={self.matched_damping:.4g}, "
+            f"{len(self.exps)} monomials)"
+        )
+
+    @property
+    def estimation_error(self) -> dict[str, float]:
+        """eᵢ with |θ̂ᵢ − ϑᵢ| ≤ eᵢ covered by the C1-R certificate (default: Θ's full widths)."""
+        full = {t: hi - lo for t, (lo, hi) in self.spec.parameters.items()}
+        return {**full, **self.record.get("estimation_error", {})}
 
     def at(self, theta) -> FrozenMetric:
         """W_θ(x) for one fixed θ (e.g. the current estimate θ̂), fast for few points."""
@@ -127,13 +151,36 @@ class ContractionMetric:
         x = np.asarray(x, dtype=float)
         single = x.ndim == 1
         x = np.atleast_2d(x)
-        th = np.asarray(theta, dtype=float).reshape(-1, self.p) if self.p else np.zeros((1, 0))
+        if x.ndim != 2 or x.shape[1] != self.n:
+            raise ValueError(
+                f"x must have n = {self.n} entries ({', '.join(self.spec.states)}) per point, "
+                f"got shape {np.shape(x)}"
+            )
+        th = np.asarray(theta, dtype=float)
+        if self.p and th.shape[-1:] != (self.p,):
+            names = list(self.spec.parameters)
+            raise ValueError(
+                f"theta must have p = {self.p} entries ({names[0]}..{names[-1]}), "
+                f"got {th.shape[-1] if th.ndim else 1}"
+            )
+        th = th.reshape(-1, self.p) if self.p else np.zeros((1, 0))
         if th.shape[0] == 1 and x.shape[0] > 1:
             th = np.broadcast_to(th, (x.shape[0], self.p))
         if th.shape[0] != x.shape[0]:
             raise ValueError(f"x has {x.shape[0]} points but theta has {th.shape[0]}")
-        if x.shape[1] != self.n:
-            raise ValueError(f"x must have {self.n} entries, got {x.shape[1]}")
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(th))):
+            raise ValueError("x and theta must be finite (got NaN or inf)")
+        if not self._warned and (
+            np.any(x < self._box[0][0])
+            or np.any(x > self._box[0][1])
+            or np.any(th < self._box[1][0])
+            or np.any(th > self._box[1][1])
+        ):
+            self._warned = True
+            warnings.warn(
+                "x or theta lies outside X x Theta: the metric is certified only on the box",
+                stacklevel=3,
+            )
         return np.hstack([x, th]), single
 
     def _eval(self, exps, coef, pts):
@@ -239,16 +286,30 @@ class ContractionMetric:
         missing = [k for k in REQUIRED if k not in data]
         if missing:
             raise MetricFileError(f"{source}: missing field(s) {missing}; the file is incomplete")
+        if not isinstance(data["spec"], dict):
+            raise MetricFileError(f"{source}: 'spec' must be the embedded spec (an object)")
+        if not isinstance(data["mode"], str):
+            raise MetricFileError(f"{source}: 'mode' must be a string")
         try:
             spec = parse_spec(dict(data["spec"]), f"{source} (embedded spec)")
         except ArccmError as exc:
             raise MetricFileError(str(exc)) from None
         W = data["W"]
         try:
-            exps = np.array(W["monomials"], dtype=np.int64)
+            if not isinstance(W, dict):
+                raise TypeError("W must be an object with monomials and coefficients")
+            raw = np.array(W["monomials"], dtype=float)
+            if not (np.all(np.isfinite(raw)) and np.all(raw == np.round(raw))):
+                raise ValueError("W monomials must be whole numbers")
+            if raw.size and (raw.min() < 0 or raw.max() > MAX_EXPONENT):
+                raise ValueError(f"W exponents must lie in [0, {MAX_EXPONENT}]")
+            exps = raw.astype(np.int64)
             coef = np.array(W["coefficients"], dtype=float)
+            for k in ("lam", "mu", "gamma", "w_lo", "w_hi"):
+                if isinstance(data[k], bool) or not isinstance(data[k], int | float):
+                    raise TypeError(f"{k} must be a number, got {data[k]!r}")
             scalars = {k: float(data[k]) for k in ("lam", "mu", "gamma", "w_lo", "w_hi")}
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError, OverflowError) as exc:
             raise MetricFileError(f"{source}: malformed W or scalar fields ({exc})") from None
         nv = spec.n + spec.p
         if exps.ndim != 2 or exps.shape[1] != nv or coef.shape != (exps.shape[0], spec.n, spec.n):
@@ -257,16 +318,44 @@ class ContractionMetric:
             )
         if not np.all(np.isfinite(coef)) or not all(math.isfinite(v) for v in scalars.values()):
             raise MetricFileError(f"{source}: non-finite numbers in the coefficients or scalars")
+        v = scalars
+        if not (v["lam"] > 0 and v["mu"] >= 0 and 0 < v["w_lo"] < v["w_hi"]):
+            raise MetricFileError(f"{source}: need lam > 0, mu >= 0 and 0 < w_lo < w_hi")
+        if not (v["gamma"] > 0 or (spec.p == 0 and v["gamma"] == 0)):
+            raise MetricFileError(f"{source}: gamma = {v['gamma']:g} must be > 0")
         if data["variables"] != spec.states + list(spec.parameters):
             raise MetricFileError(f"{source}: 'variables' does not match the embedded spec")
-        Y = data.get("Y", {})
+        if data["mode"] not in MODES:
+            raise MetricFileError(f"{source}: mode {data['mode']!r} is not one of {list(MODES)}")
+        Y = data.get("Y")
+        if not isinstance(Y, dict) or Y.get("form") not in Y_FORMS:
+            form = Y.get("form") if isinstance(Y, dict) else Y
+            raise MetricFileError(
+                f"{source}: Y form {form!r} is not one this arccm evaluates {list(Y_FORMS)}"
+            )
+        c = Y.get("matched_damping")
+        if not (
+            isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) and c >= 0
+        ):
+            raise MetricFileError(f"{source}: Y.matched_damping must be a number >= 0, got {c!r}")
+        err = data.get("estimation_error", {})
+        if not (
+            isinstance(err, dict)
+            and set(err) <= set(spec.parameters)
+            and all(
+                isinstance(v, (int, float)) and math.isfinite(v) and v > 0 for v in err.values()
+            )
+        ):
+            raise MetricFileError(
+                f"{source}: estimation_error must map parameters of the spec to numbers > 0"
+            )
         record = {k: v for k, v in data.items() if k not in ("W", "Y")}
         return cls(
             spec,
             exps,
             coef,
             mode=data["mode"],
-            matched_damping=float(Y.get("matched_damping", 1.0)),
+            matched_damping=float(c),
             record=record,
             **scalars,
         )
@@ -317,9 +406,15 @@ def load_metric(path: str | Path) -> ContractionMetric:
     """Load a coefficient file written by ``arccm synthesize``; clear errors for bad files."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise MetricFileError(f"{path}: metric file not found") from None
+    except UnicodeDecodeError:
+        raise MetricFileError(
+            f"{path}: not a text file (not UTF-8); is it a metric file?"
+        ) from None
+    except IsADirectoryError:
+        raise MetricFileError(f"{path} is a folder, not a metric file") from None
     except OSError as exc:
         raise MetricFileError(f"{path}: cannot be read ({exc.strerror})") from None
     try:

@@ -451,8 +451,7 @@ def from_sympy(expr, variables: Sequence[str]) -> PolyMatrix:
         M = sympy.Matrix(expr)
     else:
         M = sympy.Matrix([[sympy.sympify(expr)]])
-    syms = sympy.symbols(list(variables)) if variables else []
-    syms = [syms] if isinstance(syms, sympy.Symbol) else list(syms)
+    syms = [sympy.Symbol(v) for v in variables]
     exps, vals, rows = [], [], []
     r, c = M.shape
     for i in range(r):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 import sys
 import time
 from dataclasses import dataclass, field
@@ -21,13 +22,15 @@ from .bounds import eb3_step, energy_bound, rho
 from .controller import ArccmController
 from .errors import ArccmError
 from .estimator import FrozenEstimate, LinearSchedule
-from .files import write_atomic, write_json_atomic
+from .files import check_output_dir, write_atomic, write_json_atomic
 from .geodesic import GeodesicSolver
 from .metric import ContractionMetric, load_metric
 from .reference import GessowLopezReference
 
 THETA_STAR = np.array([-0.3, 0.8, -0.25, -0.75])
 DEFAULT_OFFSET = np.array([0.4, -0.4, 0.4])
+MAX_DEGREE, MAX_NODES = 40, 200  # beyond these one geodesic solve takes far longer than a step
+MAX_STEPS = 5e7
 RTOL, ATOL = 1e-3, 1e-9  # E may exceed a bound by this much before it counts (ZOH, quadrature)
 PACKAGED_METRIC = "gessow_lopez_metric.json"
 
@@ -53,6 +56,7 @@ class Run:
     left_domain: int
     geodesic_left_domain: int
     wall_s: float
+    outside_estimation_error: int = 0  # steps with |θ̂ᵢ − θ*ᵢ| > eᵢ (C1-R does not cover them)
 
     def bound_ratio(self, bound: np.ndarray) -> float:
         """max E/bound over t > 0 (at t = 0 both bounds equal E(0) by construction)."""
@@ -76,7 +80,13 @@ class SimulationResult:
     @property
     def ok(self) -> bool:
         return all(
-            r.violations(r.EB2) == 0 and r.violations(r.EB3) == 0 for r in self.runs.values()
+            r.violations(r.EB2) == 0
+            and r.violations(r.EB3) == 0
+            and r.outside_estimation_error == 0
+            and np.isfinite(r.E).all()
+            and np.isfinite(r.x).all()
+            and np.isfinite(r.u).all()
+            for r in self.runs.values()
         )
 
     def summary(self) -> dict:
@@ -87,6 +97,7 @@ class SimulationResult:
             "gamma": m.gamma,
             "alpha": m.gamma**0.5,
             "mode": m.mode,
+            "matched_damping": m.matched_damping,
             "lam_convention": "distance rate; energy decays at 2*lam",
             "tolerance": {"rtol": RTOL, "atol": ATOL},
             "ok": self.ok,
@@ -111,6 +122,9 @@ class SimulationResult:
                 "EB2_violations": r.violations(r.EB2),
                 "EB3_violations": r.violations(r.EB3),
                 "final_energy": float(r.E[-1]),
+                "peak_abs_u": float(np.max(np.abs(r.u))),
+                "rms_u": float(np.sqrt(np.mean(r.u**2))),
+                "steps_outside_estimation_error": r.outside_estimation_error,
                 "initial_energy": float(r.E[0]),
                 "steps_outside_domain": r.left_domain,
                 "geodesics_outside_domain": r.geodesic_left_domain,
@@ -123,6 +137,8 @@ class SimulationResult:
             "max_E_over_EB2",
             "max_E_over_EB3",
             "final_energy",
+            "peak_abs_u",
+            "rms_u",
         ):
             out[key] = {name: out[name][key] for name in self.runs}
         out["settings"] = self.settings
@@ -164,8 +180,38 @@ def simulate(
     """
     spec = metric.spec
     say = progress or (lambda s: print(s, file=sys.stderr, flush=True))
-    if rate <= 0 or t_final <= 0:
-        raise ArccmError("rate and t_final must be positive")
+    for name, v in (("t_final", t_final), ("rate", rate)):
+        if (
+            isinstance(v, bool)
+            or not isinstance(v, int | float)
+            or not (math.isfinite(v) and v > 0)
+        ):
+            raise ArccmError(f"{name} = {v!r} must be a finite number > 0")
+    if isinstance(degree, bool) or not isinstance(degree, int) or not 2 <= degree <= MAX_DEGREE:
+        raise ArccmError(
+            f"degree = {degree!r}: the geodesic degree must be an integer in [2, {MAX_DEGREE}]"
+        )
+    if nodes is not None and (
+        isinstance(nodes, bool)
+        or not isinstance(nodes, int)
+        or not degree + 1 <= nodes <= MAX_NODES
+    ):
+        raise ArccmError(
+            f"nodes = {nodes!r}: need an integer in [degree + 1, {MAX_NODES}] = [{degree + 1}, {MAX_NODES}]"
+        )
+    if t_final * rate > MAX_STEPS:
+        raise ArccmError(
+            f"t_final * rate = {t_final * rate:.3g} control steps; at most {MAX_STEPS:.0e} per run"
+        )
+    for name, v in (("x0", x0), ("x_offset", x_offset)):
+        if v is not None:
+            arr = np.asarray(v, dtype=float)
+            if arr.shape != (spec.n,) or not np.all(np.isfinite(arr)):
+                raise ArccmError(
+                    f"{name} must be {spec.n} finite numbers ({', '.join(spec.states)})"
+                )
+    if x0 is not None and x_offset is not None:
+        raise ArccmError("give x0 or x_offset, not both")
     theta_true = THETA_STAR if theta_true is None else np.asarray(theta_true, dtype=float)
     lo = np.array([spec.parameters[t][0] for t in spec.parameters])
     hi = np.array([spec.parameters[t][1] for t in spec.parameters])
@@ -173,6 +219,14 @@ def simulate(
     half_norm = float(np.linalg.norm(0.5 * (hi - lo)))
     if np.any(theta_true < lo) or np.any(theta_true > hi):
         raise ArccmError(f"theta_true {theta_true.tolist()} lies outside Theta")
+    _check_positive_definite(metric)
+    err = np.array([metric.estimation_error[t] for t in spec.parameters])
+    if metric.mode == "rigorous" and np.any(np.abs(mid - theta_true) > err + 1e-12):
+        raise ArccmError(
+            f"|theta_hat(0) - theta_true| = {np.abs(mid - theta_true).round(4).tolist()} exceeds the "
+            f"estimation error {err.tolist()} the metric's C1-R certificate covers; choose "
+            "theta_true closer to the midpoint of Theta or synthesise with a larger estimation_error"
+        )
     ref0 = GessowLopezReference(x2d0)
     xd0, _ = ref0.output(0.0, mid, np.zeros_like(mid))
     if x0 is None:
@@ -215,6 +269,7 @@ def simulate(
         nodes,
         theta_true,
         half_norm,
+        err,
         metric_idx,
         X_lo,
         X_hi,
@@ -233,6 +288,29 @@ def simulate(
     return SimulationResult(runs, metric, settings)
 
 
+def _check_positive_definite(metric: ContractionMetric, samples: int = 4000) -> None:
+    """Refuse a metric whose W is not positive definite on X × Θ (corners and samples)."""
+    from .verify import sample_box, structured_points
+
+    spec = metric.spec
+    box = [spec.domain[s] for s in spec.states] + [spec.parameters[t] for t in spec.parameters]
+    lo, hi = np.array(box).T
+    rng = np.random.default_rng(0)
+    unit = np.vstack(
+        [structured_points(len(box), 4096, rng), sample_box(rng, [(0, 1)] * len(box), samples)]
+    )
+    pts = lo + (hi - lo) * unit
+    W = metric.W(pts[:, : spec.n], pts[:, spec.n :])
+    with np.errstate(all="ignore"):
+        finite = np.isfinite(W).all(axis=(1, 2))
+        ok = finite.all() and np.linalg.eigvalsh(W)[:, 0].min() > 0
+    if not ok:
+        raise ArccmError(
+            "the metric's W is not positive definite on X x Theta; it cannot define an energy "
+            "(run 'arccm verify' on it)"
+        )
+
+
 @dataclass
 class _Context:
     """What both runs share."""
@@ -245,6 +323,7 @@ class _Context:
     nodes: int | None
     theta_true: np.ndarray
     half_norm: float  # max |θ̃|₂ over the estimation-error set (half-widths of Θ)
+    estimation_error: np.ndarray  # eᵢ of the metric's C1-R certificate
     metric_idx: list[int]
     X_lo: np.ndarray
     X_hi: np.ndarray
@@ -279,7 +358,7 @@ def _run(name, est, ref, ctx: _Context) -> Run:
     ms = np.empty(K + 1)
     res = np.empty(K + 1)
     its = np.empty(K + 1, dtype=int)
-    fallbacks = outside = geo_outside = 0
+    fallbacks = outside = geo_outside = outside_err = 0
     x = x0.copy()
     eb3 = 0.0
     wall0 = time.perf_counter()
@@ -299,6 +378,8 @@ def _run(name, est, ref, ctx: _Context) -> Run:
         X[k], XD[k], U[k], TH[k] = x, xd, u, th
         E[k], res[k], its[k] = geo.energy, geo.residual, geo.iterations
         fallbacks += geo.fallback
+        if np.any(np.abs(th - theta_true) > ctx.estimation_error + 1e-12):
+            outside_err += 1
         if np.any(x < X_lo) or np.any(x > X_hi):
             outside += 1
         if np.any(geo.points < X_lo) or np.any(geo.points > X_hi):
@@ -338,8 +419,30 @@ def _run(name, est, ref, ctx: _Context) -> Run:
             f"  warning: {name}: the state left the certified domain X at {outside} step(s), "
             f"a geodesic at {geo_outside} step(s); the bounds are not certified there"
         )
+    if outside_err and metric.mode == "rigorous":
+        say(
+            f"  warning: {name}: |theta_hat - theta_true| exceeded the certified estimation error at "
+            f"{outside_err} step(s); C1-R and the energy bounds are not certified there"
+        )
     return Run(
-        name, t, X, XD, U, TH, E, EB2, EB3, RHO, ms, res, its, fallbacks, outside, geo_outside, wall
+        name,
+        t,
+        X,
+        XD,
+        U,
+        TH,
+        E,
+        EB2,
+        EB3,
+        RHO,
+        ms,
+        res,
+        its,
+        fallbacks,
+        outside,
+        geo_outside,
+        wall,
+        outside_err if metric.mode == "rigorous" else 0,
     )
 
 
@@ -384,11 +487,14 @@ def add_arguments(ap) -> None:
     ap.add_argument(
         "metric", nargs="?", help="coefficient file (default: the packaged example metric)"
     )
-    ap.add_argument("--out", default="out", help="output folder (default: out)")
-    ap.add_argument("--t-final", type=float, default=10.0, help="simulated time in s (default 10)")
-    ap.add_argument("--rate", type=float, default=1000.0, help="control rate in Hz (default 1000)")
-    ap.add_argument("--x0", type=float, nargs=3, metavar=("X1", "X2", "X3"), help="initial state")
-    ap.add_argument(
+    ap.add_argument("-o", "--out", default="out", help="output folder")
+    ap.add_argument("--t-final", type=float, default=10.0, help="simulated time in s")
+    ap.add_argument("--rate", type=float, default=1000.0, help="control rate in Hz")
+    start = ap.add_mutually_exclusive_group()
+    start.add_argument(
+        "--x0", type=float, nargs=3, metavar=("X1", "X2", "X3"), help="initial state"
+    )
+    start.add_argument(
         "--offset",
         type=float,
         nargs=3,
@@ -411,13 +517,8 @@ def run_cli(args) -> int:
     metric = load_metric(path)
     metric.record["source_file"] = str(path)
     GessowLopezReference.check(metric.spec, str(path))
-    if args.degree < 2:
-        raise ArccmError("--degree must be at least 2")
     out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ArccmError(f"cannot create output folder {out}: {exc.strerror}") from None
+    check_output_dir(out)
     result = simulate(
         metric,
         t_final=args.t_final,
@@ -441,6 +542,10 @@ def run_cli(args) -> int:
             write_atomic(
                 out / name, lambda tmp, fig=fig: fig.savefig(tmp, dpi=200, bbox_inches="tight")
             )
+    if args.no_figures:
+        stale = [f for f in ("energy.png", "energy.pdf", "states.png") if (out / f).exists()]
+        if stale:
+            print(f"note: {', '.join(stale)} in {out} are from an earlier run (--no-figures)")
     print(format_table(summary))
     print(
         f"wrote {out}/summary.json, trajectory.csv"
@@ -467,10 +572,13 @@ def format_table(summary: dict) -> str:
         ("max E / EB3", "max_E_over_EB3", "{:.4f}"),
         ("E(0)", "initial_energy", "{:.4g}"),
         ("E(t_final)", "final_energy", "{:.4g}"),
+        ("peak |u|", "peak_abs_u", "{:.4g}"),
+        ("rms u", "rms_u", "{:.4g}"),
     ]
     lines = [
         f"lam = {summary['lam']:g} (distance rate), mu = {summary['mu']:g}, "
-        f"gamma = {summary['gamma']:.4g} (alpha = {summary['alpha']:.4g})",
+        f"gamma = {summary['gamma']:.4g} (alpha = {summary['alpha']:.4g}), "
+        f"c = {summary['matched_damping']:.4g}, mode {summary['mode']}",
         f"{'':<30}" + "".join(f"{n:>14}" for n in names),
     ]
     for label, key, fmt in rows:

@@ -13,30 +13,15 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import sympy
-from sympy.core.function import AppliedUndef
-from sympy.parsing.sympy_parser import parse_expr
 
 from .errors import SpecError
+from .expressions import CONSTANTS, FUNCTIONS, ExpressionError, parse
 from .poly import _non_polynomial_part
 
-#: Functions a dynamics expression may use (sympy names).
-FUNCTIONS = {
-    name: getattr(sympy, name)
-    for name in ("sin cos tan tanh sinh cosh exp log sqrt atan asin acos sech Abs".split())
-}
-FUNCTIONS.update({"abs": sympy.Abs, "pi": sympy.pi})
-
-# only what sympy's parser itself needs: every other name is a user symbol (and must be declared)
-_PARSER_GLOBALS = {
-    "Integer": sympy.Integer,
-    "Float": sympy.Float,
-    "Rational": sympy.Rational,
-    "Symbol": sympy.Symbol,
-    "Function": sympy.Function,
-}
-
-MODES = ("paper",)
+MODES = ("rigorous", "paper")
+PARAMETERS_AS = ("continuous", "grid")
 SOLVERS = ("clarabel", "scs")
 
 
@@ -45,6 +30,9 @@ class MetricOptions:
     degree: int = 4
     parameter_degree: int = 2
     parameters: list[str] | None = None  # metric parameters; None: those on unmatched rows
+    # "continuous": the metric parameters are SOS indeterminates on Θ (every θ certified);
+    # "grid": C1–C3 at the points of a grid with ``grid`` points per metric parameter
+    parameters_as: str = "continuous"
     grid: int = 21
 
 
@@ -57,9 +45,14 @@ class SynthesisOptions:
     w_hi: float = 1.0
     margin: float = 1e-3  # ε in C1 ⪯ −εI etc.
     gamma_min: float = 1e-3  # lower bound on γ (upper bound 1/γ_min on β = 1/γ)
-    matched_damping: float = 1.0  # c: C1's matched block is −c I (MATH.md §5)
+    matched_damping: float = 1.0  # c in paper mode: C1's matched block is −c I (MATH.md §5)
+    max_damping: float = 30.0  # rigorous mode: c is a decision variable in [0, max_damping]
+    # rigorous mode: a second solve minimises c with γ ≤ (1 + damping_slack)·γ* (0: skip it)
+    damping_slack: float = 0.05
+    # rigorous mode: |θ̂ᵢ − ϑᵢ| ≤ eᵢ covered by C1-R (default: the full width of Θᵢ)
+    estimation_error: dict[str, float] | None = None
     bisection_steps: int = 7
-    mode: str = "paper"
+    mode: str = "rigorous"
     solver: str = "clarabel"
     # degree in x of the Putinar multipliers σ_k: 2 loses nothing measurable on the example
     # (same γ as the full degree on a 5×5 grid) and makes C1's Gram blocks 12 instead of 20
@@ -109,6 +102,12 @@ class SystemSpec:
     @property
     def unactuated(self) -> list[int]:
         return [i for i in range(self.n) if i not in self.actuated]
+
+    @property
+    def estimation_error(self) -> dict[str, float]:
+        """eᵢ such that C1-R covers |θ̂ᵢ − ϑᵢ| ≤ eᵢ (default: the full width of Θᵢ)."""
+        given = self.synthesis.estimation_error or {}
+        return {t: min(given.get(t, hi - lo), hi - lo) for t, (lo, hi) in self.parameters.items()}
 
     @property
     def metric_parameters(self) -> list[str]:
@@ -200,9 +199,14 @@ def parse_spec(data: dict, source: str = "spec") -> SystemSpec:
 
 # ---- helpers ------------------------------------------------------------------------------
 def _check_identifier(nm, source, fld):
-    if not isinstance(nm, str) or not nm.isidentifier() or keyword.iskeyword(nm):
-        raise SpecError(source, fld, f"'{nm}' is not a valid name (letters, digits, _)")
-    if nm in FUNCTIONS:
+    if (
+        not isinstance(nm, str)
+        or not nm.isascii()
+        or not nm.isidentifier()
+        or keyword.iskeyword(nm)
+    ):
+        raise SpecError(source, fld, f"{nm!r} is not a valid name (ASCII letters, digits, _)")
+    if nm in FUNCTIONS or nm in CONSTANTS:
         raise SpecError(source, fld, f"'{nm}' is the name of a function; choose another name")
 
 
@@ -266,8 +270,19 @@ def _options(cls, raw, source, fld):
             if not (isinstance(v, list) and all(isinstance(t, str) for t in v)):
                 raise SpecError(source, fld, "parameters must be a list of parameter names")
             values[k] = list(v)
-        elif k in ("mode", "solver"):
-            allowed = MODES if k == "mode" else SOLVERS
+        elif k == "estimation_error":
+            if not (
+                isinstance(v, dict)
+                and all(isinstance(t, str) and _number(e) and e > 0 for t, e in v.items())
+            ):
+                raise SpecError(
+                    source,
+                    fld,
+                    "estimation_error must be a table name = bound > 0, e.g. { theta3 = 0.3 }",
+                )
+            values[k] = {t: float(e) for t, e in v.items()}
+        elif k in ("mode", "solver", "parameters_as"):
+            allowed = {"mode": MODES, "solver": SOLVERS, "parameters_as": PARAMETERS_AS}[k]
             if v not in allowed:
                 raise SpecError(source, fld, f"{k} = {v!r} is not one of {list(allowed)}")
             values[k] = v
@@ -286,32 +301,14 @@ def _options(cls, raw, source, fld):
 
 
 def _parse(expr_text, spec: SystemSpec, state: str):
-    local = {nm: sympy.Symbol(nm) for nm in spec.states + spec.inputs + list(spec.parameters)}
-    if not isinstance(expr_text, str):
-        raise SpecError(spec.source, "dynamics", f"{state} must be a string expression")
+    names = spec.states + spec.inputs + list(spec.parameters)
     try:
-        expr = parse_expr(expr_text, local_dict={**FUNCTIONS, **local}, global_dict=_PARSER_GLOBALS)
-    except Exception as exc:  # sympy raises many types for bad syntax
-        raise SpecError(
-            spec.source,
-            "dynamics",
-            f"{state} = {expr_text!r} cannot be parsed ({type(exc).__name__})",
-        ) from None
-    expr = sympy.sympify(expr)
-    for fn in expr.atoms(AppliedUndef):
-        raise SpecError(
-            spec.source,
-            "dynamics",
-            f"{state} uses the unknown function '{fn.func}'; known: {sorted(FUNCTIONS)}",
-        )
-    unknown = sorted(str(s) for s in expr.free_symbols if str(s) not in local)
-    if unknown:
-        raise SpecError(
-            spec.source,
-            "dynamics",
-            f"{state} uses '{unknown[0]}', which is not a declared state, input or parameter",
-        )
-    return expr
+        return parse(expr_text, names)
+    except ExpressionError as exc:
+        msg = str(exc)
+        if "which is not a declared name" in msg:
+            msg = msg.replace("a declared name", "a declared state, input or parameter")
+        raise SpecError(spec.source, "dynamics", f"{state} {msg}") from None
 
 
 def _extract(spec: SystemSpec) -> None:
@@ -350,6 +347,7 @@ def _extract(spec: SystemSpec) -> None:
                     f"factor {B[i, j]}; arccm needs a constant input matrix B",
                 )
     spec.f, spec.D, spec.B = f, D, B
+    _check_finite_on_domain(spec, f, D)
     for j in range(spec.m):
         rows = [i for i in range(spec.n) if B[i, j] != 0]
         if len(rows) != 1:
@@ -390,6 +388,13 @@ def _check_options(spec: SystemSpec) -> None:
                     "metric",
                     f"parameters names '{t}', which is not a declared parameter",
                 )
+    for t in spec.synthesis.estimation_error or {}:
+        if t not in spec.parameters:
+            raise SpecError(
+                spec.source,
+                "synthesis",
+                f"estimation_error names '{t}', which is not a declared parameter {list(spec.parameters)}",
+            )
     if spec.metric.grid < 2 and spec.metric_parameters:
         raise SpecError(
             spec.source, "metric", "grid must be at least 2 points per metric parameter"
@@ -403,3 +408,58 @@ def _check_options(spec: SystemSpec) -> None:
         )
     if not 0 < syn.w_lo < syn.w_hi:
         raise SpecError(spec.source, "synthesis", "need 0 < w_lo < w_hi")
+    for name in ("gamma_min", "margin"):
+        if not getattr(syn, name) > 0:
+            raise SpecError(spec.source, "synthesis", f"{name} must be > 0")
+    if syn.mode == "rigorous" and not syn.max_damping > 0:
+        raise SpecError(spec.source, "synthesis", "max_damping must be > 0")
+
+
+def check_rates(lam, mu, adaptation_rate, source: str) -> None:
+    """λ and μ given as overrides: a number > 0 or [low, high] with 0 < low < high."""
+    for name, v in (("lam", lam), ("mu", mu)):
+        ok = (_number(v) and v > 0) or (
+            isinstance(v, list)
+            and len(v) == 2
+            and all(_number(t) and t > 0 for t in v)
+            and v[0] < v[1]
+        )
+        if v is not None and not ok:
+            raise SpecError(
+                source,
+                "synthesis",
+                f"{name} = {v!r} must be a number > 0 or [low, high] with 0 < low < high",
+            )
+    if isinstance(lam, list) and isinstance(mu, list) and adaptation_rate is None:
+        raise SpecError(
+            source,
+            "synthesis",
+            "searching both lam and mu maximises 2*lam - mu*r; give adaptation_rate = r "
+            "(or --adaptation-rate R)",
+        )
+
+
+def _check_finite_on_domain(spec: SystemSpec, f, D) -> None:
+    """f and D must be finite on X: evaluated at the corners, the centre and 4096 points."""
+    x = sympy.symbols(spec.states)
+    lo = np.array([spec.domain[s][0] for s in spec.states])
+    hi = np.array([spec.domain[s][1] for s in spec.states])
+    rng = np.random.default_rng(0)
+    corners = lo + (hi - lo) * ((np.arange(2 ** min(spec.n, 12))[:, None] >> np.arange(spec.n)) & 1)
+    pts = np.vstack([corners, 0.5 * (lo + hi), lo + (hi - lo) * rng.random((4096, spec.n))])
+    for i, s in enumerate(spec.states):
+        for part in [f[i], *(D[i, j] for j in range(spec.p))]:
+            if not part.free_symbols:
+                continue
+            fn = sympy.lambdify(x, part, modules="numpy")
+            with np.errstate(all="ignore"):
+                val = np.broadcast_to(np.asarray(fn(*pts.T), dtype=complex), pts.shape[:1])
+            bad = ~np.isfinite(val) | (np.abs(val.imag) > 0)
+            if bad.any():
+                at = np.round(pts[np.argmax(bad)], 4).tolist()
+                raise SpecError(
+                    spec.source,
+                    "dynamics",
+                    f"{s} is not finite and real on the domain (its term {part} at x = {at}); "
+                    "shrink [domain] so that every function is defined on it",
+                )

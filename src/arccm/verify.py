@@ -1,16 +1,20 @@
-"""Sampling check of a metric, independent of the synthesis path.
+"""Independent check of a metric: random samples plus the corners and faces of the boxes.
 
-At (x, θ) drawn uniformly in X × Θ (all parameters, not only the grid) every condition is
-re-evaluated from the metric's W, ∂W, Y and the *true* dynamics (tanh, sech², …), with the
-Jacobian by complex-step differentiation rather than sympy's (MATH.md §6):
+Every condition is re-evaluated from the metric's W, ∂W, Y and the *true* dynamics (tanh,
+sech², …), with the Jacobian by complex-step differentiation rather than sympy's (docs/math.md):
 
-    C1    −∂_F W + He(A W + B Y) + 2λW + (1/γ) D Dᵀ ⪯ 0
-    C1-R  the same with A_ϑ, F_ϑ for an independent ϑ ∈ Θ in the dynamics slots (§4)
+    C1    −∂_F W + He(A W + B Y) + 2λW + (1/γ) D Dᵀ ⪯ 0        (θ the same everywhere)
+    C1-R  the same with A_ϑ, F_ϑ in the dynamics slots, ϑ ∈ Θ, |ϑᵢ − θ̂ᵢ| ≤ eᵢ  (§4)
     C3    −μW ⪯ ∂W/∂θᵢ ⪯ μW  (metric parameters)
     bounds  w_lo I ⪯ W ⪯ w_hi I
 
-Realised λ: ½ min over samples of the smallest generalised eigenvalue of (−C1₀, W), C1₀ = C1
-without its 2λW; realised μ: the largest |eig(W⁻¹ ∂W/∂θᵢ)|. Sampling is evidence, not proof.
+Points: ``samples`` uniform in X × Θ (× the ϑ box), then a deterministic set where worst
+cases sit — every corner of X × Θ × ϑ-box, every point with one coordinate at its midpoint
+and the rest at corners, and the centre (a seeded subset of them when there are more than
+``max_structured``). A non-finite value or a W that is not positive definite is a violation,
+never skipped. Realised λ: ½ min of the smallest generalised eigenvalue of (−C1₀, W),
+C1₀ = C1 without 2λW; realised μ: the largest |eig(W⁻¹ ∂W/∂θᵢ)|. This is evidence, not proof:
+the proof is the SOS certificate (``certificate_basis`` in the file).
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import numpy as np
 from .metric import ContractionMetric
 
 TOL = 1e-8  # an eigenvalue above this counts as a violation
+NAMES = ("C1", "C1-R", "C3", "bounds")
 
 
 @dataclass
@@ -31,6 +36,8 @@ class Condition:
     max_eig: float
     violations: int
     claimed: bool
+    structured_max_eig: float = -np.inf
+    structured_violations: int = 0
 
 
 @dataclass
@@ -41,34 +48,46 @@ class VerificationReport:
     realised_lam: float
     realised_mu: float
     seconds: float
+    structured_points: int = 0
     tol: float = TOL
     notes: list[str] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
-        return all(c.violations == 0 for c in self.conditions if c.claimed)
+        return all(
+            c.violations == 0 and c.structured_violations == 0 for c in self.conditions if c.claimed
+        ) and np.isfinite(self.realised_lam)
 
     def to_dict(self) -> dict:
         return {
             "samples": self.samples,
+            "structured_points": self.structured_points,
             "seed": self.seed,
             "tol": self.tol,
-            "ok": self.ok,
+            "ok": bool(self.ok),
             "realised_lam": self.realised_lam,
             "realised_mu": self.realised_mu,
             "seconds": round(self.seconds, 3),
-            "conditions": [c.__dict__ for c in self.conditions],
+            "conditions": [
+                {
+                    k: (float(v) if isinstance(v, float | np.floating) else v)
+                    for k, v in c.__dict__.items()
+                }
+                for c in self.conditions
+            ],
         }
 
     def table(self, metric: ContractionMetric) -> str:
         lines = [
-            f"verify: {self.samples} samples (seed {self.seed}) uniform in X x Theta, "
-            f"mode '{metric.mode}', {self.seconds:.2f} s",
-            f"{'condition':<10} {'max eig':>12} {'violations':>11}  claimed",
+            f"verify: {self.samples} samples (seed {self.seed}) uniform in X x Theta x vartheta-box "
+            f"and {self.structured_points} corner/face points, mode '{metric.mode}', {self.seconds:.2f} s",
+            f"{'condition':<10} {'max eig':>12} {'violations':>11} {'corner max':>12} "
+            f"{'violations':>11}  claimed",
         ]
         for c in self.conditions:
             lines.append(
-                f"{c.name:<10} {c.max_eig:>12.4e} {c.violations:>11d}  {'yes' if c.claimed else 'no (reported)'}"
+                f"{c.name:<10} {c.max_eig:>12.4e} {c.violations:>11d} {c.structured_max_eig:>12.4e} "
+                f"{c.structured_violations:>11d}  {'yes' if c.claimed else 'no (reported)'}"
             )
         lines.append(
             f"realised lam = {self.realised_lam:.4f} (claimed {metric.lam:g}, distance rate; "
@@ -76,9 +95,9 @@ class VerificationReport:
         )
         lines += self.notes
         lines.append(
-            "PASS: every claimed condition holds at every sample"
+            "PASS: every claimed condition holds at every point checked"
             if self.ok
-            else "FAIL: a claimed condition is violated at some sample"
+            else "FAIL: a claimed condition is violated at some point (see docs/math.md)"
         )
         return "\n".join(lines)
 
@@ -91,8 +110,14 @@ def sample_box(rng, box: list[tuple[float, float]], N: int) -> np.ndarray:
     return lo + (hi - lo) * rng.random((N, len(box)))
 
 
-def _sym_max_eig(X):
-    return np.linalg.eigvalsh(0.5 * (X + np.swapaxes(X, -1, -2)))[..., -1]
+def _max_eig(X):
+    """Largest eigenvalue of the symmetric part; +inf where an entry is not finite."""
+    out = np.full(X.shape[0], np.inf)
+    ok = np.isfinite(X).all(axis=(-2, -1))
+    if ok.any():
+        S = X[ok]
+        out[ok] = np.linalg.eigvalsh(0.5 * (S + np.swapaxes(S, -1, -2)))[..., -1]
+    return out
 
 
 def _generalised_eigs(C, L):
@@ -101,29 +126,45 @@ def _generalised_eigs(C, L):
     return np.linalg.eigvalsh(0.5 * (S + np.swapaxes(S, 1, 2)))
 
 
-def verify(
-    metric: ContractionMetric, samples: int = 100_000, seed: int = 0, chunk: int = 25_000
-) -> VerificationReport:
-    """Check C1, C1-R, C3 and the bounds at random points (see module docstring)."""
-    t0 = time.perf_counter()
-    spec, dyn = metric.spec, metric.dynamics
-    rng = np.random.default_rng(seed)
-    X = [spec.domain[s] for s in spec.states]
-    TH = [spec.parameters[t] for t in spec.parameters]
-    metric_idx = [list(spec.parameters).index(t) for t in spec.metric_parameters]
-    n = spec.n
-    I = np.eye(n)
-    worst = {k: -np.inf for k in ("C1", "C1-R", "C3", "bounds")}
-    bad = dict.fromkeys(worst, 0)
-    lam_min, mu_max = np.inf, 0.0
-    done = 0
-    while done < samples:
-        N = min(chunk, samples - done)
-        x = sample_box(rng, X, N)
-        th = sample_box(rng, TH, N)
-        vth = sample_box(rng, TH, N)
+def structured_points(dim: int, max_points: int, rng) -> np.ndarray:
+    """Points of [0, 1]^dim: all corners, one coordinate at ½ with the rest at corners, centre."""
+    n_corner = 2**dim
+    if n_corner * (1 + dim / 2) <= max_points:
+        corners = (np.arange(n_corner)[:, None] >> np.arange(dim)[None, :]) & 1
+        corners = corners.astype(float)
+        faces = []
+        for j in range(dim):
+            f = corners[corners[:, j] == 0].copy()
+            f[:, j] = 0.5
+            faces.append(f)
+        return np.vstack([corners, *faces, np.full((1, dim), 0.5)])
+    pts = rng.integers(0, 2, (max_points, dim)).astype(float)
+    k = max_points // 2
+    pts[np.arange(k, max_points), rng.integers(0, dim, max_points - k)] = 0.5
+    return np.vstack([pts, np.full((1, dim), 0.5)])
+
+
+class _Checker:
+    """Evaluates every condition at given (x, θ̂, ϑ) and keeps the worst values."""
+
+    def __init__(self, metric: ContractionMetric):
+        self.metric = metric
+        spec = metric.spec
+        self.metric_idx = [list(spec.parameters).index(t) for t in spec.metric_parameters]
+        self.worst = {k: -np.inf for k in NAMES}
+        self.bad = dict.fromkeys(NAMES, 0)
+        self.lam_min, self.mu_max = np.inf, 0.0
+        self.not_pd = 0
+
+    def __call__(self, x, th, vth):
+        metric, dyn = self.metric, self.metric.dynamics
+        N, n = x.shape
         W = metric.W(x, th).reshape(N, n, n)
-        pd = np.linalg.eigvalsh(W)[:, 0] > 0  # realised λ, μ use the samples where W ≻ 0
+        finite = np.isfinite(W).all(axis=(1, 2))
+        pd = np.zeros(N, dtype=bool)
+        if finite.any():
+            pd[finite] = np.linalg.eigvalsh(W[finite])[:, 0] > 0
+        self.not_pd += int(np.sum(~pd))
         L = np.linalg.cholesky(W[pd])
         dW = metric.dW_dx(x, th).reshape(N, n, n, n)
         Y = metric.Y(x, th).reshape(N, metric.m, n)
@@ -136,48 +177,119 @@ def verify(
             F = dyn.drift(x, theta_dyn)
             AW = A @ W
             C = -np.einsum("nk,nkij->nij", F, dW) + AW + np.swapaxes(AW, 1, 2) + common
-            e = _sym_max_eig(C)
-            worst[name] = max(worst[name], float(e.max()))
-            bad[name] += int(np.sum(e > TOL))
+            self._record(name, _max_eig(C))
             if name == "C1" and pd.any():
                 C0 = C[pd] - 2 * metric.lam * W[pd]
-                lam_min = min(lam_min, 0.5 * float(_generalised_eigs(-C0, L)[:, 0].min()))
-        if metric_idx:
-            dth = metric.dW_dtheta(x, th).reshape(N, spec.p, n, n)
-            for i in metric_idx:
+                e = (
+                    _generalised_eigs(-C0, L)[:, 0]
+                    if np.isfinite(C0).all()
+                    else np.array([-np.inf])
+                )
+                self.lam_min = min(self.lam_min, 0.5 * float(np.min(e)))
+        if self.metric_idx:
+            dth = metric.dW_dtheta(x, th).reshape(N, metric.p, n, n)
+            for i in self.metric_idx:
                 G = dth[:, i]
-                e = np.maximum(_sym_max_eig(G - metric.mu * W), _sym_max_eig(-G - metric.mu * W))
-                worst["C3"] = max(worst["C3"], float(e.max()))
-                bad["C3"] += int(np.sum(e > TOL))
+                self._record(
+                    "C3", np.maximum(_max_eig(G - metric.mu * W), _max_eig(-G - metric.mu * W))
+                )
                 if pd.any():
-                    mu_max = max(mu_max, float(np.abs(_generalised_eigs(G[pd], L)).max()))
-        eb = np.maximum(_sym_max_eig(metric.w_lo * I - W), _sym_max_eig(W - metric.w_hi * I))
-        worst["bounds"] = max(worst["bounds"], float(eb.max()))
-        bad["bounds"] += int(np.sum(eb > TOL))
+                    self.mu_max = max(self.mu_max, float(np.abs(_generalised_eigs(G[pd], L)).max()))
+        I = np.eye(n)
+        self._record(
+            "bounds", np.maximum(_max_eig(metric.w_lo * I - W), _max_eig(W - metric.w_hi * I))
+        )
+
+    def _record(self, name, e):
+        self.worst[name] = max(self.worst[name], float(e.max()))
+        self.bad[name] += int(np.sum(~(e <= TOL)))
+
+    def take(self):
+        out = (dict(self.worst), dict(self.bad))
+        self.worst = {k: -np.inf for k in NAMES}
+        self.bad = dict.fromkeys(NAMES, 0)
+        return out
+
+
+def _dynamics_box(th, lo, hi, err):
+    """ϑ-box for each θ̂: Θ ∩ [θ̂ − e, θ̂ + e] (N, p) lower and upper ends."""
+    return np.maximum(lo, th - err), np.minimum(hi, th + err)
+
+
+def verify(
+    metric: ContractionMetric,
+    samples: int = 100_000,
+    seed: int = 0,
+    chunk: int = 25_000,
+    max_structured: int = 20_000,
+) -> VerificationReport:
+    """Check C1, C1-R, C3 and the bounds at random and structured points (module docstring).
+
+    C1-R is claimed for rigorous-mode metrics and reported for paper-mode ones.
+    """
+    t0 = time.perf_counter()
+    spec = metric.spec
+    rng = np.random.default_rng(seed)
+    X = [spec.domain[s] for s in spec.states]
+    TH = [spec.parameters[t] for t in spec.parameters]
+    lo = np.array([b[0] for b in TH])
+    hi = np.array([b[1] for b in TH])
+    err = np.array([metric.estimation_error[t] for t in spec.parameters])
+    check = _Checker(metric)
+    done = 0
+    while done < samples:
+        N = min(chunk, samples - done)
+        x = sample_box(rng, X, N)
+        th = sample_box(rng, TH, N)
+        vlo, vhi = _dynamics_box(th, lo, hi, err)
+        vth = vlo + (vhi - vlo) * rng.random(th.shape)
+        check(x, th, vth)
         done += N
+    random_worst, random_bad = check.take()
+    n, p = spec.n, spec.p
+    S = structured_points(n + 2 * p, max_structured, rng)
+    xlo, xhi = np.array([b[0] for b in X]), np.array([b[1] for b in X])
+    x = xlo + (xhi - xlo) * S[:, :n]
+    th = lo + (hi - lo) * S[:, n : n + p]
+    vlo, vhi = _dynamics_box(th, lo, hi, err)
+    vth = vlo + (vhi - vlo) * S[:, n + p :]
+    for k in range(0, S.shape[0], chunk):
+        check(x[k : k + chunk], th[k : k + chunk], vth[k : k + chunk])
+    corner_worst, corner_bad = check.take()
     rigorous = metric.mode == "rigorous"
-    conditions = [
-        Condition("C1", worst["C1"], bad["C1"], True),
-        Condition("C1-R", worst["C1-R"], bad["C1-R"], rigorous),
-    ]
-    if metric_idx:
-        conditions.append(Condition("C3", worst["C3"], bad["C3"], True))
-    conditions.append(Condition("bounds", worst["bounds"], bad["bounds"], True))
+    conditions = []
+    for name in NAMES:
+        if name == "C3" and not check.metric_idx:
+            continue
+        conditions.append(
+            Condition(
+                name,
+                random_worst[name],
+                random_bad[name],
+                name != "C1-R" or rigorous,
+                corner_worst[name],
+                corner_bad[name],
+            )
+        )
     notes = []
     if not rigorous:
         notes.append(
-            "C1-R (MATH.md sec. 4: metric at theta_hat, dynamics at an independent theta) "
-            "is reported, not claimed: this metric was synthesised in paper mode"
+            "C1-R (metric at theta_hat, dynamics at another vartheta; docs/math.md sec. 4) is "
+            "reported, not claimed: this metric was synthesised in paper mode"
         )
+    if check.not_pd:
+        notes.append(f"W is not positive definite (or not finite) at {check.not_pd} point(s)")
+    lam_min = check.lam_min
     if not np.isfinite(lam_min):
-        notes.append("W is not positive definite at any sample: realised lam is undefined")
+        notes.append("W is not positive definite at any point: realised lam is undefined")
         lam_min = float("nan")
     return VerificationReport(
         samples,
         seed,
         conditions,
         lam_min,
-        mu_max if metric_idx else 0.0,
+        check.mu_max if check.metric_idx else 0.0,
         time.perf_counter() - t0,
+        structured_points=int(S.shape[0]),
         notes=notes,
     )

@@ -12,6 +12,7 @@ sparse equality block per constraint: G·svec(Q) = coefficients of P (affine in 
 
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -61,6 +62,9 @@ class SOSConstraint:
     monomials: np.ndarray
     G: sp.csr_array
     P: sp.csr_array  # (M, 1 + ndec) coefficients of yᵀPy in the rows of ``monomials``
+    margin: float = 0.0  # P ⪰ margin·I is what was asked; the certificate is checked against it
+    unboxed: tuple[str, ...] = ()  # variables P depends on that have no box
+    auxiliary: bool = False  # a bound on decision values only (e.g. β ≥ 0), not a certificate
 
     @property
     def n_rows(self) -> int:
@@ -114,7 +118,11 @@ class SOSResult:
         ]
 
     def certificate(self, constraint: SOSConstraint) -> dict:
-        """Smallest Gram eigenvalue and largest coefficient-matching residual."""
+        """Smallest Gram eigenvalue, largest coefficient-matching residual, and the verdict.
+
+        ``certified`` is true when the deficit is at most the constraint's own margin and
+        every variable the constraint depends on has a box (the deficit bound needs it).
+        """
         grams = self.gram(constraint)
         q = np.concatenate(
             [self.output.x[b.column : b.column + svec_size(b.size)] for b, _ in grams]
@@ -124,15 +132,23 @@ class SOSResult:
         P = sp.hstack([P, sp.csr_array((P.shape[0], 1 + self.program.ndec - P.shape[1]))])
         residual = constraint.G @ q - P @ d
         mins = [float(np.linalg.eigvalsh(Q)[0]) if Q.size else 0.0 for _, Q in grams]
-        # On the unit box with |y| = 1: |y⊗z|² <= N and every monomial is at most 1, so
-        # P − margin·I ⪰ −deficit·I with deficit = Σ N·max(0, −λ_min) + Σ|residual|.
-        deficit = sum(b.size * max(0.0, -m) for (b, _), m in zip(grams, mins, strict=True))
+        # On the unit box with |y| = 1 every monomial is at most 1 in size and a multipartite
+        # basis vector v = (y_i z_i(t))_i has |v|² = Σ y_i² |z_i|² <= max_i N_i (N_i monomials
+        # of row i; 0 <= g_k <= 1 for the multipliers), so P − margin·I ⪰ −deficit·I with
+        # deficit = Σ_blocks max_i N_i · max(0, −λ_min) + Σ|residual|.
+        k = constraint.size
+        deficit = sum(
+            _largest_row(b.basis, k) * max(0.0, -m) for (b, _), m in zip(grams, mins, strict=True)
+        )
         deficit += float(np.abs(residual).sum())
         return {
             "name": constraint.name,
             "min_gram_eig": min(mins) if mins else 0.0,
             "max_residual": float(np.abs(residual).max()) if residual.size else 0.0,
             "deficit": deficit,
+            "margin": constraint.margin,
+            "certified": bool(deficit <= constraint.margin and not constraint.unboxed),
+            "unboxed": list(constraint.unboxed),
             "gram_sizes": [b.size for b, _ in grams],
         }
 
@@ -185,11 +201,13 @@ class SOSProgram:
         margin: float = 0.0,
         name: str = "",
         multiplier_degree: int | None = None,
+        auxiliary: bool = False,
     ) -> SOSConstraint:
         """P(v) − margin·I ⪰ 0 for all v in ``domain`` (a box; None: everywhere).
 
         ``multiplier_degree`` fixes the degree of the Putinar multipliers σ_k in v
         (default: the largest that keeps the certificate's degree, per row of P).
+        ``auxiliary`` marks a bound on decision values that is not part of a certificate.
         """
         if P.shape[0] != P.shape[1]:
             raise ValueError(f"an SOS constraint needs a square matrix, got {P.shape}")
@@ -208,6 +226,8 @@ class SOSProgram:
                 raise ValueError(f"domain of {v} is empty: [{lo}, {hi}]")
             i = self.variables.index(v)
             center[i], radius[i] = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        used = np.nonzero(P.exps.any(axis=0))[0]
+        unboxed = tuple(self.variables[i] for i in used if self.variables[i] not in domain)
         P = P.scale_variables(center, radius)
         joint_exps, joint_coef = _joint(P)
         box = [self.variables.index(v) for v in domain]
@@ -239,6 +259,9 @@ class SOSProgram:
             monomials=template.monomials,
             G=template.G,
             P=sp.csr_array(sel @ joint_coef),
+            margin=float(margin),
+            unboxed=unboxed,
+            auxiliary=auxiliary,
         )
         self.constraints.append(con)
         return con
@@ -264,6 +287,16 @@ class SOSProgram:
             "psd_blocks": len(sizes),
             "largest_block": max(sizes, default=0),
         }
+
+    def memory_estimate(self) -> float:
+        """Bytes an interior-point solve needs: each PSD block of side N is a dense
+        N(N+1)/2-square block of the KKT system; 7× that (factor, workspace) matches the
+        peak memory measured with Clarabel on the example (3.3 GB and 8.8 GB runs)."""
+        return (
+            7.0
+            * 8.0
+            * sum(float(svec_size(b.size)) ** 2 for con in self.constraints for b in con.blocks)
+        )
 
     def build(self) -> ConicProblem:
         """The conic problem: x = [d; svec(Q_1); svec(Q_2); ...]."""
@@ -320,6 +353,15 @@ class SOSProgram:
         """Build and solve. The result's status is never 'optimal' unless the solver said so."""
         if solver not in BACKENDS:
             raise ValueError(f"unknown solver '{solver}'; choose one of {BACKENDS}")
+        need, have = self.memory_estimate(), _available_memory()
+        if have and need > 0.9 * have:
+            largest = max((b.size for c in self.constraints for b in c.blocks), default=0)
+            raise MemoryError(
+                f"the SOS program needs about {need / 2**30:.1f} GB "
+                f"({sum(len(c.blocks) for c in self.constraints)} PSD blocks, the largest "
+                f"{largest}x{largest}) but {have / 2**30:.1f} GB are available; lower the "
+                "degrees, the multiplier degree or the number of grid points"
+            )
         t0 = time.perf_counter()
         if solver == "cvxpy":
             from . import cvxpy_backend
@@ -332,10 +374,52 @@ class SOSProgram:
                 from . import clarabel_backend as backend
             else:
                 from . import scs_backend as backend
-            output = backend.solve(problem, verbose=verbose, **options)
+            output = _interruptible(lambda: backend.solve(problem, verbose=verbose, **options))
         if output.x is not None and self._sense < 0:
             output.objective = -output.objective
         return SOSResult(self, output, build_time)
+
+
+def _available_memory() -> float:
+    """MemAvailable from /proc/meminfo in bytes (0 when unknown)."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 0.0
+
+
+def _interruptible(solve):
+    """Run ``solve()`` in a worker thread so that Ctrl-C reaches the caller within 0.2 s.
+
+    The solvers release the GIL; on KeyboardInterrupt the worker is abandoned (a daemon
+    thread) and the exception propagates, so nothing is written after it.
+    """
+    box: dict = {}
+
+    def work():
+        try:
+            box["out"] = solve()
+        except BaseException as exc:  # noqa: BLE001 - re-raised in the caller's thread
+            box["error"] = exc
+
+    worker = threading.Thread(target=work, name="arccm-solver", daemon=True)
+    worker.start()
+    while worker.is_alive():
+        worker.join(0.2)
+    if "error" in box:
+        raise box["error"]
+    return box["out"]
+
+
+def _largest_row(basis: np.ndarray, k: int) -> int:
+    """The largest number of basis monomials that belong to one row y_i."""
+    if basis.shape[0] == 0:
+        return 0
+    return int(np.bincount(np.argmax(basis[:, :k], axis=1), minlength=k).max())
 
 
 def _joint(P: PolyMatrix):

@@ -1,0 +1,57 @@
+"""When a solve counts: every certificate checks, whatever the solver's status.
+
+A solver's "optimal" is a claim about tolerances, not a proof; what a result rests on is the
+check of each SOS constraint against its own margin (:meth:`arccm.sos.SOSResult.certificate`)
+and a finite γ (β = 1/γ > 0). The same rule decides every bisection step and the final solve.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .base import Program
+
+#: β at or below this is "γ unbounded": the unmatched uncertainty is not absorbed
+BETA_MIN = 1e-12
+
+
+@dataclass
+class Verdict:
+    accepted: bool
+    reason: str
+    certificates: list[dict] = field(default_factory=list)
+    beta: float | None = None
+    damping: float | None = None
+
+    @property
+    def certified(self) -> int:
+        return sum(c["certified"] for c in self.certificates)
+
+
+def judge(program: Program, result) -> Verdict:
+    """Check a solve of ``program``: certificates of every non-auxiliary constraint, β > 0."""
+    if result.output.x is None:
+        return Verdict(False, f"solver status '{result.status}' ({result.output.raw_status})")
+    certs = [result.certificate(c) for c in program.sos.constraints if not c.auxiliary]
+    beta = result.scalar(program.beta) if program.beta is not None else None
+    damping = (
+        program.damping if isinstance(program.damping, float) else result.scalar(program.damping)
+    )
+    failing = [c for c in certs if not c["certified"]]
+    if failing:
+        worst = max(failing, key=lambda c: c["deficit"])
+        why = (
+            f"variables {worst['unboxed']} have no box"
+            if worst["unboxed"]
+            else f"deficit {worst['deficit']:.2e} > margin {worst['margin']:g}"
+        )
+        return Verdict(
+            False,
+            f"{len(failing)} of {len(certs)} certificates do not check (worst '{worst['name']}': {why})",
+            certs,
+            beta,
+            damping,
+        )
+    if beta is not None and beta <= BETA_MIN:
+        return Verdict(False, "beta = 1/gamma = 0: gamma unbounded", certs, beta, damping)
+    return Verdict(True, f"all {len(certs)} certificates checked", certs, beta, damping)

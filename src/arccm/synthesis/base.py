@@ -1,0 +1,228 @@
+"""What every formulation shares: W, the treatment of θ, C3, the bounds, vertices and boxes.
+
+A formulation turns the spec into one SOS program per (λ, μ) (:meth:`Formulation.program`).
+The shared parts (MATH.md §2, §6):
+
+* W_θ(x): a symmetric polynomial in the unactuated states x_U (degree ``degree``) and the
+  metric parameters (degree ``parameter_degree``), so C2 holds by construction;
+* the metric parameters either on a grid (every condition at every grid point) or as SOS
+  indeterminates on Θ with their own Putinar multipliers ("continuous": every θ ∈ Θ);
+* C3: μW ∓ ∂W/∂θᵢ ⪰ εI and the bounds (w_lo + ε)I ⪯ W ⪯ (w_hi − ε)I;
+* a C1-type condition C(v) ⪯ 0 multi-affine in some variables (actuated states, parameters
+  at vertices) is imposed at the vertices of their box — exact, because λ_max of a matrix
+  affine in one variable is convex in it — and as a matrix SOS in the others.
+
+Subclasses say what C1 is (:meth:`Formulation.c1_conditions`).
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+import sympy
+
+from ..errors import ArccmError
+from ..poly import PolyMatrix, from_sympy, monomials
+from ..sos import SOSProgram
+from ..spec import SystemSpec
+
+
+@dataclass
+class Program:
+    """An SOS program for fixed (λ, μ) and the decision polynomials a metric is read from."""
+
+    sos: SOSProgram
+    W: PolyMatrix
+    beta: PolyMatrix | None  # β = 1/γ (None: no parameters)
+    damping: PolyMatrix | float  # c (a decision variable in rigorous mode)
+
+
+class Parameters:
+    """How the metric parameters are covered: a grid of points, or continuously on Θ."""
+
+    def __init__(self, spec: SystemSpec, how: str, grid: int):
+        self.how = how
+        self.names = spec.metric_parameters
+        self.box = {t: spec.parameters[t] for t in self.names}
+        if how == "grid":
+            axes = [np.linspace(*spec.parameters[t], grid) for t in self.names]
+            self.points = [
+                dict(zip(self.names, pt, strict=True)) for pt in itertools.product(*axes)
+            ]
+            self.points_per_parameter = grid
+        else:
+            self.points = [{}]  # one "point": θ stays an indeterminate
+            self.points_per_parameter = None
+
+    @property
+    def domain(self) -> dict:
+        """Extra box of the SOS indeterminates: Θ for the metric parameters when continuous."""
+        return dict(self.box) if self.how == "continuous" else {}
+
+    def describe(self) -> str:
+        if self.how == "continuous" or not self.names:
+            return "all theta in Theta"
+        return f"the {len(self.points)} grid points of ({', '.join(self.names)})"
+
+    def record(self) -> dict:
+        rec = {"parameters": self.names, "parameters_as": self.how}
+        if self.how == "grid":
+            rec["points_per_parameter"] = self.points_per_parameter
+            rec["values"] = {t: sorted({p[t] for p in self.points}) for t in self.names}
+        return rec
+
+
+class Formulation:
+    """Base of the formulations: variables, W, C3, bounds and the vertex/box logic."""
+
+    mode = ""
+
+    def __init__(self, spec: SystemSpec, parameters: Parameters, extra_variables=()):
+        self.spec = spec
+        self.parameters = parameters
+        self.vars = spec.states + list(spec.parameters) + list(extra_variables)
+        self.U, self.R = spec.unactuated, spec.actuated
+        self.metric_params = spec.metric_parameters
+        self.other_params = [t for t in spec.parameters if t not in self.metric_params]
+        idx = {v: i for i, v in enumerate(self.vars)}
+        mx = monomials(len(self.vars), spec.metric.degree, only=self.U)
+        mp = (
+            monomials(
+                len(self.vars),
+                spec.metric.parameter_degree,
+                only=[idx[t] for t in self.metric_params],
+            )
+            if self.metric_params
+            else mx[:1] * 0
+        )
+        self.W_monomials = (mx[:, None, :] + mp[None, :, :]).reshape(-1, len(self.vars))
+        x, th = spec.symbols
+        F = spec.f + (spec.D * sympy.Matrix(th) if spec.p else sympy.zeros(spec.n, 1))
+        FU = F.extract(self.U, [0])
+        self.F_U = [self.poly(FU[k]) for k in range(len(self.U))]
+        self.A_U = self.poly(FU.jacobian(sympy.Matrix(x)))
+        DU = spec.D.extract(self.U, list(range(spec.p))) if spec.p else None
+        self.DDt = self.poly(DU * DU.T) if DU is not None and any(DU) else None
+        self.box_U = {spec.states[i]: spec.domain[spec.states[i]] for i in self.U}
+        #: boxes of every variable that may be put at vertices or become an indeterminate
+        self.boxes = {**spec.domain, **spec.parameters}
+
+    def check_size(self) -> None:
+        """Refuse, before formulating anything, a program that cannot fit in memory.
+
+        A lower estimate: the Gram basis of W ⪰ w_lo I alone has about
+        C(|U| + ⌈d/2⌉, ⌈d/2⌉)·C(p_m + ⌈d_θ/2⌉, ⌈d_θ/2⌉) monomials per row.
+        """
+        from math import comb
+
+        from ..sos.program import _available_memory
+
+        spec = self.spec
+        hx, ht = -(-spec.metric.degree // 2), -(-spec.metric.parameter_degree // 2)
+        pm = len(self.metric_params) if self.parameters.how == "continuous" else 0
+        N = spec.n * comb(len(self.U) + hx, hx) * comb(pm + ht, ht)
+        need = 7.0 * 8.0 * (N * (N + 1) / 2) ** 2
+        have = _available_memory()
+        if have and need > 0.9 * have:
+            raise ArccmError(
+                f"{spec.source}: [metric] degree = {spec.metric.degree} (parameter_degree = "
+                f"{spec.metric.parameter_degree}) makes Gram blocks of about {N}x{N}; the solve "
+                f"would need more than {need / 2**30:.3g} GB, {have / 2**30:.1f} GB are available; "
+                "lower the degrees"
+            )
+
+    def poly(self, expr) -> PolyMatrix:
+        return from_sympy(expr, self.vars)
+
+    # ---- the interface ------------------------------------------------------------------
+    def c1_conditions(self, W, point, lam, beta, damping) -> list[tuple[str, PolyMatrix]]:
+        """(name, C) pairs with C(v) ⪯ 0 to certify at θ = ``point`` (empty: continuous)."""
+        raise NotImplementedError
+
+    def new_damping(self, prog: SOSProgram, opts):
+        """c of the matched block: a number, or a decision variable."""
+        return float(opts.matched_damping)
+
+    def certificate_basis(self) -> str:
+        raise NotImplementedError
+
+    def record(self) -> dict:
+        return {"grid": self.parameters.record()}
+
+    # ---- the program --------------------------------------------------------------------
+    def program(self, lam: float, mu: float, opts, progress=None, beta_floor=None) -> Program:
+        """The SOS program for fixed (λ, μ); ``beta_floor``: minimise c with β ≥ beta_floor."""
+        spec = self.spec
+        prog = SOSProgram(self.vars)
+        W = prog.new_poly(self.W_monomials, (spec.n, spec.n), symmetric=True)
+        beta = prog.new_scalar() if self.DDt is not None else None
+        damping = self.new_damping(prog, opts)
+        eps, md = opts.margin, opts.multiplier_degree
+        I = np.eye(spec.n)
+        lo = PolyMatrix.constant(opts.w_lo * I, self.vars)
+        hi = PolyMatrix.constant(opts.w_hi * I, self.vars)
+        dW = [W.diff(t) for t in self.metric_params]
+        box = {**self.box_U, **self.parameters.domain}
+        points = self.parameters.points
+        for g, point in enumerate(points):
+            at = f"@{g}" if len(points) > 1 else ""
+            Wg = W.subs(point)
+            for name, C in self.c1_conditions(Wg, point, lam, beta, damping):
+                for vertex, domain in self.vertices_and_domain(C, box):
+                    prog.add_sos(
+                        -C.subs(vertex),
+                        domain=domain,
+                        margin=eps,
+                        name=f"{name}{at}" + _vertex_label(vertex),
+                        multiplier_degree=md,
+                    )
+            prog.add_sos(Wg - lo, domain=box, margin=eps, name=f"W>=w_lo{at}", multiplier_degree=md)
+            prog.add_sos(hi - Wg, domain=box, margin=eps, name=f"W<=w_hi{at}", multiplier_degree=md)
+            for t, dWt in zip(self.metric_params, dW, strict=True):
+                dg = dWt.subs(point)
+                for sign, label in ((-1.0, "+"), (1.0, "-")):
+                    prog.add_sos(
+                        mu * Wg + sign * dg,
+                        domain=box,
+                        margin=eps,
+                        name=f"C3{label}{t}{at}",
+                        multiplier_degree=md,
+                    )
+            if progress and len(points) > 1 and (g + 1) % max(1, len(points) // 10) == 0:
+                progress(f"  formulated grid point {g + 1}/{len(points)}")
+        if beta is not None:
+            prog.add_sos(beta, name="beta>=0", auxiliary=True)
+            prog.add_sos(
+                PolyMatrix.constant(1.0 / opts.gamma_min, self.vars) - beta,
+                name="beta<=1/gamma_min",
+                auxiliary=True,
+            )
+        self.objective(prog, beta, damping, opts, beta_floor)
+        return Program(prog, W, beta, damping)
+
+    def objective(self, prog: SOSProgram, beta, damping, opts, beta_floor=None) -> None:
+        """Maximise β = 1/γ (minimise γ = α²)."""
+        if beta is not None:
+            prog.maximize(beta)
+
+    def vertices_and_domain(self, C: PolyMatrix, box: dict):
+        """[(vertex, domain)]: the variables C is multi-affine in (other than the SOS box's
+        own) at the vertices of their intervals; the rest of the used ones get their box."""
+        used = [v for i, v in enumerate(self.vars) if C.exps[:, i].max(initial=0) >= 1]
+        affine = [v for v in used if v not in box and C.exps[:, self.vars.index(v)].max() == 1]
+        domain = dict(box)
+        for v in used:
+            if v not in box and v not in affine:
+                domain[v] = self.boxes[v]
+        return [
+            (dict(zip(affine, c, strict=True)), domain)
+            for c in itertools.product(*(self.boxes[v] for v in affine))
+        ]
+
+
+def _vertex_label(vertex: dict) -> str:
+    if not vertex:
+        return ""
+    return "[" + ",".join(f"{k}={v:g}" for k, v in vertex.items()) + "]"

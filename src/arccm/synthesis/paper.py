@@ -1,0 +1,34 @@
+"""Paper mode: C1 with the same θ in the metric and the dynamics (Gessow & Lopez, MATH.md §2).
+
+With constant B acting on the rows R, Y cancels every term of C1 in those rows and leaves −cI
+there (:mod:`arccm.metric`), so C1 holds iff its unmatched block does:
+
+    Q_UU = −Σ_{k∈U} ∂W_UU/∂x_k F_k + He(A_U W_{:,U}) + 2λW_UU + β D_U D_Uᵀ ⪯ −εI,
+
+which needs no Y. This is the condition the paper states; it does not imply the energy bound
+when the true θ differs from θ̂ (MATH.md §4) — see :mod:`arccm.synthesis.rigorous`.
+"""
+
+from __future__ import annotations
+
+from .base import Formulation
+
+
+class PaperFormulation(Formulation):
+    mode = "paper"
+
+    def c1_conditions(self, W, point, lam, beta, damping):
+        U = self.U
+        AW = self.A_U.subs(point) @ W[:, U]
+        Q = AW + AW.T + 2.0 * lam * W[U, U]
+        for k, j in enumerate(U):
+            Q = Q - self.F_U[k].subs(point) * W.diff(self.vars[j])[U, U]
+        if beta is not None:
+            Q = Q + beta * self.DDt
+        return [("C1", Q)]
+
+    def certificate_basis(self) -> str:
+        return (
+            f"C1 (paper mode: metric and dynamics at the same theta), C3 and bounds, for all x "
+            f"in X and {self.parameters.describe()}; C1-R is not certified"
+        )

@@ -1,0 +1,151 @@
+"""Rigorous mode: C1-R, the condition the energy bound needs (MATH.md §4).
+
+The metric and the controller are at the estimate θ̂, the dynamics at any ϑ with ϑ ∈ Θ and
+|ϑᵢ − θ̂ᵢ| ≤ eᵢ (``estimation_error``; default the full width of Θᵢ). Y cancels the matched
+rows at θ̂ only, so with δ = ϑ − θ̂ the full n × n matrix stays (rows ordered U, R):
+
+    C1-R = ⎡ T_UU(θ̂; ϑ)    Δ_RUᵀ        ⎤ ⪯ −εI,
+           ⎣ Δ_RU          Δ_RR − c I    ⎦
+
+    T_UU = −Σ_{k∈U} ∂W_UU/∂x_k F_{ϑ,k} + He(A_{ϑ,U} W_{:,U}) + 2λW_UU + β D_U D_Uᵀ,
+    Δ    = −Σ_{k∈U} ∂W/∂x_k (D δ)_k + He(ΔA W),   ΔA = ∂(D δ)/∂x   (rows R taken).
+
+C1-R is affine in ϑ (and in δ), so ϑ and δ are imposed at the vertices of their boxes; a
+parameter acting on the unactuated rows is swept as ϑᵢ ∈ Θᵢ (exact for Θ × Θ) unless a tighter
+eᵢ is declared, the others as δᵢ ∈ [−eᵢ, eᵢ] (exact: θ̂ᵢ enters only through δᵢ). The damping
+c of the matched rows is a decision variable in [0, max_damping], recorded in the file and
+applied online. The objective maximises β = 1/γ; a second solve then minimises c subject to
+γ ≤ (1 + damping_slack)·γ* — the smallest gain that keeps γ within that slack of the best.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import sympy
+
+from ..errors import ArccmError
+from ..poly import NotPolynomialError, PolyMatrix
+from .base import Formulation, Parameters
+
+
+class RigorousFormulation(Formulation):
+    mode = "rigorous"
+
+    def __init__(self, spec, parameters: Parameters):
+        self.sweep = _sweep(spec)
+        super().__init__(spec, parameters, extra_variables=[s["variable"] for s in self.sweep])
+        for s in self.sweep:
+            self.boxes[s["variable"]] = tuple(s["box"])
+        x, th = spec.symbols
+        theta_dyn, delta = [], []
+        for t, s in zip(th, self.sweep, strict=True):
+            v = sympy.Symbol(s["variable"])
+            theta_dyn.append(v if s["kind"] == "vartheta" else t + v)
+            delta.append(v - t if s["kind"] == "vartheta" else v)
+        F = spec.f + spec.D * sympy.Matrix(theta_dyn) if spec.p else spec.f
+        Dd = spec.D * sympy.Matrix(delta) if spec.p else sympy.zeros(spec.n, 1)
+        FU = F.extract(self.U, [0])
+        try:
+            self.Fv_U = [self.poly(FU[k]) for k in range(len(self.U))]
+            self.Av_U = self.poly(FU.jacobian(sympy.Matrix(x)))
+            self.Dd_U = [self.poly(Dd[i]) for i in self.U]
+            self.dA = self.poly(Dd.jacobian(sympy.Matrix(x)))
+        except NotPolynomialError as exc:
+            raise ArccmError(
+                f"{spec.source}: rigorous mode needs D(x) polynomial in every row ({exc}); "
+                'use [synthesis] mode = "paper" or a polynomial model'
+            ) from None
+
+    def new_damping(self, prog, opts):
+        if not self.sweep:
+            return float(opts.matched_damping)  # no parameters: C1-R = C1 = diag(Q_UU, −c)
+        c = prog.new_scalar()
+        prog.add_sos(c, name="c>=0", auxiliary=True)
+        prog.add_sos(
+            PolyMatrix.constant(opts.max_damping, self.vars) - c,
+            name="c<=max_damping",
+            auxiliary=True,
+        )
+        return c
+
+    def objective(self, prog, beta, damping, opts, beta_floor=None):
+        """Maximise β; with ``beta_floor``, minimise c subject to β ≥ beta_floor instead."""
+        if isinstance(damping, float):
+            return super().objective(prog, beta, damping, opts)
+        if beta is None:  # nothing unmatched to absorb: only the gain is left to choose
+            return prog.minimize(damping)
+        if beta_floor is None:
+            return super().objective(prog, beta, damping, opts)
+        prog.add_sos(
+            beta - PolyMatrix.constant(beta_floor, self.vars), name="beta>=floor", auxiliary=True
+        )
+        prog.minimize(damping)
+
+    def c1_conditions(self, W, point, lam, beta, damping):
+        U, R = self.U, self.R
+        AW = self.Av_U.subs(point) @ W[:, U]
+        T = AW + AW.T + 2.0 * lam * W[U, U]
+        for k, j in enumerate(U):
+            T = T - self.Fv_U[k].subs(point) * W.diff(self.vars[j])[U, U]
+        if beta is not None:
+            T = T + beta * self.DDt
+        if not self.sweep:
+            return [("C1-R", T)]
+        dA = self.dA.subs(point)
+        WR = W[R, :]
+        Delta = dA[R, :] @ W + WR @ dA.T
+        for k, j in enumerate(U):
+            Delta = Delta - self.Dd_U[k].subs(point) * W.diff(self.vars[j])[R, :]
+        cI = damping * PolyMatrix.constant(np.eye(len(R)), self.vars)
+        C = PolyMatrix.block([[T, Delta[:, U].T], [Delta[:, U], Delta[:, R] - cI]])
+        return [("C1-R", C)]
+
+    def certificate_basis(self) -> str:
+        return (
+            f"C1-R (rigorous: metric and controller at theta_hat, dynamics at any vartheta in "
+            f"Theta with |theta_hat_i - vartheta_i| <= e_i), C3 and bounds, for all x in X and "
+            f"theta_hat in {self.parameters.describe().replace('all theta in Theta', 'Theta')}"
+        )
+
+    def record(self) -> dict:
+        return {
+            **super().record(),
+            "estimation_error": {s["parameter"]: s["error"] for s in self.sweep},
+            "swept_at_vertices": {
+                s["parameter"]: {"as": s["kind"], "box": list(s["box"])} for s in self.sweep
+            },
+        }
+
+
+def _sweep(spec) -> list[dict]:
+    """How each parameter's dynamics value is swept at the vertices of its box.
+
+    A parameter acting on the unactuated rows enters T_UU with its own ϑᵢ and is swept over
+    ϑᵢ ∈ Θᵢ (the whole Θᵢ × Θᵢ: a declared eᵢ is not exploited there, since θ̂ ± eᵢ would leave
+    Θᵢ). The others enter only through δᵢ = ϑᵢ − θ̂ᵢ ∈ [−eᵢ, eᵢ] (exact).
+    """
+    out = []
+    e = spec.estimation_error
+    for i, t in enumerate(spec.parameters):
+        lo, hi = spec.parameters[t]
+        if any(spec.D[r, i] != 0 for r in spec.unactuated):
+            out.append(
+                {
+                    "parameter": t,
+                    "kind": "vartheta",
+                    "variable": f"vartheta.{t}",
+                    "box": (lo, hi),
+                    "error": hi - lo,
+                }
+            )
+        else:
+            out.append(
+                {
+                    "parameter": t,
+                    "kind": "delta",
+                    "variable": f"delta.{t}",
+                    "box": (-e[t], e[t]),
+                    "error": e[t],
+                }
+            )
+    return out

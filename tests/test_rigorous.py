@@ -1,0 +1,178 @@
+"""Rigorous (C1-R) and continuous-θ certificates against independent facts.
+
+The toy system ẋ1 = −a x1 + x2, ẋ2 = −b x1² + u has an unmatched parameter a (metric) and a
+matched one b, with D depending on x: the case where the paper's C1 does not imply C1-R.
+C1-R is re-evaluated here with the dynamics written out by hand and finite differences of W,
+at random (x, θ̂, ϑ) and at every corner of X × Θ × Θ — no code shared with arccm.
+"""
+
+import itertools
+import json
+
+import numpy as np
+import pytest
+
+from arccm import parse_spec, synthesize, verify
+from arccm.errors import ArccmError
+from arccm.poly import PolyMatrix
+from arccm.sos import SOSProgram
+from arccm.synthesis import formulation
+from arccm.synthesis.acceptance import judge
+
+from .conftest import run_cli
+
+TOY = {
+    "name": "toy",
+    "states": ["x1", "x2"],
+    "inputs": ["u"],
+    "parameters": {"a": [0.5, 1.5], "b": [-1.0, 1.0]},
+    "dynamics": {"x1": "-a*x1 + x2", "x2": "-b*x1**2 + u"},
+    "domain": {"x1": [-1.0, 1.0], "x2": [-1.0, 1.0]},
+    "metric": {"degree": 2, "parameter_degree": 1, "grid": 3},
+    "synthesis": {"lam": 0.4, "mu": 1.0},
+}
+X_BOX = np.array([[-1.0, 1.0], [-1.0, 1.0]])
+TH_BOX = np.array([[0.5, 1.5], [-1.0, 1.0]])
+
+
+def quiet(_):
+    pass
+
+
+def toy_spec(**synthesis):
+    data = json.loads(json.dumps(TOY))
+    data["synthesis"].update(synthesis)
+    return parse_spec(data, "toy")
+
+
+def f(x, th):
+    return np.array([-th[0] * x[0] + x[1], -th[1] * x[0] ** 2])
+
+
+def D(x):
+    return np.array([[-x[0], 0.0], [0.0, -(x[0] ** 2)]])
+
+
+def c1r_max_eig(metric, x, th_hat, th_dyn, h=1e-6):
+    """λ_max of C1-R by hand: W, Y at θ̂; F, A (finite differences) at ϑ."""
+    W = metric.W(x, th_hat)
+    Y = metric.Y(x, th_hat)
+    F = f(x, th_dyn)
+    A = np.column_stack(
+        [(f(x + h * e, th_dyn) - f(x - h * e, th_dyn)) / (2 * h) for e in np.eye(2)]
+    )
+    dW_F = (metric.W(x + h * F, th_hat) - metric.W(x - h * F, th_hat)) / (2 * h)
+    B = np.array([[0.0], [1.0]])
+    C = -dW_F + A @ W + W @ A.T + B @ Y + Y.T @ B.T + 2 * metric.lam * W
+    C += D(x) @ D(x).T / metric.gamma
+    return np.linalg.eigvalsh(C)[-1]
+
+
+def corners():
+    for x in itertools.product(*X_BOX):
+        for th in itertools.product(*TH_BOX):
+            for vth in itertools.product(*TH_BOX):
+                yield np.array(x), np.array(th), np.array(vth)
+
+
+@pytest.fixture(scope="module")
+def rigorous_toy():
+    return synthesize(toy_spec(), progress=quiet)
+
+
+@pytest.fixture(scope="module")
+def paper_toy():
+    return synthesize(toy_spec(mode="paper"), parameters_as="grid", progress=quiet)
+
+
+def test_rigorous_metric_satisfies_c1r_by_hand_at_random_points_and_corners(rigorous_toy):
+    metric, result = rigorous_toy
+    assert metric.mode == "rigorous" and metric.record["parameters_as"] == "continuous"
+    assert "C1-R" in metric.record["certificate_basis"]
+    assert result.sos_certificate["certified"] == result.sos_certificate["constraints"]
+    assert 0 < metric.matched_damping <= toy_spec().synthesis.max_damping + 1e-6
+    rng = np.random.default_rng(4)
+    worst = max(
+        c1r_max_eig(metric, rng.uniform(*X_BOX.T), rng.uniform(*TH_BOX.T), rng.uniform(*TH_BOX.T))
+        for _ in range(400)
+    )
+    worst_corner = max(c1r_max_eig(metric, *p) for p in corners())
+    assert worst < 0 and worst_corner < 0  # the margin is 1e-3, FD error ~1e-8
+    report = verify(metric, samples=5000)
+    c1r = next(c for c in report.conditions if c.name == "C1-R")
+    assert c1r.claimed and report.ok and report.structured_points >= 2**6
+
+
+def test_paper_mode_metric_violates_c1r_at_the_corners(paper_toy):
+    """The gap of the paper's proof (docs/math.md §4): C1 holds, C1-R does not."""
+    metric, _ = paper_toy
+    assert max(c1r_max_eig(metric, *p) for p in corners()) > 0.1
+    report = verify(metric, samples=5000)
+    c1 = next(c for c in report.conditions if c.name == "C1")
+    c1r = next(c for c in report.conditions if c.name == "C1-R")
+    assert c1.claimed and c1.violations == 0 and c1.structured_violations == 0
+    assert not c1r.claimed and c1r.structured_violations > 0
+    assert report.ok  # paper mode claims C1, not C1-R
+    assert "grid points" in metric.record["certificate_basis"]
+
+
+def test_continuous_gamma_is_at_least_the_grid_gamma():
+    """The continuous program implies every grid point's constraints: γ_cont ≥ γ_grid."""
+    spec = toy_spec(mode="paper")
+    grid, _ = synthesize(spec, parameters_as="grid", grid=2, progress=quiet)
+    cont, _ = synthesize(spec, parameters_as="continuous", progress=quiet)
+    assert cont.gamma >= grid.gamma * (1 - 1e-4)
+
+
+def test_estimation_error_box_gives_a_smaller_gain_or_gamma(rigorous_toy):
+    full, _ = rigorous_toy
+    tight, _ = synthesize(toy_spec(estimation_error={"a": 0.2, "b": 0.3}), progress=quiet)
+    assert tight.estimation_error == {"a": 1.0, "b": 0.3}  # a acts on x1: Θ × Θ is covered
+    assert (tight.gamma, tight.matched_damping) != (full.gamma, full.matched_damping)
+    assert tight.gamma + 1e-6 * tight.matched_damping <= full.gamma + 1e-6 * full.matched_damping
+
+
+def test_perturbed_decision_values_fail_the_certificate_even_when_optimal():
+    form = formulation(toy_spec())
+    program = form.program(0.4, 1.0, toy_spec().synthesis)
+    res = program.sos.solve("clarabel")
+    assert res.status == "optimal" and judge(program, res).accepted
+    res.output.x = res.output.x.copy()
+    res.output.x[: program.sos.ndec] *= 1.05  # status stays "optimal"
+    verdict = judge(program, res)
+    assert res.status == "optimal" and not verdict.accepted
+    assert "certificates do not check" in verdict.reason
+
+
+def test_a_constraint_in_an_unboxed_variable_is_never_certified():
+    prog = SOSProgram(["x", "y"])
+    P = PolyMatrix.from_terms([[2, 0], [0, 0]], [[[1.0]], [[1.0]]], ["x", "y"])  # x² + 1 ≥ 0
+    boxed = prog.add_sos(P, domain={"x": (-1, 1)}, margin=0.1)
+    free = prog.add_sos(P, margin=0.1)
+    res = prog.solve("clarabel")
+    assert res.certificate(boxed)["certified"]
+    cert = res.certificate(free)
+    assert not cert["certified"] and cert["unboxed"] == ["x"]
+
+
+def test_claiming_a_larger_lam_fails_verify_through_c1(rigorous_toy, tmp_path):
+    metric, _ = rigorous_toy
+    data = metric.to_dict()
+    data["lam"] = 3 * metric.lam
+    p = tmp_path / "lam.json"
+    p.write_text(json.dumps(data))
+    res = run_cli("verify", p, "--samples", "3000")
+    assert res.returncode == 1, res.stdout
+    rows = {
+        line.split()[0]: line.split()
+        for line in res.stdout.splitlines()
+        if line[:2] in ("C1", "bo")
+    }
+    assert int(rows["C1"][2]) > 0 and int(rows["bounds"][2]) == 0 and int(rows["bounds"][4]) == 0
+
+
+def test_rigorous_mode_needs_polynomial_d():
+    data = json.loads(json.dumps(TOY))
+    data["dynamics"]["x2"] = "-b*sin(x1) + u"
+    with pytest.raises(ArccmError, match="rigorous mode needs D"):
+        formulation(parse_spec(data, "toy"))
