@@ -34,10 +34,11 @@ print(json.dumps({"total_s": time.perf_counter() - t0,
     "solve_s": sum(s["solve_s"] for s in r.search),
     "iterations": sum(s["iterations"] for s in r.search), "solves": len(r.search),
     "status": r.status, "gamma": m.gamma, "c": m.matched_damping,
-    "peak_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+    "peak_gb": max(resource.getrusage(w).ru_maxrss for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)) / 2**20,
     "certified": f"{r.sos_certificate['certified']}/{r.sos_certificate['constraints']}",
     "blocks": r.problem["psd_blocks"], "largest": r.problem["largest_block"],
-    "basis": m.record["certificate_basis"].split(",")[0]}))
+    "basis": m.record["certificate_basis"].split(" (")[0] + " for "
+             + m.record["certificate_basis"].split(" and ")[-1]}))
 """
 
 # 21×21 grid, paper mode, parameter degree 2 (measured on this machine, Dec 2026; blocks not

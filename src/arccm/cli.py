@@ -68,6 +68,8 @@ def cmd_synthesize(args) -> int:
 
     check_output_file(args.output)
     spec = load_spec(args.spec)
+    for line in spec.warnings:
+        print(f"arccm: warning: {line}", file=sys.stderr)
     metric, result = synthesize(
         spec,
         lam=args.lam,
@@ -110,8 +112,16 @@ def cmd_simulate(args) -> int:
     return run_cli(args)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with the one-line error of every other user mistake."""
+
+    def error(self, message):
+        print(f"arccm: {message} (see '{self.prog} --help')", file=sys.stderr)
+        sys.exit(2)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = _Parser(
         prog="arccm",
         description="Adaptive robust control contraction metrics: synthesis, verification, simulation.",
     )

@@ -251,13 +251,14 @@ class ContractionMetric:
 
     # ---- file ---------------------------------------------------------------------------
     def to_dict(self) -> dict:
-        rec = dict(self.record)
+        """The coefficient file's content (a copy: changing it leaves the metric intact)."""
+        rec = copy.deepcopy(self.record)
         rec.update(
             format=FORMAT,
             version=VERSION,
             conventions=CONVENTIONS,
             mode=self.mode,
-            spec=self.spec.raw,
+            spec=copy.deepcopy(self.spec.raw),
             variables=self.spec.states + list(self.spec.parameters),
             W={"monomials": self.exps.tolist(), "coefficients": self.coefficients.tolist()},
             Y={"form": "matched_cancellation", "matched_damping": self.matched_damping},

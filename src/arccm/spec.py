@@ -73,6 +73,7 @@ class SystemSpec:
     metric: MetricOptions
     synthesis: SynthesisOptions
     raw: dict
+    warnings: list[str] = field(default_factory=list)
     f: sympy.Matrix = field(repr=False, default=None)
     D: sympy.Matrix = field(repr=False, default=None)
     B: sympy.Matrix = field(repr=False, default=None)
@@ -347,6 +348,11 @@ def _extract(spec: SystemSpec) -> None:
                     f"factor {B[i, j]}; arccm needs a constant input matrix B",
                 )
     spec.f, spec.D, spec.B = f, D, B
+    for j, t in enumerate(spec.parameters):
+        if all(D[i, j] == 0 for i in range(spec.n)):
+            spec.warnings.append(
+                f"{spec.source}: [parameters] {t} appears in no right-hand side; it has no effect"
+            )
     _check_finite_on_domain(spec, f, D)
     for j in range(spec.m):
         rows = [i for i in range(spec.n) if B[i, j] != 0]

@@ -12,7 +12,8 @@ sparse equality block per constraint: G·svec(Q) = coefficients of P (affine in 
 
 from __future__ import annotations
 
-import threading
+import multiprocessing
+import signal
 import time
 from dataclasses import dataclass, field
 
@@ -393,26 +394,40 @@ def _available_memory() -> float:
 
 
 def _interruptible(solve):
-    """Run ``solve()`` in a worker thread so that Ctrl-C reaches the caller within 0.2 s.
+    """Run ``solve()`` in a forked child so that Ctrl-C reaches the caller within 0.2 s.
 
-    The solvers release the GIL; on KeyboardInterrupt the worker is abandoned (a daemon
-    thread) and the exception propagates, so nothing is written after it.
+    Solvers keep the interpreter lock during their set-up, so a thread would not do: the
+    child ignores SIGINT, the parent polls; on KeyboardInterrupt the child is killed and the
+    exception propagates (nothing is written after it). Without ``fork`` it runs in-process.
     """
-    box: dict = {}
+    if "fork" not in multiprocessing.get_all_start_methods():
+        return solve()
+    ctx = multiprocessing.get_context("fork")
+    receive, send = ctx.Pipe(duplex=False)
 
-    def work():
+    def child():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         try:
-            box["out"] = solve()
-        except BaseException as exc:  # noqa: BLE001 - re-raised in the caller's thread
-            box["error"] = exc
+            send.send(("ok", solve()))
+        except BaseException as exc:  # noqa: BLE001 - handed to the parent
+            send.send(("error", exc))
 
-    worker = threading.Thread(target=work, name="arccm-solver", daemon=True)
+    worker = ctx.Process(target=child, name="arccm-solver", daemon=True)
     worker.start()
-    while worker.is_alive():
-        worker.join(0.2)
-    if "error" in box:
-        raise box["error"]
-    return box["out"]
+    try:
+        while not receive.poll(0.2):
+            if not worker.is_alive():
+                raise RuntimeError(f"the solver process died (exit code {worker.exitcode})")
+        kind, value = receive.recv()
+    except BaseException:
+        worker.kill()
+        raise
+    finally:
+        send.close()
+    worker.join()
+    if kind == "error":
+        raise value
+    return value
 
 
 def _largest_row(basis: np.ndarray, k: int) -> int:
