@@ -20,22 +20,9 @@ from arccm.errors import ArccmError
 from arccm.expressions import ExpressionError, parse
 
 from .conftest import EXAMPLE, ROOT, run_cli
+from .test_spec import GOOD
 
-SPEC = """
-name = "toy"
-states = ["x1", "x2"]
-inputs = ["u"]
-[parameters]
-a = [0.0, 1.0]
-[dynamics]
-x1 = "-x1 + a*x2"
-x2 = "u"
-[domain]
-x1 = [-1.0, 1.0]
-x2 = [-1.0, 1.0]
-[metric]
-degree = 2
-"""
+SPEC = GOOD + "[metric]\ndegree = 2\n"
 
 
 def one_line_error(res, code=2):

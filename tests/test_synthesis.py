@@ -256,8 +256,10 @@ def test_synthesize_cli_writes_a_self_describing_file(tmp_path):
 @pytest.mark.slow
 def test_example_on_a_3x3_grid_at_full_degree():
     """The paper's degrees (W quartic in x, quadratic in θ) on a 3×3 grid (about 10 s)."""
+    data = tomllib.loads(EXAMPLE.read_text())
+    data["metric"]["parameter_degree"] = 2
     metric, result = synthesize(
-        parse_spec(tomllib.loads(EXAMPLE.read_text())),
+        parse_spec(data),
         grid=3,
         mode="paper",
         parameters_as="grid",

@@ -30,34 +30,25 @@ def _interval_or_number(text: str):
     raise argparse.ArgumentTypeError(f"'{text}' is not a number or LOW,HIGH with LOW < HIGH")
 
 
-def _non_negative_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
-    if not (math.isfinite(v) and v >= 0):
-        raise argparse.ArgumentTypeError(f"'{text}' must be a finite number >= 0")
-    return v
+def _at_least(convert, low: float):
+    """An argparse type: ``convert(text)``, finite and at least ``low``."""
+    what = "an integer" if convert is int else "a number"
+
+    def check(text: str):
+        try:
+            v = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"'{text}' is not {what}") from None
+        if not (math.isfinite(v) and v >= low):
+            raise argparse.ArgumentTypeError(f"'{text}' must be {what} >= {low:g}")
+        return v
+
+    return check
 
 
-def _non_negative_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"'{text}' must be >= 0")
-    return v
-
-
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"'{text}' must be at least 1")
-    return v
+_non_negative_float = _at_least(float, 0.0)
+_non_negative_int = _at_least(int, 0)
+_positive_int = _at_least(int, 1)
 
 
 def cmd_synthesize(args) -> int:

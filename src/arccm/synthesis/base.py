@@ -136,6 +136,17 @@ class Formulation:
     def poly(self, expr) -> PolyMatrix:
         return from_sympy(expr, self.vars)
 
+    def unmatched_block(self, W, A_U, F_U, point, lam, beta) -> PolyMatrix:
+        """−Σ_{k∈U} ∂W_UU/∂x_k F_k + He(A_U W_{:,U}) + 2λW_UU + β D_U D_Uᵀ at θ = ``point``."""
+        U = self.U
+        AW = A_U.subs(point) @ W[:, U]
+        Q = AW + AW.T + 2.0 * lam * W[U, U]
+        for k, j in enumerate(U):
+            Q = Q - F_U[k].subs(point) * W.diff(self.vars[j])[U, U]
+        if beta is not None:
+            Q = Q + beta * self.DDt
+        return Q
+
     # ---- the interface ------------------------------------------------------------------
     def c1_conditions(self, W, point, lam, beta, damping) -> list[tuple[str, PolyMatrix]]:
         """(name, C) pairs with C(v) ⪯ 0 to certify at θ = ``point`` (empty: continuous)."""

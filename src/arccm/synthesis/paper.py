@@ -18,14 +18,7 @@ class PaperFormulation(Formulation):
     mode = "paper"
 
     def c1_conditions(self, W, point, lam, beta, damping):
-        U = self.U
-        AW = self.A_U.subs(point) @ W[:, U]
-        Q = AW + AW.T + 2.0 * lam * W[U, U]
-        for k, j in enumerate(U):
-            Q = Q - self.F_U[k].subs(point) * W.diff(self.vars[j])[U, U]
-        if beta is not None:
-            Q = Q + beta * self.DDt
-        return [("C1", Q)]
+        return [("C1", self.unmatched_block(W, self.A_U, self.F_U, point, lam, beta))]
 
     def certificate_basis(self) -> str:
         return (

@@ -83,12 +83,7 @@ class RigorousFormulation(Formulation):
 
     def c1_conditions(self, W, point, lam, beta, damping):
         U, R = self.U, self.R
-        AW = self.Av_U.subs(point) @ W[:, U]
-        T = AW + AW.T + 2.0 * lam * W[U, U]
-        for k, j in enumerate(U):
-            T = T - self.Fv_U[k].subs(point) * W.diff(self.vars[j])[U, U]
-        if beta is not None:
-            T = T + beta * self.DDt
+        T = self.unmatched_block(W, self.Av_U, self.Fv_U, point, lam, beta)
         if not self.sweep:
             return [("C1-R", T)]
         dA = self.dA.subs(point)
