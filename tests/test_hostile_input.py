@@ -261,7 +261,7 @@ def test_version_unused_parameter_and_help_defaults(tmp_path):
     res = run_cli("--version")
     assert res.returncode == 0 and res.stdout.startswith("arccm ")
     help_text = run_cli("simulate", "--help").stdout
-    assert "(default: 1000.0)" in help_text and "-o OUT, --out OUT" in help_text
+    assert "(default: out)" in help_text and "-o OUT, --out OUT" in help_text
     text = SPEC.replace("[dynamics]", "[dynamics]").replace("b = ", "")
     text = text.replace("a = [0.0, 1.0]", "a = [0.0, 1.0]\nb = [0.0, 1.0]")
     spec = tmp_path / "s.toml"

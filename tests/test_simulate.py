@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 
 from arccm import simulate
-from arccm.simulate import THETA_STAR
 
 from .conftest import run_cli
 from .test_controller import constant_metric
+
+THETA_STAR = [-0.3, 0.8, -0.25, -0.75]  # the example spec's [simulation] theta_true
 
 
 @pytest.fixture(scope="module")
@@ -95,7 +96,7 @@ def test_bad_inputs_exit_2_with_one_line(tmp_path, packaged_metric):
     expect = {
         "missing": "metric file not found",
         "corrupted": "corrupted",
-        "other system": "the metric is for system 'linear'",
+        "other system": "the spec has no [reference]",
         "outside": "outside the certified domain",
     }
     for key, args in cases.items():

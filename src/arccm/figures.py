@@ -49,26 +49,33 @@ def energy_figure(result):
 
 
 def states_figure(result):
-    """States and references, with adaptation (left) and without (right)."""
+    """One panel per state (with its reference) and per input; with adaptation (left) and
+    without (right). Labels are the spec's names."""
     import matplotlib.pyplot as plt
 
+    spec = result.metric.spec
     names = [n for n in ("adaptive", "frozen") if n in result.runs]
-    n = next(iter(result.runs.values())).x.shape[1]
+    rows = len(spec.states) + len(spec.inputs)
     fig, axes = plt.subplots(
-        n, len(names), figsize=(4.6 * len(names), 2.1 * n), sharex=True, squeeze=False
+        rows, len(names), figsize=(4.6 * len(names), 1.9 * rows), sharex=True, squeeze=False
     )
     for j, name in enumerate(names):
         run = result.runs[name]
-        for i in range(n):
+        for i, s in enumerate(spec.states):
             ax = axes[i, j]
-            ax.plot(run.t, run.x[:, i], color=COLORS[name], lw=1.5, label=f"$x_{i + 1}$")
-            ax.plot(run.t, run.x_d[:, i], color="k", lw=1.0, ls="--", label=f"$x_{{{i + 1}d}}$")
+            ax.plot(run.t, run.x[:, i], color=COLORS[name], lw=1.5, label=s)
+            ax.plot(run.t, run.x_d[:, i], color="k", lw=1.0, ls="--", label=f"{s} reference")
+            ax.set_ylabel(s)
+            if i == 0:
+                ax.set_title(f"states {LABELS[name]}", fontsize=10)
+                ax.legend(fontsize=7, loc="upper right")
+        for k, u in enumerate(spec.inputs):
+            ax = axes[len(spec.states) + k, j]
+            ax.plot(run.t, run.u[:, k], color=COLORS[name], lw=1.2)
+            ax.set_ylabel(u)
+        for ax in axes[:, j]:
             _window(ax, result)
             ax.grid(True, alpha=0.25)
-            ax.set_ylabel(f"$x_{i + 1}$")
-            if i == 0:
-                ax.set_title(f"$x$ {LABELS[name]}", fontsize=10)
-                ax.legend(fontsize=7, loc="upper right")
         axes[-1, j].set_xlabel("time t [s]")
     fig.tight_layout()
     return fig

@@ -1,70 +1,117 @@
-"""Reference trajectories feasible for the current model θ̂(t) (MATH.md §8)."""
+"""Reference trajectories x_d(t), u_d(t) feasible for the current model θ̂(t).
+
+Anything with the three methods of :class:`Reference` plugs into :func:`arccm.simulate`;
+:class:`SpecReference` is the implementation of a spec's ``[reference]`` (:mod:`arccm.scenario`).
+"""
 
 from __future__ import annotations
+
+from typing import Protocol
 
 import numpy as np
 import sympy
 
 from .errors import ArccmError
-from .spec import SystemSpec
+from .scenario import T
 
 
-class GessowLopezReference:
-    """The paper's reference for ẋ = [x3 − θ1x1, −x2 − θ2x1², tanh x2 − θ3x3 − θ4x1² + u]:
+class Reference(Protocol):
+    """x_d, u_d for the model at θ̂: ``reset`` once, then ``output`` and ``advance`` per step."""
 
-    x1d = sin t,  x3d = cos t + θ̂1 sin t,  ẋ2d = −x2d − θ̂2 x1d²  (integrated, x2d(0) given),
-    u_d = ẋ3d − tanh(x2d) + θ̂3 x3d + θ̂4 x1d²,  ẋ3d = −sin t + θ̂1 cos t + θ̂̇1 sin t.
-    """
+    def reset(self, initial: dict | None = None) -> None:
+        """Back to t = 0 (``initial`` overrides x_d(0) of integrated states by name)."""
 
-    def __init__(self, x2d0: float = 0.0):
-        self.x2d = float(x2d0)
-
-    @classmethod
-    def check(cls, spec: SystemSpec, source: str) -> None:
-        """Raise unless ``spec`` is the example system (same f, D, B up to names)."""
-        x = sympy.symbols("x1 x2 x3")
-        th = sympy.symbols("theta1:5")
-        ok = spec.n == 3 and spec.m == 1 and spec.p == 4
-        if ok:
-            sub = dict(zip(spec.symbols[0], x, strict=True)) | dict(
-                zip(spec.symbols[1], th, strict=True)
-            )
-            f = spec.f.subs(sub)
-            D = spec.D.subs(sub)
-            D_exp = sympy.Matrix(
-                [[-x[0], 0, 0, 0], [0, -(x[0] ** 2), 0, 0], [0, 0, -x[2], -(x[0] ** 2)]]
-            )
-            ok = (
-                sympy.simplify(f - sympy.Matrix([x[2], -x[1], sympy.tanh(x[1])]))
-                == sympy.zeros(3, 1)
-                and sympy.simplify(D - D_exp) == sympy.zeros(3, 4)
-                and list(spec.B) == [0, 0, 1]
-            )
-        if not ok:
-            raise ArccmError(
-                f"{source}: the metric is for system '{spec.name}', but 'arccm simulate' reproduces "
-                "the Gessow-Lopez example (3 states, 4 parameters); use a metric synthesised from "
-                "examples/gessow_lopez.toml"
-            )
-
-    def output(self, t: float, theta_hat, theta_hat_dot):
-        """(x_d, u_d) at time t for the current model."""
-        th, thd = theta_hat, theta_hat_dot
-        s, c = np.sin(t), np.cos(t)
-        x1, x2, x3 = s, self.x2d, c + th[0] * s
-        x3dot = -s + th[0] * c + thd[0] * s
-        ud = x3dot - np.tanh(x2) + th[2] * x3 + th[3] * x1 * x1
-        return np.array([x1, x2, x3]), np.array([ud])
+    def output(self, t: float, theta_hat, theta_hat_dot) -> tuple[np.ndarray, np.ndarray]:
+        """(x_d(t), u_d(t)) for the current model."""
 
     def advance(self, t: float, h: float, theta_hat) -> None:
-        """Integrate x2d over [t, t+h] (RK4, θ̂ held)."""
+        """Integrate the reference's own states over [t, t + h] with θ̂ held."""
 
-        def f(tt, v):
-            return -v - theta_hat[1] * np.sin(tt) ** 2
 
-        v = self.x2d
-        k1 = f(t, v)
-        k2 = f(t + h / 2, v + h / 2 * k1)
-        k3 = f(t + h / 2, v + h / 2 * k2)
-        k4 = f(t + h, v + h * k3)
-        self.x2d = v + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+class SpecReference:
+    """The spec's ``[reference]``: prescribed states, integrated states, inputs (see scenario)."""
+
+    def __init__(self, spec):
+        if spec.reference is None:
+            raise ArccmError(
+                f"{spec.source}: the spec has no [reference]; add one (x_d per state) or pass "
+                "reference= to arccm.simulate"
+            )
+        from .dynamics import Dynamics
+
+        self.spec, ref = spec, spec.reference
+        self.dyn = Dynamics(spec)
+        th = [sympy.Symbol(t) for t in spec.parameters]
+        args = [T, *th]
+        self.pre = [spec.states.index(s) for s in ref.prescribed]
+        exprs = list(ref.prescribed.values())
+        self._e = _vector(exprs, args)
+        self._e_t = _vector([sympy.diff(e, T) for e in exprs], args)
+        self._e_th = [_vector([sympy.diff(e, t) for e in exprs], args) for t in th]
+        self.given = [spec.inputs.index(u) for u in ref.given_inputs]
+        self._u = _vector(list(ref.given_inputs.values()), args)
+        self.integ = [spec.states.index(s) for s in ref.integrated]
+        self.solved = [
+            (spec.inputs.index(u), spec.states.index(s)) for u, s in ref.solved_inputs.items()
+        ]
+        self.B = self.dyn.B
+        self.reset()
+
+    def reset(self, initial: dict | None = None) -> None:
+        values = dict(self.spec.reference.integrated)
+        for k, v in (initial or {}).items():
+            if k not in values:
+                raise ArccmError(
+                    f"the reference has no integrated state '{k}' (integrated: {sorted(values)})"
+                )
+            values[k] = float(v)
+        self.z = np.array([values[self.spec.states[i]] for i in self.integ], dtype=float)
+
+    def _state(self, t, theta_hat, z):
+        x = np.empty(self.spec.n)
+        x[self.pre] = self._e(t, *theta_hat)
+        x[self.integ] = z
+        return x
+
+    def _given_u(self, t, theta_hat):
+        u = np.zeros(self.spec.m)
+        u[self.given] = self._u(t, *theta_hat)
+        return u
+
+    def output(self, t, theta_hat, theta_hat_dot):
+        th = np.asarray(theta_hat, dtype=float)
+        x = self._state(t, th, self.z)
+        u = self._given_u(t, th)
+        if self.solved:
+            F = self.dyn.drift_point(x, th) + self.B @ u
+            xdot = self._e_t(t, *th) + sum(
+                thd * d(t, *th) for thd, d in zip(theta_hat_dot, self._e_th, strict=True)
+            )
+            rows = dict(zip(self.pre, xdot, strict=True))
+            for j, r in self.solved:
+                u[j] = (rows[r] - F[r]) / self.B[r, j]
+        return x, u
+
+    def advance(self, t, h, theta_hat) -> None:
+        if not self.integ:
+            return
+        th = np.asarray(theta_hat, dtype=float)
+
+        def f(tt, z):
+            x = self._state(tt, th, z)
+            return (self.dyn.drift_point(x, th) + self.B @ self._given_u(tt, th))[self.integ]
+
+        z = self.z
+        k1 = f(t, z)
+        k2 = f(t + h / 2, z + h / 2 * k1)
+        k3 = f(t + h / 2, z + h / 2 * k2)
+        k4 = f(t + h, z + h * k3)
+        self.z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def _vector(exprs, args):
+    """f(t, *θ) -> array of the expressions' values."""
+    if not exprs:
+        return lambda *a: np.zeros(0)
+    fn = sympy.lambdify(args, exprs, modules="numpy")
+    return lambda *a: np.array(fn(*a), dtype=float)

@@ -25,10 +25,8 @@ from .estimator import FrozenEstimate, LinearSchedule
 from .files import check_output_dir, write_atomic, write_json_atomic
 from .geodesic import GeodesicSolver
 from .metric import ContractionMetric, load_metric
-from .reference import GessowLopezReference
+from .reference import SpecReference
 
-THETA_STAR = np.array([-0.3, 0.8, -0.25, -0.75])
-DEFAULT_OFFSET = np.array([0.4, -0.4, 0.4])
 MAX_DEGREE, MAX_NODES = 40, 200  # beyond these one geodesic solve takes far longer than a step
 MAX_STEPS = 5e7
 RTOL, ATOL = 1e-3, 1e-9  # E may exceed a bound by this much before it counts (ZOH, quadrature)
@@ -154,32 +152,64 @@ class SimulationResult:
 def simulate(
     metric: ContractionMetric,
     *,
-    t_final: float = 10.0,
-    rate: float = 1000.0,
+    reference=None,
+    estimator=None,
+    theta_true=None,
     x0=None,
     x_offset=None,
-    x2d0: float = 0.0,
+    t_final: float | None = None,
+    rate: float | None = None,
+    reference_initial: dict | None = None,
+    x2d0: float | None = None,
     degree: int = 6,
     nodes: int | None = None,
-    theta_true=None,
-    adapt_start: float = 3.0,
-    adapt_end: float = 7.0,
+    adapt_start: float | None = None,
+    adapt_end: float | None = None,
     controllers=("adaptive", "frozen"),
     progress=None,
     geodesic_solver=GeodesicSolver,
     check_domain: bool = True,
 ) -> SimulationResult:
-    """Simulate the example with the adaptive and/or frozen controller.
+    """Simulate the adaptive controller and the frozen baseline on the spec's scenario.
 
-    ``x0`` is the initial state (default: x_d(0) + ``x_offset``, offset [0.4, −0.4, 0.4]).
-    θ̂(0) is the midpoint of Θ; the adaptive estimate moves linearly to ``theta_true`` on
-    [adapt_start, adapt_end]. ``progress`` receives lines of text (default: stderr).
-    ``geodesic_solver`` is the class used for the geodesics (a GeodesicSolver subclass).
-    ``check_domain=False`` lets x(0) lie outside X (a warning instead of an error); leaving
-    X during the run is always counted and reported.
+    Parameters
+    ----------
+    metric : ContractionMetric
+    reference : Reference, optional
+        x_d, u_d for the current model (:class:`arccm.reference.Reference`); default the
+        spec's ``[reference]``.
+    estimator : optional
+        θ̂(t) of the adaptive run: anything with ``update(t, x, u) -> (θ̂, θ̂̇)`` and
+        ``rate_bound(indices)``; default from ``[simulation] estimator`` ("schedule": from the
+        midpoint of Θ, linear to θ* on the ``schedule`` window; "frozen").
+    theta_true : dict or sequence, optional
+        θ* of the plant (default ``[simulation] theta_true``).
+    x0, x_offset : sequence, optional
+        Initial state, or x_d(0) + offset (default ``[simulation] x0`` / ``x0_offset``).
+    t_final, rate : float, optional
+        Seconds simulated and control rate in Hz (RK4 with zero-order hold on u).
+    reference_initial : dict, optional
+        x_d(0) of integrated reference states by name (``x2d0`` is ``{"x2": x2d0}``).
+    degree, nodes : int
+        Chebyshev degree of the geodesic and its quadrature nodes (default degree + 2).
+    adapt_start, adapt_end : float, optional
+        Override the schedule's window.
+    progress : callable, optional
+        Receives lines of text (default: stderr).
+    check_domain : bool
+        False lets x(0) lie outside X (a warning instead of an error).
     """
     spec = metric.spec
     say = progress or (lambda s: print(s, file=sys.stderr, flush=True))
+    sim = spec.simulation
+    t_final = sim.t_final if t_final is None else t_final
+    rate = sim.rate if rate is None else rate
+    if x0 is None and x_offset is None:
+        x0, x_offset = sim.x0, sim.x0_offset
+    adapt_start = sim.schedule[0] if adapt_start is None else adapt_start
+    adapt_end = sim.schedule[1] if adapt_end is None else adapt_end
+    if x2d0 is not None:
+        reference_initial = {**(reference_initial or {}), "x2": x2d0}
     for name, v in (("t_final", t_final), ("rate", rate)):
         if (
             isinstance(v, bool)
@@ -212,7 +242,7 @@ def simulate(
                 )
     if x0 is not None and x_offset is not None:
         raise ArccmError("give x0 or x_offset, not both")
-    theta_true = THETA_STAR if theta_true is None else np.asarray(theta_true, dtype=float)
+    theta_true = _theta_true(spec, theta_true)
     lo = np.array([spec.parameters[t][0] for t in spec.parameters])
     hi = np.array([spec.parameters[t][1] for t in spec.parameters])
     mid = 0.5 * (lo + hi)
@@ -227,10 +257,11 @@ def simulate(
             f"estimation error {err.tolist()} the metric's C1-R certificate covers; choose "
             "theta_true closer to the midpoint of Theta or synthesise with a larger estimation_error"
         )
-    ref0 = GessowLopezReference(x2d0)
-    xd0, _ = ref0.output(0.0, mid, np.zeros_like(mid))
+    ref = SpecReference(spec) if reference is None else reference
+    ref.reset(reference_initial)
+    xd0, _ = ref.output(0.0, mid, np.zeros_like(mid))
     if x0 is None:
-        x0 = xd0 + (DEFAULT_OFFSET if x_offset is None else np.asarray(x_offset, dtype=float))
+        x0 = xd0 + (0.0 if x_offset is None else np.asarray(x_offset, dtype=float))
     x0 = np.asarray(x0, dtype=float)
     X_lo = np.array([spec.domain[s][0] for s in spec.states])
     X_hi = np.array([spec.domain[s][1] for s in spec.states])
@@ -251,7 +282,7 @@ def simulate(
         "t_final": t_final,
         "rate_hz": rate,
         "x0": x0.tolist(),
-        "x2d0": x2d0,
+        "reference_initial": reference_initial or {},
         "geodesic_degree": degree,
         "geodesic_nodes": nodes or degree + 2,
         "theta_true": theta_true.tolist(),
@@ -279,12 +310,18 @@ def simulate(
     runs = {}
     for name in controllers:
         if name == "adaptive":
-            est = LinearSchedule(mid, theta_true, adapt_start, adapt_end)
+            if estimator is not None:
+                est = estimator
+            elif sim.estimator == "frozen":
+                est = FrozenEstimate(mid)
+            else:
+                est = LinearSchedule(mid, theta_true, adapt_start, adapt_end)
         elif name == "frozen":
             est = FrozenEstimate(mid)
         else:
             raise ValueError(f"unknown controller '{name}' (adaptive, frozen)")
-        runs[name] = _run(name, est, GessowLopezReference(x2d0), ctx)
+        ref.reset(reference_initial)
+        runs[name] = _run(name, est, ref, ctx)
     return SimulationResult(runs, metric, settings)
 
 
@@ -309,6 +346,34 @@ def _check_positive_definite(metric: ContractionMetric, samples: int = 4000) -> 
             "the metric's W is not positive definite on X x Theta; it cannot define an energy "
             "(run 'arccm verify' on it)"
         )
+
+
+def _theta_true(spec, value) -> np.ndarray:
+    """θ* as an array in spec order, from a dict, a sequence or the spec's [simulation]."""
+    if value is None:
+        value = spec.simulation.theta_true
+        if value is None and spec.p:
+            raise ArccmError(
+                f"{spec.source}: no theta_true: add [simulation] theta_true = {{...}} to the spec "
+                "or give --theta-true NAME=VALUE"
+            )
+    if isinstance(value, dict):
+        unknown = sorted(set(value) - set(spec.parameters))
+        missing = [t for t in spec.parameters if t not in value]
+        if unknown or missing:
+            raise ArccmError(
+                f"theta_true: unknown {unknown} / missing {missing}; give every parameter "
+                f"{list(spec.parameters)}"
+            )
+        value = [value[t] for t in spec.parameters]
+    arr = np.asarray(value if value is not None else [], dtype=float).reshape(-1)
+    if arr.shape != (spec.p,) or not np.all(np.isfinite(arr)):
+        raise ArccmError(f"theta_true must be {spec.p} finite numbers {list(spec.parameters)}")
+    for t, v in zip(spec.parameters, arr, strict=True):
+        lo, hi = spec.parameters[t]
+        if not lo <= v <= hi:
+            raise ArccmError(f"theta_true {t} = {v:g} lies outside Theta [{lo:g}, {hi:g}]")
+    return arr
 
 
 @dataclass
@@ -448,9 +513,10 @@ def _run(name, est, ref, ctx: _Context) -> Run:
 
 # ---- outputs ---------------------------------------------------------------------------------
 def write_csv(result: SimulationResult, path: Path) -> None:
-    """trajectory.csv: the adaptive run's columns, the frozen run's with suffix _frozen."""
+    """trajectory.csv: columns named after the spec (``x1``, ``x1_d``, ``u``, ``theta1_hat``),
+    the frozen run's with suffix ``_frozen``; ``x1d`` and ``theta_hat_1`` are kept as aliases."""
+    spec = result.metric.spec
     a, f = result.runs["adaptive"], result.runs["frozen"]
-    p = a.theta_hat.shape[1]
     cols = {
         "t": a.t,
         "E_adaptive": a.E,
@@ -463,14 +529,17 @@ def write_csv(result: SimulationResult, path: Path) -> None:
         "rho_frozen": f.rho,
     }
     for run, suffix in ((a, ""), (f, "_frozen")):
-        for i in range(run.x.shape[1]):
-            cols[f"x{i + 1}{suffix}"] = run.x[:, i]
-        for i in range(run.x.shape[1]):
-            cols[f"x{i + 1}d{suffix}"] = run.x_d[:, i]
-        for j in range(run.u.shape[1]):
-            cols[("u" if run.u.shape[1] == 1 else f"u{j + 1}") + suffix] = run.u[:, j]
-        for i in range(p):
-            cols[f"theta_hat_{i + 1}{suffix}"] = run.theta_hat[:, i]
+        for i, s in enumerate(spec.states):
+            cols[f"{s}{suffix}"] = run.x[:, i]
+            cols[f"{s}_d{suffix}"] = run.x_d[:, i]
+        for j, u in enumerate(spec.inputs):
+            cols[f"{u}{suffix}"] = run.u[:, j]
+        for i, t in enumerate(spec.parameters):
+            cols[f"{t}_hat{suffix}"] = run.theta_hat[:, i]
+        for i, s in enumerate(spec.states):  # the names of version 0.1
+            cols.setdefault(f"{s}d{suffix}", run.x_d[:, i])
+        for i in range(spec.p):
+            cols.setdefault(f"theta_hat_{i + 1}{suffix}", run.theta_hat[:, i])
     buf = io.StringIO()
     w = csv.writer(buf)
     w.writerow(cols)
@@ -488,20 +557,34 @@ def add_arguments(ap) -> None:
         "metric", nargs="?", help="coefficient file (default: the packaged example metric)"
     )
     ap.add_argument("-o", "--out", default="out", help="output folder")
-    ap.add_argument("--t-final", type=float, default=10.0, help="simulated time in s")
-    ap.add_argument("--rate", type=float, default=1000.0, help="control rate in Hz")
+    ap.add_argument("--t-final", type=float, help="simulated time in s (default: the spec's)")
+    ap.add_argument("--rate", type=float, help="control rate in Hz (default: the spec's)")
     start = ap.add_mutually_exclusive_group()
+    start.add_argument("--x0", type=float, nargs="+", metavar="X", help="initial state")
     start.add_argument(
-        "--x0", type=float, nargs=3, metavar=("X1", "X2", "X3"), help="initial state"
-    )
-    start.add_argument(
+        "--x0-offset",
         "--offset",
+        dest="offset",
         type=float,
-        nargs=3,
-        metavar=("D1", "D2", "D3"),
-        help="initial state = x_d(0) + offset (default 0.4 -0.4 0.4)",
+        nargs="+",
+        metavar="D",
+        help="initial state = x_d(0) + offset (default: the spec's x0_offset)",
     )
-    ap.add_argument("--x2d0", type=float, default=0.0, help="x2 of the reference at t = 0")
+    ap.add_argument(
+        "--theta-true",
+        nargs="+",
+        metavar="NAME=V",
+        help="true parameters of the plant (default: the spec's theta_true)",
+    )
+    ap.add_argument(
+        "--reference-initial",
+        nargs="+",
+        metavar="NAME=V",
+        help="x_d(0) of integrated reference states",
+    )
+    ap.add_argument(
+        "--x2d0", type=float, help="x2 of the reference at t = 0 (= --reference-initial x2=V)"
+    )
     ap.add_argument("--degree", type=int, default=6, help="Chebyshev degree of the geodesic")
     ap.add_argument("--nodes", type=int, help="quadrature nodes (default degree + 2)")
     ap.add_argument("--no-figures", action="store_true", help="skip energy.png/pdf and states.png")
@@ -512,19 +595,39 @@ def add_arguments(ap) -> None:
     )
 
 
+def _assignments(items, flag):
+    """NAME=VALUE pairs of a command-line flag as a dict (None when the flag is absent)."""
+    if items is None:
+        return None
+    out = {}
+    for item in items:
+        name, eq, value = item.partition("=")
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            eq = ""
+        if not eq or not math.isfinite(out.get(name.strip(), float("nan"))):
+            raise ArccmError(f"{flag}: '{item}' is not NAME=NUMBER")
+    return out
+
+
 def run_cli(args) -> int:
     path = Path(args.metric) if args.metric else packaged_metric_path()
     metric = load_metric(path)
     metric.record["source_file"] = str(path)
-    GessowLopezReference.check(metric.spec, str(path))
     out = Path(args.out)
     check_output_dir(out)
+    theta_true = _assignments(args.theta_true, "--theta-true")
+    if theta_true is not None:
+        theta_true = {**(metric.spec.simulation.theta_true or {}), **theta_true}
     result = simulate(
         metric,
         t_final=args.t_final,
         rate=args.rate,
         x0=args.x0,
         x_offset=args.offset,
+        theta_true=theta_true,
+        reference_initial=_assignments(args.reference_initial, "--reference-initial"),
         x2d0=args.x2d0,
         degree=args.degree,
         nodes=args.nodes,

@@ -74,6 +74,8 @@ class SystemSpec:
     synthesis: SynthesisOptions
     raw: dict
     warnings: list[str] = field(default_factory=list)
+    reference: object = field(repr=False, default=None)  # scenario.ReferenceSpec or None
+    simulation: object = field(repr=False, default=None)  # scenario.SimulationOptions
     f: sympy.Matrix = field(repr=False, default=None)
     D: sympy.Matrix = field(repr=False, default=None)
     B: sympy.Matrix = field(repr=False, default=None)
@@ -138,7 +140,18 @@ def load_spec(path: str | Path) -> SystemSpec:
 
 def parse_spec(data: dict, source: str = "spec") -> SystemSpec:
     """Validate a spec given as a dict (the TOML document) and extract f, D, B."""
-    known = {"name", "states", "inputs", "parameters", "dynamics", "domain", "metric", "synthesis"}
+    known = {
+        "name",
+        "states",
+        "inputs",
+        "parameters",
+        "dynamics",
+        "domain",
+        "metric",
+        "synthesis",
+        "reference",
+        "simulation",
+    }
     extra = sorted(set(data) - known)
     if extra:
         raise SpecError(source, "", f"unknown key '{extra[0]}'; known keys: {sorted(known)}")
@@ -195,6 +208,11 @@ def parse_spec(data: dict, source: str = "spec") -> SystemSpec:
     )
     _extract(spec)
     _check_options(spec)
+    from .scenario import parse_reference, parse_simulation
+
+    spec.simulation = parse_simulation(spec, data.get("simulation", {}))
+    if "reference" in data:
+        spec.reference = parse_reference(spec, data["reference"])
     return spec
 
 
