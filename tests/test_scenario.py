@@ -88,7 +88,7 @@ def test_a_plain_ccm_decays_at_twice_lam(tmp_path):
         (lambda d: d["reference"].update(x1="sin(t) + q"), "uses 'q'"),
         (lambda d: d["reference"].update(z="0"), "'z' is not a declared state"),
         (lambda d: d["reference"].pop("x2"), "gives nothing for x2"),
-        (lambda d: d["reference"].update(x2=0.0), "input u is not determined"),
+        (lambda d: d["reference"].update(x2=0.0), "are not determined by the prescribed"),
         (lambda d: d["simulation"].update(theta_true={"a": 0.8}), "theta_true must give every"),
         (lambda d: d["simulation"].update(theta_true={"a": 9.0, "b": 0.0}), "must be a number in"),
         (lambda d: d["simulation"].update(x0_offset=[0.1]), "x0_offset must be a list of 2"),

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from arccm import load_metric, parse_spec, synthesize, verify
+from arccm.errors import ArccmError
 
 from .conftest import EXAMPLE, run_cli
 from .test_rigorous import toy_spec
@@ -298,3 +299,51 @@ def test_joint_search_maximises_rho_bar():
     assert metric.mu == pytest.approx(max(rho, key=rho.get))
     assert 2 * metric.lam - 0.5 * metric.mu == pytest.approx(max(rho.values()))
     assert result.search[-1]["accepted"] and verify(metric, samples=3000).ok
+
+
+def test_general_constant_b_two_inputs_acting_together(tmp_path):
+    """B_R = [[1, 1], [1, -1]] (a PVTOL-like thrust pair): Y leaves exactly −cI in rows R,
+    verify passes on the true dynamics and the closed loop obeys E ≤ E(0)e^{−2λt}."""
+    from arccm import simulate
+
+    data = {
+        "name": "pair",
+        "states": ["x1", "x2", "x3"],
+        "inputs": ["u1", "u2"],
+        "dynamics": {"x1": "-x1 - x1**3 + x2 + 0.5*x3", "x2": "u1 + u2", "x3": "sin(x1) + u1 - u2"},
+        "domain": {"x1": [-1.0, 1.0], "x2": [-1.0, 1.0], "x3": [-1.0, 1.0]},
+        "metric": {"degree": 2},
+        "synthesis": {"lam": 0.5},
+        "reference": {"x1": 0.0, "x2": "0.0", "x3": "0.0"},
+        "simulation": {"x0_offset": [0.3, -0.2, 0.2], "t_final": 1.0, "rate": 400},
+    }
+    metric, result = synthesize(parse_spec(data, "pair"), progress=quiet)
+    assert result.sos_certificate["certified"] == result.sos_certificate["constraints"]
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1, 1, (6, 3))
+    Q = metric.c1_terms(x, np.zeros(0))
+    BY = metric.dynamics.B @ metric.Y(x, np.zeros(0))
+    C = Q + BY + np.swapaxes(BY, 1, 2)
+    np.testing.assert_allclose(
+        C[:, 1:, :],
+        np.tile([[0, -metric.matched_damping, 0], [0, 0, -metric.matched_damping]], (6, 1, 1)),
+        atol=1e-9,
+    )
+    assert verify(metric, samples=3000).ok
+    run = simulate(metric, progress=quiet)["adaptive"]
+    assert np.all(run.E <= run.E[0] * np.exp(-2 * metric.lam * run.t) * (1 + 1e-3) + 1e-12)
+
+
+def test_condition_objective_reaches_the_closed_form_bound():
+    """ẋ1 = −x1 − x1³, ẋ2 = u at λ = 0.8: a constant W is feasible, so the smallest condition
+    bound is the margins' floor (w_lo + 2ε)/w_lo = 1.2 (w_lo = 0.01, ε = 1e-3)."""
+    data = json.loads(json.dumps(CUBIC))
+    data["synthesis"] = {"lam": 0.8, "objective": "condition"}
+    metric, result = synthesize(parse_spec(data), progress=quiet)
+    assert result.solver["objective"] == "condition"
+    assert result.solver["condition_bound"] == pytest.approx(1.2, rel=1e-4)
+    assert metric.w_hi == pytest.approx(0.012, rel=1e-4)
+    assert verify(metric, samples=2000).ok
+    data["synthesis"]["objective"] = "gamma"
+    with pytest.raises(ArccmError, match="needs parameters acting on unactuated rows"):
+        synthesize(parse_spec(data), progress=quiet)

@@ -37,8 +37,8 @@ CONVENTIONS = {
     "C3": "-mu W <= dW/dtheta_i <= mu W for each metric parameter",
     "bounds": "w_lo I <= W <= w_hi I",
     "gamma": "gamma = alpha^2 = 1/beta",
-    "Y": "Y = -B_R^{-1} Z with Z the actuated rows of the C1 terms at theta_hat, (R,R) block "
-    "halved, + c/2 I (c = Y.matched_damping)",
+    "Y": "Y = -B_R^{-1} (Z + c/2 [0 I]) with Z the actuated rows R of the C1 terms at theta_hat, "
+    "(R,R) block halved (c = Y.matched_damping); B_R = rows R of B, invertible",
     "dW_dx": "dW_dx[..., k, i, j] = dW_ij / dx_k",
 }
 REQUIRED = (
@@ -99,8 +99,7 @@ class ContractionMetric:
         self._box = ((X[0] - 1e-9, X[1] + 1e-9), (T[0] - 1e-9, T[1] + 1e-9))
         self._warned = False
         self._frozen = None
-        B = self.dynamics.B
-        self._b = np.array([B[r, j] for j, r in enumerate(self._input_rows())])
+        self._B_R_inv = np.linalg.inv(self.dynamics.B[self.actuated, :])
         # derivative polynomials ∂W/∂v for every variable v = (x, θ)
         self._dexps, self._dcoef = [], []
         for v in range(n + self.p):
@@ -141,10 +140,6 @@ class ContractionMetric:
             self._frozen._C = self._collapse @ (th_mono[:, None] * self._flat)
             self._frozen_theta = th.copy()
         return self._frozen
-
-    def _input_rows(self):
-        B = self.dynamics.B
-        return [int(np.nonzero(B[:, j])[0][0]) for j in range(self.m)]
 
     # ---- evaluation ---------------------------------------------------------------------
     def _points(self, x, theta):
@@ -242,12 +237,14 @@ class ContractionMetric:
         return Y[0] if single else Y
 
     def y_from_terms(self, Q):
-        rows = self._input_rows()
-        Z = Q[:, rows, :].copy()
-        Z[:, :, rows] *= 0.5
-        idx = np.arange(len(rows))
-        Z[:, idx, np.array(rows)] += 0.5 * self.matched_damping
-        return -Z / self._b[None, :, None]
+        """Y = −B_R⁻¹ (Z + (c/2)[0 I]), Z the actuated rows R of Q with its (R, R) block halved:
+        He(B Y) then cancels rows and columns R of Q and leaves −cI there."""
+        R = self.actuated
+        Z = Q[:, R, :].copy()
+        Z[:, :, R] *= 0.5
+        idx = np.arange(len(R))
+        Z[:, idx, np.array(R)] += 0.5 * self.matched_damping
+        return -np.einsum("jr,nrk->njk", self._B_R_inv, Z)
 
     # ---- file ---------------------------------------------------------------------------
     def to_dict(self) -> dict:

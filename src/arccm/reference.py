@@ -51,9 +51,13 @@ class SpecReference:
         self.given = [spec.inputs.index(u) for u in ref.given_inputs]
         self._u = _vector(list(ref.given_inputs.values()), args)
         self.integ = [spec.states.index(s) for s in ref.integrated]
-        self.solved = [
-            (spec.inputs.index(u), spec.states.index(s)) for u, s in ref.solved_inputs.items()
-        ]
+        self.solved = [spec.inputs.index(u) for u in ref.solved_inputs]
+        self.solved_rows = [spec.states.index(s) for s in ref.solved_rows]
+        self._solve = (
+            np.linalg.inv(np.asarray(spec.B.extract(self.solved_rows, self.solved), dtype=float))
+            if self.solved
+            else None
+        )
         self.B = self.dyn.B
         self.reset()
 
@@ -88,8 +92,8 @@ class SpecReference:
                 thd * d(t, *th) for thd, d in zip(theta_hat_dot, self._e_th, strict=True)
             )
             rows = dict(zip(self.pre, xdot, strict=True))
-            for j, r in self.solved:
-                u[j] = (rows[r] - F[r]) / self.B[r, j]
+            need = np.array([rows[r] - F[r] for r in self.solved_rows])
+            u[self.solved] = self._solve @ need
         return x, u
 
     def advance(self, t, h, theta_hat) -> None:

@@ -150,20 +150,19 @@ def parse_reference(spec, raw) -> ReferenceSpec:
     x = sympy.symbols(spec.states)
     th = [sympy.Symbol(t) for t in spec.parameters]
     thd = [sympy.Symbol(f"{t}__dot") for t in spec.parameters]
-    for j, u in enumerate(spec.inputs):
-        rows = [i for i in range(spec.n) if spec.B[i, j] != 0]
-        if u in ref.given_inputs:
-            continue  # the states it drives are integrated or checked against their row
-        free = [spec.states[i] for i in rows if spec.states[i] in ref.prescribed]
-        if not free:
-            raise SpecError(
-                src,
-                fld,
-                f"input {u} is not determined: prescribe a state it drives "
-                f'({", ".join(spec.states[i] for i in rows)}) or give {u} = "..."',
-            )
-        ref.solved_inputs[u] = free[0]
-    solved_rows = {spec.states.index(s) for s in ref.solved_inputs.values()}
+    solved = [u for u in spec.inputs if u not in ref.given_inputs]
+    rows = [i for i in spec.actuated if spec.states[i] in ref.prescribed]
+    block = spec.B.extract(rows, [spec.inputs.index(u) for u in solved])
+    if len(rows) != len(solved) or (solved and block.det() == 0):
+        raise SpecError(
+            src,
+            fld,
+            f"the inputs {solved} are not determined by the prescribed actuated states "
+            f"{[spec.states[i] for i in rows]}: prescribe one actuated state per input (with an "
+            'invertible block of B) or give the input as u = "..."',
+        )
+    ref.solved_inputs = solved
+    ref.solved_rows = [spec.states[i] for i in rows]
     for s in ref.integrated:
         i = spec.states.index(s)
         driven = [spec.inputs[j] for j in range(spec.m) if spec.B[i, j] != 0]
@@ -174,6 +173,7 @@ def parse_reference(spec, raw) -> ReferenceSpec:
                 fld,
                 f'{s} is integrated but driven by {missing}; prescribe {s} or give {missing[0]} = "..."',
             )
+    solved_rows = {spec.states.index(s) for s in ref.solved_rows}
     # every prescribed state outside the solved rows must satisfy its own row identically
     xd = {x[i]: ref.prescribed.get(s, x[i]) for i, s in enumerate(spec.states)}
     F = spec.f + (spec.D * sympy.Matrix(th) if spec.p else sympy.zeros(spec.n, 1))

@@ -22,6 +22,7 @@ from .poly import _non_polynomial_part
 
 MODES = ("rigorous", "paper")
 PARAMETERS_AS = ("continuous", "grid")
+OBJECTIVES = ("gamma", "condition")
 SOLVERS = ("clarabel", "scs")
 
 
@@ -53,6 +54,9 @@ class SynthesisOptions:
     estimation_error: dict[str, float] | None = None
     bisection_steps: int = 7
     mode: str = "rigorous"
+    # "gamma": max β = 1/γ (default with unmatched parameters); "condition": min w_hi with
+    # w_lo fixed, the tube-size objective of the CCM literature (default without)
+    objective: str | None = None
     solver: str = "clarabel"
     # degree in x of the Putinar multipliers σ_k: 2 loses nothing measurable on the example
     # (same γ as the full degree on a 5×5 grid) and makes C1's Gram blocks 12 instead of 20
@@ -300,8 +304,13 @@ def _options(cls, raw, source, fld):
                     "estimation_error must be a table name = bound > 0, e.g. { theta3 = 0.3 }",
                 )
             values[k] = {t: float(e) for t, e in v.items()}
-        elif k in ("mode", "solver", "parameters_as"):
-            allowed = {"mode": MODES, "solver": SOLVERS, "parameters_as": PARAMETERS_AS}[k]
+        elif k in ("mode", "solver", "parameters_as", "objective"):
+            allowed = {
+                "mode": MODES,
+                "solver": SOLVERS,
+                "parameters_as": PARAMETERS_AS,
+                "objective": OBJECTIVES,
+            }[k]
             if v not in allowed:
                 raise SpecError(source, fld, f"{k} = {v!r} is not one of {list(allowed)}")
             values[k] = v
@@ -372,18 +381,19 @@ def _extract(spec: SystemSpec) -> None:
                 f"{spec.source}: [parameters] {t} appears in no right-hand side; it has no effect"
             )
     _check_finite_on_domain(spec, f, D)
-    for j in range(spec.m):
-        rows = [i for i in range(spec.n) if B[i, j] != 0]
-        if len(rows) != 1:
-            raise SpecError(
-                spec.source,
-                "dynamics",
-                f"input '{spec.inputs[j]}' must act on exactly one state (it acts on "
-                f"{[spec.states[i] for i in rows]}); C2 is imposed by excluding actuated states from W",
-            )
     act = spec.actuated
-    if len(act) != spec.m:
-        raise SpecError(spec.source, "dynamics", "two inputs act on the same state; merge them")
+    B_R = np.array(B.extract(act, list(range(spec.m))), dtype=float)
+    if (
+        len(act) != spec.m
+        or abs(np.linalg.det(B_R)) < 1e-12 * max(1.0, np.abs(B_R).max()) ** spec.m
+    ):
+        raise SpecError(
+            spec.source,
+            "dynamics",
+            f"the inputs act on the rows {[spec.states[i] for i in act]}: arccm needs B to act on "
+            f"exactly m = {spec.m} rows with an invertible block B_R (full column rank); merge "
+            "inputs that act alike",
+        )
     for i in spec.unactuated:
         for part in (f[i], *(D[i, j] for j in range(spec.p))):
             bad = _non_polynomial_part(part, x)

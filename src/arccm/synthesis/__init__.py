@@ -155,10 +155,10 @@ def synthesize(
     )
     steps: list[dict] = []
 
-    def attempt(lv, mv, final=False, beta_floor=None):
+    def attempt(lv, mv, final=False, bound=None):
         t0 = time.perf_counter()
         program = form.program(
-            lv, mv, opts, progress=say if final or not steps else None, beta_floor=beta_floor
+            lv, mv, opts, progress=say if final or not steps else None, bound=bound
         )
         t_form = time.perf_counter() - t0
         settings = {**_SOLVER_DEFAULTS.get(solver, {}), **(solver_options or {})}
@@ -178,7 +178,9 @@ def synthesize(
             {
                 "lam": lv,
                 "mu": mv,
-                "objective": "min c, beta >= floor" if beta_floor else "max beta",
+                "objective": f"min c, {program.objective} within {bound:.6g}"
+                if bound
+                else {"gamma": "max beta", "condition": "min w_hi"}[program.objective],
                 "status": res.status,
                 "accepted": verdict.accepted,
                 "reason": verdict.reason,
@@ -211,17 +213,14 @@ def synthesize(
             f"{spec.source}: synthesis at lam = {lam:g}, mu = {mu:g} ({form.mode} mode) is not "
             f"certified: {verdict.reason}; lower lam, raise mu, enlarge the degree or shrink the domain"
         )
-    if (
-        not isinstance(program.damping, float)
-        and verdict.beta is not None
-        and opts.damping_slack > 0
-    ):
-        floor = verdict.beta / (1.0 + opts.damping_slack)
-        say(
-            f"  smallest matched damping c with gamma <= {1 / floor:.5g} "
-            f"(best gamma {1 / verdict.beta:.5g} + {100 * opts.damping_slack:g} %)"
-        )
-        second = attempt(float(lam), mu, final=True, beta_floor=floor)
+    if not isinstance(program.damping, float) and opts.damping_slack > 0:
+        slack = 1.0 + opts.damping_slack
+        if program.objective == "gamma":
+            bound, what = verdict.beta / slack, f"gamma <= {slack / verdict.beta:.5g}"
+        else:
+            bound, what = verdict.w_hi * slack, f"w_hi <= {verdict.w_hi * slack:.5g}"
+        say(f"  smallest matched damping c with {what} (best + {100 * opts.damping_slack:g} %)")
+        second = attempt(float(lam), mu, final=True, bound=bound)
         if second[2].accepted:
             program, res, verdict = second
         else:
@@ -244,7 +243,7 @@ def synthesize(
         mu=mu,
         gamma=gamma,
         w_lo=opts.w_lo,
-        w_hi=opts.w_hi,
+        w_hi=verdict.w_hi,
         mode=form.mode,
         matched_damping=verdict.damping,
         record={
@@ -277,7 +276,9 @@ def _result(spec, form, program: Program, res, verdict, lam, mu, gamma, steps, s
             "status": res.status,
             "raw_status": res.output.raw_status,
             "iterations": res.output.iterations,
+            "objective": program.objective,
             "objective_beta": verdict.beta,
+            "condition_bound": verdict.w_hi / spec.synthesis.w_lo,
         },
         sos_certificate={
             "constraints": len(certs),

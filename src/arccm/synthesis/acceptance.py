@@ -22,6 +22,7 @@ class Verdict:
     certificates: list[dict] = field(default_factory=list)
     beta: float | None = None
     damping: float | None = None
+    w_hi: float | None = None
 
     @property
     def certified(self) -> int:
@@ -34,9 +35,8 @@ def judge(program: Program, result) -> Verdict:
         return Verdict(False, f"solver status '{result.status}' ({result.output.raw_status})")
     certs = [result.certificate(c) for c in program.sos.constraints if not c.auxiliary]
     beta = result.scalar(program.beta) if program.beta is not None else None
-    damping = (
-        program.damping if isinstance(program.damping, float) else result.scalar(program.damping)
-    )
+    damping = _value(result, program.damping)
+    w_hi = _value(result, program.w_hi)
     failing = [c for c in certs if not c["certified"]]
     if failing:
         worst = max(failing, key=lambda c: c["deficit"])
@@ -51,7 +51,12 @@ def judge(program: Program, result) -> Verdict:
             certs,
             beta,
             damping,
+            w_hi,
         )
     if beta is not None and beta <= BETA_MIN:
-        return Verdict(False, "beta = 1/gamma = 0: gamma unbounded", certs, beta, damping)
-    return Verdict(True, f"all {len(certs)} certificates checked", certs, beta, damping)
+        return Verdict(False, "beta = 1/gamma = 0: gamma unbounded", certs, beta, damping, w_hi)
+    return Verdict(True, f"all {len(certs)} certificates checked", certs, beta, damping, w_hi)
+
+
+def _value(result, v) -> float:
+    return float(v) if isinstance(v, float) else result.scalar(v)

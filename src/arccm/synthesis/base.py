@@ -35,8 +35,10 @@ class Program:
 
     sos: SOSProgram
     W: PolyMatrix
-    beta: PolyMatrix | None  # β = 1/γ (None: no parameters)
+    beta: PolyMatrix | None  # β = 1/γ (None: no unmatched uncertainty)
     damping: PolyMatrix | float  # c (a decision variable in rigorous mode)
+    w_hi: PolyMatrix | float  # upper bound of W (a decision variable for "condition")
+    objective: str  # "gamma" (max β) or "condition" (min w_hi, w_lo fixed)
 
 
 class Parameters:
@@ -163,17 +165,42 @@ class Formulation:
         return {"grid": self.parameters.record()}
 
     # ---- the program --------------------------------------------------------------------
-    def program(self, lam: float, mu: float, opts, progress=None, beta_floor=None) -> Program:
-        """The SOS program for fixed (λ, μ); ``beta_floor``: minimise c with β ≥ beta_floor."""
+    def objective_name(self, opts) -> str:
+        """``objective`` of the spec, default "gamma" with unmatched uncertainty, else "condition"."""
+        name = opts.objective or ("gamma" if self.DDt is not None else "condition")
+        if name == "gamma" and self.DDt is None:
+            raise ArccmError(
+                f'{self.spec.source}: objective = "gamma" needs parameters acting on unactuated '
+                'rows (gamma bounds their effect); use objective = "condition"'
+            )
+        if name == "condition" and self.DDt is not None:
+            raise ArccmError(
+                f'{self.spec.source}: objective = "condition" with parameters acting on '
+                'unactuated rows is not supported (gamma would be unbounded); use "gamma"'
+            )
+        return name
+
+    def program(self, lam: float, mu: float, opts, progress=None, bound=None) -> Program:
+        """The SOS program for fixed (λ, μ).
+
+        With ``bound``, the primary objective is constrained (β ≥ bound, or w_hi ≤ bound)
+        and the matched damping c is minimised instead.
+        """
         spec = self.spec
         prog = SOSProgram(self.vars)
         W = prog.new_poly(self.W_monomials, (spec.n, spec.n), symmetric=True)
+        objective = self.objective_name(opts)
         beta = prog.new_scalar() if self.DDt is not None else None
         damping = self.new_damping(prog, opts)
         eps, md = opts.margin, opts.multiplier_degree
         I = np.eye(spec.n)
         lo = PolyMatrix.constant(opts.w_lo * I, self.vars)
-        hi = PolyMatrix.constant(opts.w_hi * I, self.vars)
+        if objective == "condition":
+            w_hi = prog.new_scalar()
+            hi = w_hi * PolyMatrix.constant(I, self.vars)
+        else:
+            w_hi = float(opts.w_hi)
+            hi = PolyMatrix.constant(w_hi * I, self.vars)
         dW = [W.diff(t) for t in self.metric_params]
         box = {**self.box_U, **self.parameters.domain}
         points = self.parameters.points
@@ -210,13 +237,22 @@ class Formulation:
                 name="beta<=1/gamma_min",
                 auxiliary=True,
             )
-        self.objective(prog, beta, damping, opts, beta_floor)
-        return Program(prog, W, beta, damping)
+        program = Program(prog, W, beta, damping, w_hi, objective)
+        self.set_objective(program, bound)
+        return program
 
-    def objective(self, prog: SOSProgram, beta, damping, opts, beta_floor=None) -> None:
-        """Maximise β = 1/γ (minimise γ = α²)."""
-        if beta is not None:
-            prog.maximize(beta)
+    def set_objective(self, program: Program, bound=None) -> None:
+        """Maximise β = 1/γ ("gamma") or minimise w_hi ("condition"); with ``bound``, keep
+        that objective within it and minimise c."""
+        prog = program.sos
+        primary = program.beta if program.objective == "gamma" else program.w_hi
+        if bound is None or isinstance(program.damping, float):
+            (prog.maximize if program.objective == "gamma" else prog.minimize)(primary)
+            return
+        limit = PolyMatrix.constant(bound, self.vars)
+        keep = primary - limit if program.objective == "gamma" else limit - primary
+        prog.add_sos(keep, name="objective within bound", auxiliary=True)
+        prog.minimize(program.damping)
 
     def vertices_and_domain(self, C: PolyMatrix, box: dict):
         """[(vertex, domain)]: the variables C is multi-affine in (other than the SOS box's

@@ -14,8 +14,9 @@ C1-R is affine in ϑ (and in δ), so ϑ and δ are imposed at the vertices of th
 parameter acting on the unactuated rows is swept as ϑᵢ ∈ Θᵢ (exact for Θ × Θ) unless a tighter
 eᵢ is declared, the others as δᵢ ∈ [−eᵢ, eᵢ] (exact: θ̂ᵢ enters only through δᵢ). The damping
 c of the matched rows is a decision variable in [0, max_damping], recorded in the file and
-applied online. The objective maximises β = 1/γ; a second solve then minimises c subject to
-γ ≤ (1 + damping_slack)·γ* — the smallest gain that keeps γ within that slack of the best.
+applied online. The objective maximises β = 1/γ (or minimises w_hi); a second solve then
+minimises c keeping γ (or w_hi) within (1 + damping_slack) of the best — the smallest gain
+that costs at most that slack.
 """
 
 from __future__ import annotations
@@ -67,19 +68,6 @@ class RigorousFormulation(Formulation):
             auxiliary=True,
         )
         return c
-
-    def objective(self, prog, beta, damping, opts, beta_floor=None):
-        """Maximise β; with ``beta_floor``, minimise c subject to β ≥ beta_floor instead."""
-        if isinstance(damping, float):
-            return super().objective(prog, beta, damping, opts)
-        if beta is None:  # nothing unmatched to absorb: only the gain is left to choose
-            return prog.minimize(damping)
-        if beta_floor is None:
-            return super().objective(prog, beta, damping, opts)
-        prog.add_sos(
-            beta - PolyMatrix.constant(beta_floor, self.vars), name="beta>=floor", auxiliary=True
-        )
-        prog.minimize(damping)
 
     def c1_conditions(self, W, point, lam, beta, damping):
         U, R = self.U, self.R
