@@ -19,6 +19,7 @@ import sympy
 from .errors import SpecError
 from .expressions import CONSTANTS, FUNCTIONS, ExpressionError, parse
 from .poly import _non_polynomial_part
+from .surrogates import find as find_surrogates
 
 MODES = ("rigorous", "paper")
 PARAMETERS_AS = ("continuous", "grid")
@@ -35,6 +36,10 @@ class MetricOptions:
     # "grid": C1–C3 at the points of a grid with ``grid`` points per metric parameter
     parameters_as: str = "continuous"
     grid: int = 21
+    # sin/cos/exp of a state in an unactuated row: a Chebyshev surrogate of this degree, or
+    # of the smallest degree whose remainder bounds are below the tolerance
+    surrogate_degree: int | None = None
+    surrogate_tolerance: float = 1e-4
 
 
 @dataclass
@@ -316,7 +321,11 @@ def _options(cls, raw, source, fld):
             values[k] = v
         elif k == "multiplier_degree" and v == "full":
             values[k] = None  # the largest degree that keeps the certificate's degree
-        elif isinstance(default, int) and not isinstance(default, bool) or k == "multiplier_degree":
+        elif (
+            isinstance(default, int)
+            and not isinstance(default, bool)
+            or k in ("multiplier_degree", "surrogate_degree")
+        ):
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
                 extra = ' (or "full")' if k == "multiplier_degree" else ""
                 raise SpecError(source, fld, f"{k} must be a non-negative integer{extra}")
@@ -395,17 +404,20 @@ def _extract(spec: SystemSpec) -> None:
             "inputs that act alike",
         )
     for i in spec.unactuated:
-        for part in (f[i], *(D[i, j] for j in range(spec.p))):
+        for part in (D[i, j] for j in range(spec.p)):
             bad = _non_polynomial_part(part, x)
             if bad is not None:
                 raise SpecError(
                     spec.source,
                     "dynamics",
-                    f"{spec.states[i]} contains {bad}, which is not polynomial in the states; "
-                    "only rows driven directly by an input "
-                    f"({', '.join(spec.states[k] for k in act)}) may hold non-polynomial terms "
-                    "(Y cancels them exactly). Replace it by a polynomial surrogate on the domain",
+                    f"{spec.states[i]}: the parameter factor {part} is not polynomial in the "
+                    "states; only rows driven directly by an input may hold non-polynomial "
+                    "parameter terms",
                 )
+        try:
+            find_surrogates([f[i]], spec.states)
+        except ValueError as exc:
+            raise SpecError(spec.source, "dynamics", f"{spec.states[i]}: {exc}") from None
     if not spec.unactuated:
         raise SpecError(
             spec.source, "inputs", "every state is actuated; there is nothing to certify"
@@ -442,6 +454,8 @@ def _check_options(spec: SystemSpec) -> None:
         )
     if not 0 < syn.w_lo < syn.w_hi:
         raise SpecError(spec.source, "synthesis", "need 0 < w_lo < w_hi")
+    if not spec.metric.surrogate_tolerance > 0:
+        raise SpecError(spec.source, "metric", "surrogate_tolerance must be > 0")
     for name in ("gamma_min", "margin"):
         if not getattr(syn, name) > 0:
             raise SpecError(spec.source, "synthesis", f"{name} must be > 0")

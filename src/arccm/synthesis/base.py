@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 import sympy
 
+from .. import surrogates
 from ..errors import ArccmError
 from ..poly import PolyMatrix, from_sympy, monomials
 from ..sos import SOSProgram
@@ -84,8 +85,16 @@ class Formulation:
     def __init__(self, spec: SystemSpec, parameters: Parameters, extra_variables=()):
         self.spec = spec
         self.parameters = parameters
-        self.vars = spec.states + list(spec.parameters) + list(extra_variables)
         self.U, self.R = spec.unactuated, spec.actuated
+        m = spec.metric
+        self.surrogates = [
+            surrogates.build(fn, st, spec.domain[st], m.surrogate_degree, m.surrogate_tolerance)
+            for fn, st in surrogates.find([spec.f[i] for i in self.U], spec.states)
+        ]
+        remainders = [
+            v for sur in self.surrogates for v in (sur.value_variable, sur.derivative_variable)
+        ]
+        self.vars = spec.states + list(spec.parameters) + list(extra_variables) + remainders
         self.metric_params = spec.metric_parameters
         self.other_params = [t for t in spec.parameters if t not in self.metric_params]
         idx = {v: i for i, v in enumerate(self.vars)}
@@ -102,14 +111,24 @@ class Formulation:
         self.W_monomials = (mx[:, None, :] + mp[None, :, :]).reshape(-1, len(self.vars))
         x, th = spec.symbols
         F = spec.f + (spec.D * sympy.Matrix(th) if spec.p else sympy.zeros(spec.n, 1))
-        FU = F.extract(self.U, [0])
-        self.F_U = [self.poly(FU[k]) for k in range(len(self.U))]
-        self.A_U = self.poly(FU.jacobian(sympy.Matrix(x)))
+        self.F_U, self.A_U = self.drift_and_jacobian(F.extract(self.U, [0]))
         DU = spec.D.extract(self.U, list(range(spec.p))) if spec.p else None
         self.DDt = self.poly(DU * DU.T) if DU is not None and any(DU) else None
         self.box_U = {spec.states[i]: spec.domain[spec.states[i]] for i in self.U}
         #: boxes of every variable that may be put at vertices or become an indeterminate
         self.boxes = {**spec.domain, **spec.parameters}
+        for sur in self.surrogates:
+            self.boxes[sur.value_variable] = (-sur.bound, sur.bound)
+            self.boxes[sur.derivative_variable] = (-sur.derivative_bound, sur.derivative_bound)
+
+    def drift_and_jacobian(self, FU: sympy.Matrix):
+        """Polynomials of the unactuated rows F_U and of their Jacobian A_U, with every
+        surrogate's remainder as a bounded variable (:mod:`arccm.surrogates`)."""
+        if self.surrogates:
+            F, A = surrogates.substitute(FU, self.surrogates, self.spec.states)
+        else:
+            F, A = FU, FU.jacobian(sympy.Matrix(self.spec.symbols[0]))
+        return [self.poly(F[k]) for k in range(F.shape[0])], self.poly(A)
 
     def check_size(self) -> None:
         """Refuse, before formulating anything, a program that cannot fit in memory.
@@ -162,7 +181,10 @@ class Formulation:
         raise NotImplementedError
 
     def record(self) -> dict:
-        return {"grid": self.parameters.record()}
+        rec = {"grid": self.parameters.record()}
+        if self.surrogates:
+            rec["surrogates"] = [s.record() for s in self.surrogates]
+        return rec
 
     # ---- the program --------------------------------------------------------------------
     def objective_name(self, opts) -> str:

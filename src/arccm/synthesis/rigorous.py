@@ -1,4 +1,4 @@
-"""Rigorous mode: C1-R, the condition the energy bound needs (MATH.md §4).
+"""Rigorous mode: C1-R, the condition the energy bound needs (docs/math.md §3).
 
 The metric and the controller are at the estimate θ̂, the dynamics at any ϑ with ϑ ∈ Θ and
 |ϑᵢ − θ̂ᵢ| ≤ eᵢ (``estimation_error``; default the full width of Θᵢ). Y cancels the matched
@@ -45,10 +45,8 @@ class RigorousFormulation(Formulation):
             delta.append(v - t if s["kind"] == "vartheta" else v)
         F = spec.f + spec.D * sympy.Matrix(theta_dyn) if spec.p else spec.f
         Dd = spec.D * sympy.Matrix(delta) if spec.p else sympy.zeros(spec.n, 1)
-        FU = F.extract(self.U, [0])
         try:
-            self.Fv_U = [self.poly(FU[k]) for k in range(len(self.U))]
-            self.Av_U = self.poly(FU.jacobian(sympy.Matrix(x)))
+            self.Fv_U, self.Av_U = self.drift_and_jacobian(F.extract(self.U, [0]))
             self.Dd_U = [self.poly(Dd[i]) for i in self.U]
             self.dA = self.poly(Dd.jacobian(sympy.Matrix(x)))
         except NotPolynomialError as exc:
