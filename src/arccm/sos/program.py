@@ -221,6 +221,10 @@ class SOSProgram:
         unknown = [v for v in domain if v not in self.variables]
         if unknown:
             raise ValueError(f"domain names unknown variables {unknown}")
+        # a box variable P does not depend on needs no multiplier: setting it to 0 in any
+        # certificate that uses one gives a certificate without it (lossless)
+        used = set(np.nonzero(P.exps.any(axis=0))[0])
+        domain = {v: b for v, b in domain.items() if self.variables.index(v) in used}
         center, radius = np.zeros(n), np.ones(n)
         for v, (lo, hi) in domain.items():
             if not hi > lo:
