@@ -10,7 +10,7 @@ import json
 import numpy as np
 import pytest
 
-from arccm import load_spec, parse_spec, simulate, synthesize
+from arccm import load_spec, parse_spec, simulate, synthesize, verify
 from arccm.errors import ArccmError, SpecError
 from arccm.reference import SpecReference
 
@@ -116,3 +116,33 @@ def test_cli_overrides_are_checked(packaged_metric, tmp_path):
         assert res.returncode == 2 and needle in res.stderr, (args, res.stderr)
     with pytest.raises(ArccmError, match="theta_true"):
         simulate(packaged_metric, theta_true=[0.0, 1.0], t_final=0.01, progress=quiet)
+
+
+def test_parameters_on_actuated_rows_only_get_a_finite_gamma_and_a_valid_bound():
+    """With b acting only on the actuated row, the old γ = 0 would claim E ≤ E(0)e^{−2λt};
+    a true b ≠ b̂ keeps E away from 0, so that bound fails — EB2 with the certified γ holds."""
+    data = {
+        "name": "matched",
+        "states": ["x1", "x2"],
+        "inputs": ["u"],
+        "parameters": {"b": [-1.0, 1.0]},
+        "dynamics": {"x1": "-x1 + x2", "x2": "-b*x1**2 + u"},
+        "domain": {"x1": [-1.0, 1.0], "x2": [-1.5, 1.5]},
+        "metric": {"degree": 2},
+        "synthesis": {"lam": 0.5, "gamma_min": 0.05, "mode": "paper"},
+        "reference": {"x1": "0.5*sin(t)", "x2": "0.5*cos(t) + 0.5*sin(t)"},
+        "simulation": {
+            "theta_true": {"b": 0.9},
+            "x0_offset": [0.1, 0.0],
+            "t_final": 4.0,
+            "rate": 400,
+            "estimator": "frozen",
+        },
+    }
+    metric, _ = synthesize(parse_spec(data, "matched"), progress=quiet)
+    assert metric.gamma == pytest.approx(0.05, rel=1e-3)  # limited by gamma_min alone
+    assert verify(metric, samples=3000).ok
+    result = simulate(metric, progress=quiet)
+    run = result["frozen"]
+    assert run.violations(run.EB2) == 0 and run.violations(run.EB3) == 0
+    assert np.any(run.E > run.E[0] * np.exp(-2 * metric.lam * run.t) * 1.01)

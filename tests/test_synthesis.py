@@ -345,5 +345,5 @@ def test_condition_objective_reaches_the_closed_form_bound():
     assert metric.w_hi == pytest.approx(0.012, rel=1e-4)
     assert verify(metric, samples=2000).ok
     data["synthesis"]["objective"] = "gamma"
-    with pytest.raises(ArccmError, match="needs parameters acting on unactuated rows"):
+    with pytest.raises(ArccmError, match="needs parameters"):
         synthesize(parse_spec(data), progress=quiet)

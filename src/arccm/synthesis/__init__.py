@@ -147,6 +147,12 @@ def synthesize(
     if not spec.metric_parameters:
         mu = 0.0  # no metric parameter: C3 is void
     form = formulation(spec, mode, parameters_as, grid)
+    if spec.p and form.DDt is None:
+        say(
+            f"  note: the parameters act only on actuated rows: gamma is limited by gamma_min = "
+            f"{opts.gamma_min:g} alone, and the controller's gain on them grows like 1/gamma; "
+            "raise gamma_min to trade the bound for a lower gain"
+        )
     say(
         f"arccm synthesize: {spec.name}: mode {form.mode}, metric parameters "
         f"{form.metric_params or 'none'} {form.parameters.how}"

@@ -164,7 +164,7 @@ class Formulation:
         Q = AW + AW.T + 2.0 * lam * W[U, U]
         for k, j in enumerate(U):
             Q = Q - F_U[k].subs(point) * W.diff(self.vars[j])[U, U]
-        if beta is not None:
+        if beta is not None and self.DDt is not None:
             Q = Q + beta * self.DDt
         return Q
 
@@ -189,16 +189,17 @@ class Formulation:
     # ---- the program --------------------------------------------------------------------
     def objective_name(self, opts) -> str:
         """``objective`` of the spec, default "gamma" with unmatched uncertainty, else "condition"."""
-        name = opts.objective or ("gamma" if self.DDt is not None else "condition")
-        if name == "gamma" and self.DDt is None:
+        uncertain = self.spec.p > 0
+        name = opts.objective or ("gamma" if uncertain else "condition")
+        if name == "gamma" and not uncertain:
             raise ArccmError(
-                f'{self.spec.source}: objective = "gamma" needs parameters acting on unactuated '
-                'rows (gamma bounds their effect); use objective = "condition"'
+                f"{self.spec.source}: objective = \"gamma\" needs parameters (gamma bounds "
+                "their effect); use objective = \"condition\""
             )
-        if name == "condition" and self.DDt is not None:
+        if name == "condition" and uncertain:
             raise ArccmError(
-                f'{self.spec.source}: objective = "condition" with parameters acting on '
-                'unactuated rows is not supported (gamma would be unbounded); use "gamma"'
+                f"{self.spec.source}: objective = \"condition\" with parameters is not "
+                "supported (gamma must be bounded too); use \"gamma\""
             )
         return name
 
@@ -212,7 +213,9 @@ class Formulation:
         prog = SOSProgram(self.vars)
         W = prog.new_poly(self.W_monomials, (spec.n, spec.n), symmetric=True)
         objective = self.objective_name(opts)
-        beta = prog.new_scalar() if self.DDt is not None else None
+        # β = 1/γ whenever there are parameters: the D δθ term of EB1 needs it in every row
+        # (Y cancels its actuated rows with the same β); None only for a plain CCM
+        beta = prog.new_scalar() if self.spec.p else None
         damping = self.new_damping(prog, opts)
         eps, md = opts.margin, opts.multiplier_degree
         I = np.eye(spec.n)
