@@ -58,6 +58,10 @@ class Dynamics:
             else np.zeros((np.atleast_2d(a).shape[0], 0))
         )
 
+    def f(self, x) -> np.ndarray:
+        """f(x): (N, n)."""
+        return self._f(self._batch(x, self.n))[:, :, 0]
+
     def D(self, x) -> np.ndarray:
         """D(x): (N, n, p)."""
         x = self._batch(x, self.n)

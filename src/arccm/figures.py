@@ -7,13 +7,15 @@ LABELS = {"adaptive": "with adaptation", "frozen": "without adaptation"}
 
 
 def _window(ax, result):
-    t0, t1 = result.settings.get("adaptation_window", (3.0, 7.0))
-    for tv in (t0, t1):
+    if "adaptation_window" not in result.settings:
+        return
+    for tv in result.settings["adaptation_window"]:
         ax.axvline(tv, color="tab:green", lw=0.9, ls="-", alpha=0.8)
 
 
 def energy_figure(result):
-    """E(t) on a log scale for both controllers with EB2 (black) and EB3 (magenta)."""
+    """E(t) on a log scale for both controllers with EB2 (black), EB3 (magenta) and, for the
+    adaptive run, EB_online (cyan: the bound the estimator can compute online)."""
     import matplotlib.pyplot as plt
 
     fig, (ax, axz) = plt.subplots(1, 2, figsize=(10, 3.8), gridspec_kw={"width_ratios": [2.2, 1]})
@@ -22,6 +24,16 @@ def energy_figure(result):
         ax.semilogy(run.t, run.E, color=COLORS[name], lw=1.6, label=f"E, {LABELS[name]}")
         ax.semilogy(run.t, run.EB2, color="k", lw=1.1, ls=ls, label=f"EB2, {LABELS[name]}")
         ax.semilogy(run.t, run.EB3, color="m", lw=1.1, ls=ls, label=f"EB3, {LABELS[name]}")
+    if "adaptive" in result.runs and result.runs["adaptive"].EB_online is not None:
+        run = result.runs["adaptive"]
+        ax.semilogy(
+            run.t,
+            run.EB_online,
+            color="tab:cyan",
+            lw=1.1,
+            ls=":",
+            label="EB_online, with adaptation",
+        )
     _window(ax, result)
     ax.set_xlabel("time t [s]")
     ax.set_ylabel("Riemannian energy E(t)")
@@ -81,4 +93,26 @@ def states_figure(result):
     return fig
 
 
-__all__ = ["energy_figure", "states_figure"]
+def estimates_figure(result):
+    """θ̂ᵢ(t) of each run against θ*ᵢ, one panel per parameter."""
+    import matplotlib.pyplot as plt
+
+    spec = result.metric.spec
+    p = max(spec.p, 1)
+    fig, axes = plt.subplots(p, 1, figsize=(6.4, 1.8 * p + 0.6), sharex=True, squeeze=False)
+    for i, t in enumerate(spec.parameters):
+        ax = axes[i, 0]
+        for name, run in result.runs.items():
+            ax.plot(run.t, run.theta_hat[:, i], color=COLORS[name], lw=1.4, label=LABELS[name])
+        ax.axhline(result.theta_true[i], color="k", lw=1.0, ls="--", label="true value")
+        ax.set_ylim(*spec.parameters[t])
+        ax.set_ylabel(f"{t} estimate")
+        ax.grid(True, alpha=0.25)
+        if i == 0:
+            ax.legend(fontsize=7, loc="best")
+    axes[-1, 0].set_xlabel("time t [s]")
+    fig.tight_layout()
+    return fig
+
+
+__all__ = ["energy_figure", "states_figure", "estimates_figure"]

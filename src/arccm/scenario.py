@@ -18,7 +18,7 @@ import sympy
 from .errors import SpecError
 from .expressions import ExpressionError, parse
 
-ESTIMATORS = ("schedule", "frozen")
+ESTIMATORS = ("schedule", "frozen", "gradient")
 T = sympy.Symbol("t")
 
 
@@ -31,6 +31,7 @@ class SimulationOptions:
     rate: float = 1000.0
     estimator: str = "schedule"
     schedule: tuple[float, float] = (3.0, 7.0)
+    estimator_options: dict | None = None  # gain, tau, rate of the gradient estimator
 
 
 @dataclass
@@ -95,6 +96,18 @@ def parse_simulation(spec, raw) -> SimulationOptions:
                 src, fld, f"estimator = {raw['estimator']!r} is not one of {list(ESTIMATORS)}"
             )
         opts.estimator = raw["estimator"]
+    if "estimator_options" in raw:
+        eo = raw["estimator_options"]
+        known_opts = {"gain", "tau", "rate"}
+        if (
+            not isinstance(eo, dict)
+            or set(eo) - known_opts
+            or not all(_number(v) and v > 0 for v in eo.values())
+        ):
+            raise SpecError(
+                src, fld, f"estimator_options must be a table of {sorted(known_opts)} = number > 0"
+            )
+        opts.estimator_options = {k: float(v) for k, v in eo.items()}
     if "schedule" in raw:
         v = raw["schedule"]
         if not (

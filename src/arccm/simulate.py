@@ -21,11 +21,12 @@ import numpy as np
 from .bounds import eb3_step, energy_bound, rho
 from .controller import ArccmController
 from .errors import ArccmError
-from .estimator import FrozenEstimate, LinearSchedule
+from .estimators import Frozen, Gradient, Schedule
 from .files import check_output_dir, write_atomic, write_json_atomic
 from .geodesic import GeodesicSolver
 from .metric import ContractionMetric, load_metric
 from .reference import SpecReference
+from .scenario import ESTIMATORS
 
 MAX_DEGREE, MAX_NODES = 40, 200  # beyond these one geodesic solve takes far longer than a step
 MAX_STEPS = 5e7
@@ -55,6 +56,11 @@ class Run:
     geodesic_left_domain: int
     wall_s: float
     outside_estimation_error: int = 0  # steps with |θ̂ᵢ − θ*ᵢ| > eᵢ (C1-R does not cover them)
+    EB_online: np.ndarray | None = None  # Ė_b = −ρE_b + γ·(online bound on |θ̃|)²
+    theta_hat_dot: np.ndarray | None = None
+    theta_error_bound: np.ndarray | None = None
+    rate_declared: float = 0.0
+    estimator: str = ""
 
     def bound_ratio(self, bound: np.ndarray) -> float:
         """max E/bound over t > 0 (at t = 0 both bounds equal E(0) by construction)."""
@@ -72,6 +78,15 @@ class SimulationResult:
     metric: ContractionMetric
     settings: dict = field(default_factory=dict)
 
+    @property
+    def theta_true(self) -> np.ndarray:
+        return np.array(self.settings["theta_true"], dtype=float)
+
+    @property
+    def metric_idx(self) -> list[int]:
+        params = list(self.metric.spec.parameters)
+        return [params.index(t) for t in self.metric.spec.metric_parameters]
+
     def __getitem__(self, name: str) -> Run:
         return self.runs[name]
 
@@ -80,6 +95,7 @@ class SimulationResult:
         return all(
             r.violations(r.EB2) == 0
             and r.violations(r.EB3) == 0
+            and r.violations(r.EB_online) == 0
             and r.outside_estimation_error == 0
             and np.isfinite(r.E).all()
             and np.isfinite(r.x).all()
@@ -120,6 +136,16 @@ class SimulationResult:
                 "EB2_violations": r.violations(r.EB2),
                 "EB3_violations": r.violations(r.EB3),
                 "final_energy": float(r.E[-1]),
+                "estimator": r.estimator,
+                "final_theta_error": float(np.linalg.norm(r.theta_hat[-1] - self.theta_true)),
+                "max_rate_used": float(
+                    np.max(np.sum(np.abs(r.theta_hat_dot[:, self.metric_idx]), axis=1))
+                )
+                if self.metric_idx
+                else 0.0,
+                "rate_declared": r.rate_declared,
+                "max_E_over_EB_online": r.bound_ratio(r.EB_online),
+                "EB_online_violations": r.violations(r.EB_online),
                 "peak_abs_u": float(np.max(np.abs(r.u))),
                 "rms_u": float(np.sqrt(np.mean(r.u**2))),
                 "steps_outside_estimation_error": r.outside_estimation_error,
@@ -134,6 +160,7 @@ class SimulationResult:
             "geodesic_fallbacks",
             "max_E_over_EB2",
             "max_E_over_EB3",
+            "max_E_over_EB_online",
             "final_energy",
             "peak_abs_u",
             "rms_u",
@@ -169,6 +196,9 @@ def simulate(
     progress=None,
     geodesic_solver=GeodesicSolver,
     check_domain: bool = True,
+    estimator_options: dict | None = None,
+    noise: float = 0.0,
+    seed: int = 0,
 ) -> SimulationResult:
     """Simulate the adaptive controller and the frozen baseline on the spec's scenario.
 
@@ -178,10 +208,16 @@ def simulate(
     reference : Reference, optional
         x_d, u_d for the current model (:class:`arccm.reference.Reference`); default the
         spec's ``[reference]``.
-    estimator : optional
-        θ̂(t) of the adaptive run: anything with ``update(t, x, u) -> (θ̂, θ̂̇)`` and
-        ``rate_bound(indices)``; default from ``[simulation] estimator`` ("schedule": from the
-        midpoint of Θ, linear to θ* on the ``schedule`` window; "frozen").
+    estimator : str or Estimator, optional
+        θ̂(t) of the adaptive run: "schedule" (from the midpoint of Θ, linear to θ* on the
+        ``schedule`` window), "frozen", "gradient" (:class:`arccm.estimators.Gradient`), or any
+        object of the :class:`arccm.estimators.Estimator` protocol; default ``[simulation]
+        estimator``.
+    estimator_options : dict, optional
+        For "gradient": ``gain``, ``tau``, ``rate`` (default ``[simulation.estimator_options]``).
+    noise, seed : float, int
+        Measurement noise uniform in [−noise, noise] per state on the x the controller and the
+        estimator see, seeded by ``seed``.
     theta_true : dict or sequence, optional
         θ* of the plant (default ``[simulation] theta_true``).
     x0, x_offset : sequence, optional
@@ -202,6 +238,12 @@ def simulate(
     spec = metric.spec
     say = progress or (lambda s: print(s, file=sys.stderr, flush=True))
     sim = spec.simulation
+    if estimator_options is None:
+        estimator_options = sim.estimator_options
+    if not (isinstance(noise, int | float) and math.isfinite(noise) and noise >= 0):
+        raise ArccmError(f"noise = {noise!r} must be a finite number >= 0")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ArccmError(f"seed = {seed!r} must be an integer >= 0")
     t_final = sim.t_final if t_final is None else t_final
     rate = sim.rate if rate is None else rate
     if x0 is None and x_offset is None:
@@ -287,7 +329,14 @@ def simulate(
         "geodesic_nodes": nodes or degree + 2,
         "theta_true": theta_true.tolist(),
         "theta_hat0": mid.tolist(),
-        "adaptation_window": [adapt_start, adapt_end],
+        "estimator": estimator
+        if isinstance(estimator, str)
+        else sim.estimator
+        if estimator is None
+        else type(estimator).__name__,
+        "estimator_options": estimator_options or {},
+        "noise": noise,
+        "seed": seed,
         "integrator": "RK4, zero-order hold",
         "metric_file": metric.record.get("source_file", ""),
     }
@@ -299,27 +348,52 @@ def simulate(
         degree,
         nodes,
         theta_true,
-        half_norm,
         err,
         metric_idx,
         X_lo,
         X_hi,
         say,
         geodesic_solver,
+        float(noise),
+        int(seed),
     )
+    box = [spec.parameters[t] for t in spec.parameters]
+    if settings["estimator"] == "schedule":
+        settings["adaptation_window"] = [adapt_start, adapt_end]
+
+    def make(name):
+        if name == "frozen":
+            return Frozen(mid, half_norm)
+        if name == "schedule":
+            est = Schedule(mid, theta_true, adapt_start, adapt_end)
+            est.a_priori_error = half_norm  # θ̂ stays between the midpoint and θ*
+            return est
+        opts = {"gain": 5.0, "tau": 0.05, "rate": metric.lam / metric.mu if metric.mu else 1.0}
+        unknown = sorted(set(estimator_options or {}) - set(opts))
+        if unknown:
+            raise ArccmError(f"estimator_options: unknown {unknown}; known: {sorted(opts)}")
+        opts.update(estimator_options or {})
+        return Gradient(dyn, mid, box, metric_idx, **opts)
+
+    dyn = metric.dynamics
+    chosen = estimator if estimator is not None else sim.estimator
+    if isinstance(chosen, str) and chosen not in ESTIMATORS:
+        raise ArccmError(f"estimator {chosen!r} is not one of {list(ESTIMATORS)}")
     runs = {}
     for name in controllers:
         if name == "adaptive":
-            if estimator is not None:
-                est = estimator
-            elif sim.estimator == "frozen":
-                est = FrozenEstimate(mid)
-            else:
-                est = LinearSchedule(mid, theta_true, adapt_start, adapt_end)
+            est = make(chosen) if isinstance(chosen, str) else chosen
         elif name == "frozen":
-            est = FrozenEstimate(mid)
+            est = make("frozen")
         else:
             raise ValueError(f"unknown controller '{name}' (adaptive, frozen)")
+        rb = float(rho(metric.lam, metric.mu, est.rate_bound(metric_idx)))
+        if rb <= 0:
+            raise ArccmError(
+                f"rho_bar = 2*lam - mu*r = {rb:.4g} <= 0 with the estimator's declared rate "
+                f"r = {est.rate_bound(metric_idx):g}: the adaptation is too fast for this metric; "
+                "lower the rate bound"
+            )
         ref.reset(reference_initial)
         runs[name] = _run(name, est, ref, ctx)
     return SimulationResult(runs, metric, settings)
@@ -387,16 +461,19 @@ class _Context:
     degree: int
     nodes: int | None
     theta_true: np.ndarray
-    half_norm: float  # max |θ̃|₂ over the estimation-error set (half-widths of Θ)
     estimation_error: np.ndarray  # eᵢ of the metric's C1-R certificate
     metric_idx: list[int]
     X_lo: np.ndarray
     X_hi: np.ndarray
     say: object
     solver_class: type
+    noise: float = 0.0
+    seed: int = 0
 
 
 def _run(name, est, ref, ctx: _Context) -> Run:
+    """One closed-loop run: per control step θ̂ ← estimate(), x_d, u_d ← reference, u ←
+    controller (on the measured x), plant RK4 with u held, then estimator.step()."""
     metric, x0, t_final, rate = ctx.metric, ctx.x0, ctx.t_final, ctx.rate
     theta_true, metric_idx, X_lo, X_hi, say = (
         ctx.theta_true,
@@ -412,36 +489,52 @@ def _run(name, est, ref, ctx: _Context) -> Run:
     ctrl = ArccmController(
         metric, degree=ctx.degree, nodes=ctx.nodes, solver_class=ctx.solver_class
     )
+    rng = np.random.default_rng([ctx.seed, 0 if name == "adaptive" else 1])
+
+    def measure(xx):
+        return xx + rng.uniform(-ctx.noise, ctx.noise, n) if ctx.noise else xx
+
     t = np.arange(K + 1) * h
     X = np.empty((K + 1, n))
     XD = np.empty((K + 1, n))
     U = np.empty((K + 1, m))
     TH = np.empty((K + 1, p))
+    THD = np.empty((K + 1, p))
+    BOUND = np.empty(K + 1)  # the estimator's online bound on |θ̂ − θ|₂
     E = np.empty(K + 1)
     EB3 = np.empty(K + 1)
+    EBO = np.empty(K + 1)
     RHO = np.empty(K + 1)
     ms = np.empty(K + 1)
     res = np.empty(K + 1)
     its = np.empty(K + 1, dtype=int)
     fallbacks = outside = geo_outside = outside_err = 0
     x = x0.copy()
-    eb3 = 0.0
+    xm = measure(x)
+    if hasattr(est, "begin"):
+        est.begin(xm)
     wall0 = time.perf_counter()
     next_report = 1.0
     B = dyn.B
+    online = getattr(est, "error_bound", None)
 
     def f_true(xx, uu):
         return dyn.drift_point(xx, theta_true) + B @ uu
 
+    def theta_error(v):
+        return float(np.sum((v - theta_true) ** 2))
+
     for k in range(K + 1):
         tk = t[k]
-        th, thd = est.update(tk, x)
+        th, thd = est.estimate()
         xd, ud = ref.output(tk, th, thd)
         t0 = time.perf_counter()
-        u, geo = ctrl(x, xd, ud, th)
+        u, geo = ctrl(xm, xd, ud, th)
         ms[k] = 1e3 * (time.perf_counter() - t0)
-        X[k], XD[k], U[k], TH[k] = x, xd, u, th
+        X[k], XD[k], U[k], TH[k], THD[k] = x, xd, u, th, thd
+        BOUND[k] = online() if online is not None else est.a_priori_error
         E[k], res[k], its[k] = geo.energy, geo.residual, geo.iterations
+        RHO[k] = float(rho(metric.lam, metric.mu, np.sum(np.abs(thd[metric_idx]))))
         fallbacks += geo.fallback
         if np.any(np.abs(th - theta_true) > ctx.estimation_error + 1e-12):
             outside_err += 1
@@ -450,33 +543,39 @@ def _run(name, est, ref, ctx: _Context) -> Run:
         if np.any(geo.points < X_lo) or np.any(geo.points > X_hi):
             geo_outside += 1
         if k == 0:
-            eb3 = E[0]
-        EB3[k] = eb3
-        RHO[k] = float(rho(metric.lam, metric.mu, np.sum(np.abs(thd[metric_idx]))))
-        if k == K:
+            EB3[0] = EBO[0] = E[0]
+        else:
+            # EB3 and EB_online over [t_{k-1}, t_k] from the recorded history: ρ of the step,
+            # |θ̃|² (or the online bound²) at its ends and at the midpoint of the linear θ̂
+            a, b = TH[k - 1], TH[k]
+            d = (theta_error(a), theta_error(0.5 * (a + b)), theta_error(b))
+            EB3[k] = eb3_step(EB3[k - 1], h, RHO[k - 1], *d, metric.gamma)
+            o = (BOUND[k - 1] ** 2, (0.5 * (BOUND[k - 1] + BOUND[k])) ** 2, BOUND[k] ** 2)
+            EBO[k] = eb3_step(EBO[k - 1], h, RHO[k - 1], *o, metric.gamma)
+        if k == K or not np.all(np.isfinite(u)):
             break
-        # EB3 over [t_k, t_k + h]: ρ from the estimate's rate on the step, |θ̃|² at 3 points
-        th_mid, thd_mid = est.update(tk + h / 2, x)
-        th_end, _ = est.update(tk + h, x)
-        rho_step = float(rho(metric.lam, metric.mu, np.sum(np.abs(thd_mid[metric_idx]))))
-        d = [float(np.sum((v - theta_true) ** 2)) for v in (th, th_mid, th_end)]
-        eb3 = eb3_step(eb3, h, rho_step, d[0], d[1], d[2], metric.gamma)
-        # true system, RK4 with u held
         k1 = f_true(x, u)
         k2 = f_true(x + 0.5 * h * k1, u)
         k3 = f_true(x + 0.5 * h * k2, u)
         k4 = f_true(x + h * k3, u)
         x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         ref.advance(tk, h, th)
+        xm = measure(x)
+        est.step(tk, h, xm, u)
         if tk + h >= next_report - 1e-12:
             say(
                 f"  {name}: t = {tk + h:5.2f} s / {t_final:g} s, E = {E[k]:.3e}, "
                 f"{time.perf_counter() - wall0:5.1f} s wall"
             )
             next_report += 1.0
+    if k < K:  # a non-finite input ended the run: the rest is NaN, and the run fails
+        for arr in (X, XD, U, TH, THD, BOUND, E, EB3, EBO, RHO, ms, res):
+            arr[k + 1 :] = np.nan
+        its[k + 1 :] = 0
+        say(f"  {name}: the control became non-finite at t = {t[k]:.3f} s; the run stops")
     wall = time.perf_counter() - wall0
     rate_bound = est.rate_bound(metric_idx)
-    EB2 = energy_bound(t, E[0], metric.lam, metric.mu, metric.gamma, rate_bound, ctx.half_norm)
+    EB2 = energy_bound(t, E[0], metric.lam, metric.mu, metric.gamma, rate_bound, est.a_priori_error)
     if fallbacks:
         say(f"  {name}: {fallbacks} geodesic solve(s) fell back to the straight line")
     if outside or geo_outside:
@@ -508,6 +607,11 @@ def _run(name, est, ref, ctx: _Context) -> Run:
         geo_outside,
         wall,
         outside_err if metric.mode == "rigorous" else 0,
+        EB_online=EBO,
+        theta_hat_dot=THD,
+        theta_error_bound=BOUND,
+        rate_declared=rate_bound,
+        estimator=type(est).__name__,
     )
 
 
@@ -527,6 +631,8 @@ def write_csv(result: SimulationResult, path: Path) -> None:
         "EB3_frozen": f.EB3,
         "rho_adaptive": a.rho,
         "rho_frozen": f.rho,
+        "EB_online": a.EB_online,
+        "EB_online_frozen": f.EB_online,
     }
     for run, suffix in ((a, ""), (f, "_frozen")):
         for i, s in enumerate(spec.states):
@@ -585,6 +691,21 @@ def add_arguments(ap) -> None:
     ap.add_argument(
         "--x2d0", type=float, help="x2 of the reference at t = 0 (= --reference-initial x2=V)"
     )
+    ap.add_argument(
+        "--estimator",
+        choices=list(ESTIMATORS),
+        help="the adaptive run's estimator (default: the spec's [simulation] estimator)",
+    )
+    ap.add_argument(
+        "--estimator-option",
+        nargs="+",
+        metavar="NAME=V",
+        help="gradient estimator: gain, tau, rate (override [simulation.estimator_options])",
+    )
+    ap.add_argument(
+        "--noise", type=float, default=0.0, help="measurement noise, uniform in [-A, A]"
+    )
+    ap.add_argument("--seed", type=int, default=0, help="seed of the measurement noise")
     ap.add_argument("--degree", type=int, default=6, help="Chebyshev degree of the geodesic")
     ap.add_argument("--nodes", type=int, help="quadrature nodes (default degree + 2)")
     ap.add_argument("--no-figures", action="store_true", help="skip energy.png/pdf and states.png")
@@ -628,6 +749,17 @@ def run_cli(args) -> int:
         x_offset=args.offset,
         theta_true=theta_true,
         reference_initial=_assignments(args.reference_initial, "--reference-initial"),
+        estimator=args.estimator,
+        estimator_options=(
+            {
+                **(metric.spec.simulation.estimator_options or {}),
+                **_assignments(args.estimator_option, "--estimator-option"),
+            }
+            if args.estimator_option
+            else None
+        ),
+        noise=args.noise,
+        seed=args.seed,
         x2d0=args.x2d0,
         degree=args.degree,
         nodes=args.nodes,
@@ -641,22 +773,33 @@ def run_cli(args) -> int:
 
         matplotlib.use("Agg")
         fig_e, fig_s = result.plot()
-        for fig, name in ((fig_e, "energy.png"), (fig_e, "energy.pdf"), (fig_s, "states.png")):
+        from .figures import estimates_figure
+
+        fig_t = estimates_figure(result)
+        for fig, name in (
+            (fig_e, "energy.png"),
+            (fig_e, "energy.pdf"),
+            (fig_s, "states.png"),
+            (fig_t, "estimates.png"),
+        ):
             write_atomic(
                 out / name, lambda tmp, fig=fig: fig.savefig(tmp, dpi=200, bbox_inches="tight")
             )
     if args.no_figures:
-        stale = [f for f in ("energy.png", "energy.pdf", "states.png") if (out / f).exists()]
+        figures = ("energy.png", "energy.pdf", "states.png", "estimates.png")
+        stale = [f for f in figures if (out / f).exists()]
         if stale:
             print(f"note: {', '.join(stale)} in {out} are from an earlier run (--no-figures)")
     print(format_table(summary))
     print(
         f"wrote {out}/summary.json, trajectory.csv"
-        + ("" if args.no_figures else ", energy.png, energy.pdf, states.png")
+        + ("" if args.no_figures else ", energy.png, energy.pdf, states.png, estimates.png")
     )
     if not result.ok:
         print(
-            f"arccm: the energy exceeded EB2 or EB3 (tolerance rtol {RTOL:g}, atol {ATOL:g})",
+            f"arccm: the run failed: the energy exceeded EB2, EB3 or EB_online (tolerance rtol "
+            f"{RTOL:g}, atol {ATOL:g}), a value was not finite, or the estimate left the "
+            "certified estimation error (see summary.json)",
             file=sys.stderr,
         )
         return 1
@@ -673,6 +816,8 @@ def format_table(summary: dict) -> str:
         ("optimality residual (median)", "geodesic_residual_median", "{:.1e}"),
         ("max E / EB2", "max_E_over_EB2", "{:.4f}"),
         ("max E / EB3", "max_E_over_EB3", "{:.4f}"),
+        ("max E / EB_online", "max_E_over_EB_online", "{:.4f}"),
+        ("final |theta_hat - theta*|", "final_theta_error", "{:.4g}"),
         ("E(0)", "initial_energy", "{:.4g}"),
         ("E(t_final)", "final_energy", "{:.4g}"),
         ("peak |u|", "peak_abs_u", "{:.4g}"),

@@ -134,7 +134,9 @@ def substitute(expr_matrix: sympy.Matrix, surrogates: list[Surrogate], states: l
         replaced = replaced.subs(fn(s), sur.polynomial(s) + R)
     jac = replaced.jacobian(sympy.Matrix(x))
     for sur, R in remainder.items():
-        jac = jac.subs(sympy.Derivative(R, sympy.Symbol(sur.state)), sympy.Symbol(sur.derivative_variable))
+        jac = jac.subs(
+            sympy.Derivative(R, sympy.Symbol(sur.state)), sympy.Symbol(sur.derivative_variable)
+        )
     F = replaced.subs({R: sympy.Symbol(sur.value_variable) for sur, R in remainder.items()})
     A = jac.subs({R: sympy.Symbol(sur.value_variable) for sur, R in remainder.items()})
     return sympy.expand(F), sympy.expand(A)
@@ -147,10 +149,14 @@ def find(exprs, states: list[str]) -> list[tuple[str, str]]:
     found = []
     for e in exprs:
         for sub in sympy.preorder_traversal(e):
-            if isinstance(sub, sympy.Function) and sub.free_symbols & {sympy.Symbol(n) for n in names}:
+            if isinstance(sub, sympy.Function) and sub.free_symbols & {
+                sympy.Symbol(n) for n in names
+            }:
                 name = type(sub).__name__
                 arg = sub.args[0] if len(sub.args) == 1 else None
-                if name not in SUPPORTED or not (arg is not None and arg.is_Symbol and str(arg) in names):
+                if name not in SUPPORTED or not (
+                    arg is not None and arg.is_Symbol and str(arg) in names
+                ):
                     raise ValueError(
                         f"{sub} has no surrogate: unactuated rows may hold "
                         f"{sorted(SUPPORTED)} of a single state (e.g. sin(phi))"

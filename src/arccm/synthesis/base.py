@@ -193,13 +193,13 @@ class Formulation:
         name = opts.objective or ("gamma" if uncertain else "condition")
         if name == "gamma" and not uncertain:
             raise ArccmError(
-                f"{self.spec.source}: objective = \"gamma\" needs parameters (gamma bounds "
-                "their effect); use objective = \"condition\""
+                f'{self.spec.source}: objective = "gamma" needs parameters (gamma bounds '
+                'their effect); use objective = "condition"'
             )
         if name == "condition" and uncertain:
             raise ArccmError(
-                f"{self.spec.source}: objective = \"condition\" with parameters is not "
-                "supported (gamma must be bounded too); use \"gamma\""
+                f'{self.spec.source}: objective = "condition" with parameters is not '
+                'supported (gamma must be bounded too); use "gamma"'
             )
         return name
 

@@ -1,0 +1,126 @@
+"""Estimators that learn θ from the closed loop (``arccm.estimators``).
+
+Independent facts: the filtered regression z = Φθ holds exactly for the true θ (so the
+gradient estimate converges on a persistently exciting reference); θ̂ stays in Θ and its rate
+within the declared bound; a declared rate with μ·r ≥ 2λ is refused; without excitation
+nothing converges but the bounds still hold.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from arccm import parse_spec, simulate, synthesize
+from arccm.errors import ArccmError
+from arccm.estimators import Gradient
+
+from .conftest import run_cli
+from .test_rigorous import TOY, quiet
+
+
+def test_filtered_regression_is_exact_for_the_true_parameters(packaged_metric):
+    dyn = packaged_metric.dynamics
+    theta = np.array([-0.3, 0.8, -0.25, -0.75])
+    box = list(packaged_metric.spec.parameters.values())
+    est = Gradient(dyn, theta, box, [0, 1], gain=1e-12, tau=0.05, rate=1.0)
+    x = np.array([0.3, -0.2, 0.5])
+    est.begin(x)
+    h = 1e-4
+    for k in range(2000):  # open loop with a known input, exact RK4 plant
+        u = np.array([np.sin(3 * k * h)])
+
+        def F(xx, u=u):
+            return dyn.drift_point(xx, theta) + dyn.B @ u
+
+        k1 = F(x)
+        k2 = F(x + h / 2 * k1)
+        k3 = F(x + h / 2 * k2)
+        k4 = F(x + h * k3)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        est.step(k * h, h, x, u)
+    z = (x - est.xf) / est.tau - est.q
+    np.testing.assert_allclose(est.Phi @ theta, z, atol=1e-3)  # O(h) filter discretisation
+
+
+@pytest.fixture(scope="module")
+def gradient_run(packaged_metric):
+    return simulate(packaged_metric, estimator="gradient", rate=500, progress=quiet)
+
+
+def test_gradient_estimate_converges_and_beats_the_frozen_baseline(gradient_run, packaged_metric):
+    a, f = gradient_run["adaptive"], gradient_run["frozen"]
+    lo, hi = np.array(list(packaged_metric.spec.parameters.values())).T
+    diameter = np.linalg.norm(hi - lo)
+    err = np.linalg.norm(a.theta_hat[-1] - gradient_run.theta_true)
+    assert err < 0.05 * diameter  # measured 0.4 % at 10 s
+    assert a.E[-1] < f.E[-1] / 10  # measured ~3000x
+    for bound in (a.EB2, a.EB3, a.EB_online):
+        assert a.violations(bound) == 0
+    assert gradient_run.ok
+
+
+def test_estimate_stays_in_theta_and_within_its_rate(gradient_run):
+    a = gradient_run["adaptive"]
+    spec = gradient_run.metric.spec
+    lo, hi = np.array(list(spec.parameters.values())).T
+    assert np.all(a.theta_hat >= lo - 1e-12) and np.all(a.theta_hat <= hi + 1e-12)
+    used = np.sum(np.abs(a.theta_hat_dot[:, gradient_run.metric_idx]), axis=1)
+    assert used.max() <= a.rate_declared * (1 + 1e-9)
+    s = gradient_run.summary()
+    assert s["adaptive"]["max_rate_used"] <= s["adaptive"]["rate_declared"] * (1 + 1e-9)
+
+
+def test_a_rate_bound_that_breaks_rho_bar_is_refused(packaged_metric):
+    m = packaged_metric
+    with pytest.raises(ArccmError, match="rho_bar"):
+        simulate(
+            m, estimator="gradient", estimator_options={"rate": 2 * m.lam / m.mu}, progress=quiet
+        )
+
+
+def test_without_excitation_the_bounds_still_hold():
+    data = json.loads(json.dumps(TOY))
+    data["reference"] = {"x1": "0.0", "x2": "0.0"}
+    data["simulation"] = {
+        "theta_true": {"a": 0.8, "b": 0.3},
+        "x0_offset": [0.2, -0.2],
+        "t_final": 2.0,
+        "rate": 400,
+        "estimator": "gradient",
+    }
+    metric, _ = synthesize(parse_spec(data, "toy"), progress=quiet)
+    result = simulate(metric, progress=quiet)
+    run = result["adaptive"]
+    for bound in (run.EB2, run.EB3, run.EB_online):
+        assert run.violations(bound) == 0
+    assert result.ok
+
+
+def test_noise_is_seeded_and_cli_options_reach_the_estimator(packaged_metric, tmp_path):
+    kw = dict(estimator="gradient", noise=1e-3, t_final=0.2, rate=200, progress=quiet)
+    a = simulate(packaged_metric, seed=3, **kw)["adaptive"]
+    b = simulate(packaged_metric, seed=3, **kw)["adaptive"]
+    c = simulate(packaged_metric, seed=4, **kw)["adaptive"]
+    np.testing.assert_array_equal(a.u, b.u)
+    assert not np.array_equal(a.u, c.u)
+    res = run_cli(
+        "simulate",
+        "--estimator",
+        "gradient",
+        "--estimator-option",
+        "rate=0.5",
+        "--t-final",
+        "0.2",
+        "--rate",
+        "200",
+        "--no-figures",
+        "--out",
+        tmp_path,
+    )
+    assert res.returncode == 0, res.stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["adaptive"]["estimator"] == "Gradient"
+    assert summary["adaptive"]["rate_declared"] == 0.5
+    header = (tmp_path / "trajectory.csv").read_text().splitlines()[0]
+    assert "EB_online" in header.split(",")
