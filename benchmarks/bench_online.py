@@ -95,6 +95,34 @@ def simulation_table(metric, t_final, rate):
     print(f"speed-up of the whole run: {rows['scipy-BFGS'] / rows['arccm']:.1f}x")
 
 
+def estimator_table(metric, steps=5000):
+    """Cost of one estimator step beside one warm geodesic solve, same states, same run."""
+    from arccm.estimators import Gradient
+
+    spec = metric.spec
+    box = list(spec.parameters.values())
+    mid = np.mean(np.array(box), axis=1)
+    idx = [list(spec.parameters).index(t) for t in spec.metric_parameters]
+    est = Gradient(metric.dynamics, mid, box, idx)
+    gs = GeodesicSolver(metric.n, degree=6)
+    fm = metric.at(mid)
+    xs = [np.array([np.sin(k * 1e-3), -0.3, np.cos(k * 1e-3)]) for k in range(steps)]
+    est.begin(xs[0])
+    t_est, t_geo = [], []
+    for k in range(1, steps):
+        t0 = time.perf_counter()
+        est.step(k * 1e-3, 1e-3, xs[k], np.array([0.1]))
+        est.estimate()
+        t_est.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        gs.solve(fm, xs[k] * 0.9, xs[k])
+        t_geo.append(time.perf_counter() - t0)
+    e, g = 1e3 * np.median(t_est), 1e3 * np.median(t_geo)
+    print(f"\nestimator step vs warm geodesic solve ({steps} steps), median ms")
+    print(f"{'gradient estimator':<20} {e:>8.4f}\n{'geodesic (N = 6)':<20} {g:>8.4f}")
+    print(f"estimator / geodesic: {100 * e / g:.1f} %")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("metric", nargs="?", default=str(packaged_metric_path()))
@@ -104,6 +132,7 @@ def main():
     args = ap.parse_args()
     metric = load_metric(args.metric)
     geodesic_table(metric, args.degrees)
+    estimator_table(metric)
     simulation_table(metric, args.t_final, args.rate)
 
 

@@ -41,6 +41,8 @@ class Dynamics:
         args = list(x) + list(th)
         self._F0 = _lambdify_matrix(F0, args)
         self._F0_point = sympy.lambdify(args, list(F0), modules="numpy")
+        Dm0 = spec.D if spec.p else sympy.zeros(spec.n, 0)
+        self._fD_point = sympy.lambdify(list(x), list(spec.f) + list(Dm0), modules="numpy")
         Dm = spec.D if spec.p else sympy.zeros(spec.n, 0)
         self._FAD = _lambdify_matrix(
             sympy.Matrix.hstack(F0, F0.jacobian(sympy.Matrix(x)), Dm), args
@@ -78,6 +80,11 @@ class Dynamics:
     def drift_point(self, x, theta) -> np.ndarray:
         """F_θ(x, 0) at a single point (n,): the fast path for integrating the plant."""
         return np.array(self._F0_point(*x, *theta), dtype=float)
+
+    def f_D_point(self, x):
+        """(f(x) (n,), D(x) (n, p)) at a single point in one call (the estimators' fast path)."""
+        v = np.array(self._fD_point(*x), dtype=float)
+        return v[: self.n], v[self.n :].reshape(self.n, self.p)
 
     def F(self, x, theta, u) -> np.ndarray:
         """F_θ(x, u): (N, n)."""

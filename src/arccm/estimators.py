@@ -100,7 +100,9 @@ class Gradient:
         self.gain, self.tau, self.rate = float(gain), float(tau), float(rate)
         self.a_priori_error = float(np.linalg.norm(self.hi - self.lo))  # θ̂ anywhere in Θ
         self.rate_dot = np.zeros_like(self.theta)
+        self._next = self.theta.copy()
         self.x_prev = None
+        self._h = self._a = None
 
     def rate_bound(self, indices) -> float:
         return self.rate if [i for i in indices if i in self.metric] else 0.0
@@ -116,21 +118,23 @@ class Gradient:
     def step(self, t, h, x, u) -> None:
         if self.x_prev is None:
             raise ArccmError("gradient estimator: call begin(x0) before step()")
-        self.theta = np.clip(self.theta + h * self.rate_dot, self.lo, self.hi)
-        a = np.exp(-h / self.tau)
+        self.theta = self._next  # θ̂ moves with the rate announced for this interval
+        if h != self._h:
+            self._h, self._a = h, np.exp(-h / self.tau)
+        a, b = self._a, 1.0 - self._a
         xp = self.x_prev
-        drive = self.dyn.f(xp)[0] + self.dyn.B @ np.asarray(u, dtype=float)
-        self.xf = a * self.xf + (1 - a) * xp
-        self.q = a * self.q + (1 - a) * drive
-        self.Phi = a * self.Phi + (1 - a) * self.dyn.D(xp)[0]
+        f, D = self.dyn.f_D_point(xp)
+        self.xf = a * self.xf + b * xp
+        self.q = a * self.q + b * (f + self.dyn.B @ u)
+        self.Phi = a * self.Phi + b * D
         x = np.asarray(x, dtype=float)
-        z = (x - self.xf) / self.tau - self.q
-        e = self.Phi @ self.theta - z
-        rate = -self.gain * self.Phi.T @ e / (1.0 + float(np.sum(self.Phi**2)))
-        used = float(np.sum(np.abs(rate[self.metric]))) if self.metric else 0.0
-        if used > self.rate:
-            rate[self.metric] *= self.rate / used
+        e = self.Phi @ self.theta - (x - self.xf) / self.tau + self.q  # Φθ̂ − z
+        rate = (-self.gain / (1.0 + float((self.Phi * self.Phi).sum()))) * (e @ self.Phi)
+        if self.metric:
+            used = float(np.abs(rate[self.metric]).sum())
+            if used > self.rate:
+                rate[self.metric] *= self.rate / used
         # the rate actually applied over the next interval, after the projection onto Θ
-        nxt = np.clip(self.theta + h * rate, self.lo, self.hi)
-        self.rate_dot = (nxt - self.theta) / h
-        self.x_prev = x.copy()
+        self._next = np.minimum(np.maximum(self.theta + h * rate, self.lo), self.hi)
+        self.rate_dot = (self._next - self.theta) / h
+        self.x_prev = x
