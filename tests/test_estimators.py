@@ -16,7 +16,8 @@ from arccm.errors import ArccmError
 from arccm.estimators import Gradient
 
 from .conftest import run_cli
-from .test_rigorous import TOY, quiet
+from .test_rigorous import quiet
+from .test_scenario import toy_with_scenario
 
 
 def test_filtered_regression_is_exact_for_the_true_parameters(packaged_metric):
@@ -80,15 +81,9 @@ def test_a_rate_bound_that_breaks_rho_bar_is_refused(packaged_metric):
 
 
 def test_without_excitation_the_bounds_still_hold():
-    data = json.loads(json.dumps(TOY))
-    data["reference"] = {"x1": "0.0", "x2": "0.0"}
-    data["simulation"] = {
-        "theta_true": {"a": 0.8, "b": 0.3},
-        "x0_offset": [0.2, -0.2],
-        "t_final": 2.0,
-        "rate": 400,
-        "estimator": "gradient",
-    }
+    data = toy_with_scenario()
+    data["reference"] = {"x1": "0.0", "x2": "0.0"}  # a constant reference: no excitation
+    data["simulation"]["estimator"] = "gradient"
     metric, _ = synthesize(parse_spec(data, "toy"), progress=quiet)
     result = simulate(metric, progress=quiet)
     run = result["adaptive"]
