@@ -10,6 +10,7 @@ import argparse
 import math
 import os
 import sys
+from pathlib import Path
 
 from . import __version__
 from .errors import ArccmError
@@ -97,10 +98,130 @@ def cmd_verify(args) -> int:
     return 0 if report.ok else 1
 
 
-def cmd_simulate(args) -> int:
-    from .simulate import run_cli
+def _simulate_arguments(ap) -> None:
+    ap.add_argument(
+        "metric", nargs="?", help="coefficient file (default: the packaged example metric)"
+    )
+    ap.add_argument("-o", "--out", default="out", help="output folder")
+    ap.add_argument("--t-final", type=float, help="simulated time in s (default: the spec's)")
+    ap.add_argument("--rate", type=float, help="control rate in Hz (default: the spec's)")
+    start = ap.add_mutually_exclusive_group()
+    start.add_argument("--x0", type=float, nargs="+", metavar="X", help="initial state")
+    start.add_argument(
+        "--x0-offset",
+        "--offset",
+        dest="offset",
+        type=float,
+        nargs="+",
+        metavar="D",
+        help="initial state = x_d(0) + offset (default: the spec's x0_offset)",
+    )
+    ap.add_argument(
+        "--theta-true",
+        nargs="+",
+        metavar="NAME=V",
+        help="true parameters of the plant (default: the spec's theta_true)",
+    )
+    ap.add_argument(
+        "--reference-initial",
+        nargs="+",
+        metavar="NAME=V",
+        help="x_d(0) of integrated reference states",
+    )
+    ap.add_argument(
+        "--x2d0", type=float, help="x2 of the reference at t = 0 (= --reference-initial x2=V)"
+    )
+    ap.add_argument(
+        "--estimator",
+        choices=["schedule", "frozen", "gradient"],
+        help="the adaptive run's estimator (default: the spec's [simulation] estimator)",
+    )
+    ap.add_argument(
+        "--estimator-option",
+        nargs="+",
+        metavar="NAME=V",
+        help="gradient estimator: gain, tau, rate (override [simulation.estimator_options])",
+    )
+    ap.add_argument(
+        "--noise", type=float, default=0.0, help="measurement noise, uniform in [-A, A]"
+    )
+    ap.add_argument("--seed", type=int, default=0, help="seed of the measurement noise")
+    ap.add_argument("--degree", type=int, default=6, help="Chebyshev degree of the geodesic")
+    ap.add_argument("--nodes", type=int, help="quadrature nodes (default degree + 2)")
+    ap.add_argument("--no-figures", action="store_true", help="skip energy.png/pdf and states.png")
+    ap.add_argument(
+        "--no-domain-check",
+        action="store_true",
+        help="allow an initial state outside the certified domain (a warning, not an error)",
+    )
 
-    return run_cli(args)
+
+def _assignments(items, flag):
+    """NAME=VALUE pairs of a command-line flag as a dict (None when the flag is absent)."""
+    if items is None:
+        return None
+    out = {}
+    for item in items:
+        name, eq, value = item.partition("=")
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            eq = ""
+        if not eq or not math.isfinite(out.get(name.strip(), float("nan"))):
+            raise ArccmError(f"{flag}: '{item}' is not NAME=NUMBER")
+    return out
+
+
+def cmd_simulate(args) -> int:
+    from .files import check_output_dir
+    from .metric import load_metric
+    from .outputs import format_table, write_outputs
+    from .simulate import ATOL, RTOL, packaged_metric_path, simulate
+
+    path = Path(args.metric) if args.metric else packaged_metric_path()
+    metric = load_metric(path)
+    metric.record["source_file"] = str(path)
+    out = Path(args.out)
+    check_output_dir(out)
+    theta_true = _assignments(args.theta_true, "--theta-true")
+    if theta_true is not None:
+        theta_true = {**(metric.spec.simulation.theta_true or {}), **theta_true}
+    result = simulate(
+        metric,
+        t_final=args.t_final,
+        rate=args.rate,
+        x0=args.x0,
+        x_offset=args.offset,
+        theta_true=theta_true,
+        reference_initial=_assignments(args.reference_initial, "--reference-initial"),
+        estimator=args.estimator,
+        estimator_options=(
+            {
+                **(metric.spec.simulation.estimator_options or {}),
+                **_assignments(args.estimator_option, "--estimator-option"),
+            }
+            if args.estimator_option
+            else None
+        ),
+        noise=args.noise,
+        seed=args.seed,
+        x2d0=args.x2d0,
+        degree=args.degree,
+        nodes=args.nodes,
+        check_domain=not args.no_domain_check,
+    )
+    written = write_outputs(result, out, figures=not args.no_figures)
+    print(format_table(result.summary()))
+    print(f"wrote {out}/: {', '.join(written)}")
+    if not result.ok:
+        print(
+            f"arccm: the run failed: the energy exceeded EB2, EB3 or EB_online (tolerance rtol "
+            f"{RTOL:g}, atol {ATOL:g}), a value was not finite, or the estimate left the "
+            "certified estimation error (see summary.json)",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
 
 
 class _Parser(argparse.ArgumentParser):
@@ -173,9 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--seed", type=_non_negative_int, default=0)
     v.set_defaults(func=cmd_verify)
 
-    from .simulate import add_arguments
-
-    add_arguments(
+    _simulate_arguments(
         sub.add_parser(
             "simulate", formatter_class=fmt, help="simulate the adaptive and frozen controllers"
         )

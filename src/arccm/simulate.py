@@ -1,14 +1,13 @@
-"""Closed-loop simulation of the paper's example: adaptive vs frozen controller, energy bounds.
+"""Closed-loop simulation of a spec's scenario: the adaptive controller and the frozen baseline.
 
 Fixed-step RK4 at the control rate with zero-order hold on u; the true system runs with θ*;
-the reference is generated from the current model θ̂(t) (:mod:`arccm.reference`). Along the
-run: the geodesic energy E(t), ρ(t), EB2 and EB3 (:mod:`arccm.bounds`) for each controller.
+the reference is generated from the current model θ̂(t) (:mod:`arccm.reference`), θ̂ comes
+from an estimator (:mod:`arccm.estimators`). Along the run: the geodesic energy E(t), ρ(t),
+EB2, EB3 and EB_online (:mod:`arccm.bounds`). Writing the results is :mod:`arccm.outputs`.
 """
 
 from __future__ import annotations
 
-import csv
-import io
 import math
 import sys
 import time
@@ -22,9 +21,8 @@ from .bounds import eb3_step, energy_bound, rho
 from .controller import ArccmController
 from .errors import ArccmError
 from .estimators import Frozen, Gradient, Schedule
-from .files import check_output_dir, write_atomic, write_json_atomic
 from .geodesic import GeodesicSolver
-from .metric import ContractionMetric, load_metric
+from .metric import ContractionMetric
 from .reference import SpecReference
 from .scenario import ESTIMATORS
 
@@ -615,220 +613,5 @@ def _run(name, est, ref, ctx: _Context) -> Run:
     )
 
 
-# ---- outputs ---------------------------------------------------------------------------------
-def write_csv(result: SimulationResult, path: Path) -> None:
-    """trajectory.csv: columns named after the spec (``x1``, ``x1_d``, ``u``, ``theta1_hat``),
-    the frozen run's with suffix ``_frozen``; ``x1d`` and ``theta_hat_1`` are kept as aliases."""
-    spec = result.metric.spec
-    a, f = result.runs["adaptive"], result.runs["frozen"]
-    cols = {
-        "t": a.t,
-        "E_adaptive": a.E,
-        "E_frozen": f.E,
-        "EB2_adaptive": a.EB2,
-        "EB2_frozen": f.EB2,
-        "EB3_adaptive": a.EB3,
-        "EB3_frozen": f.EB3,
-        "rho_adaptive": a.rho,
-        "rho_frozen": f.rho,
-        "EB_online": a.EB_online,
-        "EB_online_frozen": f.EB_online,
-    }
-    for run, suffix in ((a, ""), (f, "_frozen")):
-        for i, s in enumerate(spec.states):
-            cols[f"{s}{suffix}"] = run.x[:, i]
-            cols[f"{s}_d{suffix}"] = run.x_d[:, i]
-        for j, u in enumerate(spec.inputs):
-            cols[f"{u}{suffix}"] = run.u[:, j]
-        for i, t in enumerate(spec.parameters):
-            cols[f"{t}_hat{suffix}"] = run.theta_hat[:, i]
-        for i, s in enumerate(spec.states):  # the names of version 0.1
-            cols.setdefault(f"{s}d{suffix}", run.x_d[:, i])
-        for i in range(spec.p):
-            cols.setdefault(f"theta_hat_{i + 1}{suffix}", run.theta_hat[:, i])
-    buf = io.StringIO()
-    w = csv.writer(buf)
-    w.writerow(cols)
-    data = np.column_stack(list(cols.values()))
-    w.writerows([[f"{v:.10g}" for v in row] for row in data])
-    write_atomic(path, lambda tmp: tmp.write_text(buf.getvalue()))
-
-
 def packaged_metric_path() -> Path:
     return Path(str(resources.files("arccm") / "data" / PACKAGED_METRIC))
-
-
-def add_arguments(ap) -> None:
-    ap.add_argument(
-        "metric", nargs="?", help="coefficient file (default: the packaged example metric)"
-    )
-    ap.add_argument("-o", "--out", default="out", help="output folder")
-    ap.add_argument("--t-final", type=float, help="simulated time in s (default: the spec's)")
-    ap.add_argument("--rate", type=float, help="control rate in Hz (default: the spec's)")
-    start = ap.add_mutually_exclusive_group()
-    start.add_argument("--x0", type=float, nargs="+", metavar="X", help="initial state")
-    start.add_argument(
-        "--x0-offset",
-        "--offset",
-        dest="offset",
-        type=float,
-        nargs="+",
-        metavar="D",
-        help="initial state = x_d(0) + offset (default: the spec's x0_offset)",
-    )
-    ap.add_argument(
-        "--theta-true",
-        nargs="+",
-        metavar="NAME=V",
-        help="true parameters of the plant (default: the spec's theta_true)",
-    )
-    ap.add_argument(
-        "--reference-initial",
-        nargs="+",
-        metavar="NAME=V",
-        help="x_d(0) of integrated reference states",
-    )
-    ap.add_argument(
-        "--x2d0", type=float, help="x2 of the reference at t = 0 (= --reference-initial x2=V)"
-    )
-    ap.add_argument(
-        "--estimator",
-        choices=list(ESTIMATORS),
-        help="the adaptive run's estimator (default: the spec's [simulation] estimator)",
-    )
-    ap.add_argument(
-        "--estimator-option",
-        nargs="+",
-        metavar="NAME=V",
-        help="gradient estimator: gain, tau, rate (override [simulation.estimator_options])",
-    )
-    ap.add_argument(
-        "--noise", type=float, default=0.0, help="measurement noise, uniform in [-A, A]"
-    )
-    ap.add_argument("--seed", type=int, default=0, help="seed of the measurement noise")
-    ap.add_argument("--degree", type=int, default=6, help="Chebyshev degree of the geodesic")
-    ap.add_argument("--nodes", type=int, help="quadrature nodes (default degree + 2)")
-    ap.add_argument("--no-figures", action="store_true", help="skip energy.png/pdf and states.png")
-    ap.add_argument(
-        "--no-domain-check",
-        action="store_true",
-        help="allow an initial state outside the certified domain (a warning, not an error)",
-    )
-
-
-def _assignments(items, flag):
-    """NAME=VALUE pairs of a command-line flag as a dict (None when the flag is absent)."""
-    if items is None:
-        return None
-    out = {}
-    for item in items:
-        name, eq, value = item.partition("=")
-        try:
-            out[name.strip()] = float(value)
-        except ValueError:
-            eq = ""
-        if not eq or not math.isfinite(out.get(name.strip(), float("nan"))):
-            raise ArccmError(f"{flag}: '{item}' is not NAME=NUMBER")
-    return out
-
-
-def run_cli(args) -> int:
-    path = Path(args.metric) if args.metric else packaged_metric_path()
-    metric = load_metric(path)
-    metric.record["source_file"] = str(path)
-    out = Path(args.out)
-    check_output_dir(out)
-    theta_true = _assignments(args.theta_true, "--theta-true")
-    if theta_true is not None:
-        theta_true = {**(metric.spec.simulation.theta_true or {}), **theta_true}
-    result = simulate(
-        metric,
-        t_final=args.t_final,
-        rate=args.rate,
-        x0=args.x0,
-        x_offset=args.offset,
-        theta_true=theta_true,
-        reference_initial=_assignments(args.reference_initial, "--reference-initial"),
-        estimator=args.estimator,
-        estimator_options=(
-            {
-                **(metric.spec.simulation.estimator_options or {}),
-                **_assignments(args.estimator_option, "--estimator-option"),
-            }
-            if args.estimator_option
-            else None
-        ),
-        noise=args.noise,
-        seed=args.seed,
-        x2d0=args.x2d0,
-        degree=args.degree,
-        nodes=args.nodes,
-        check_domain=not args.no_domain_check,
-    )
-    summary = result.summary()
-    write_json_atomic(out / "summary.json", summary)
-    write_csv(result, out / "trajectory.csv")
-    if not args.no_figures:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        fig_e, fig_s = result.plot()
-        from .figures import estimates_figure
-
-        fig_t = estimates_figure(result)
-        for fig, name in (
-            (fig_e, "energy.png"),
-            (fig_e, "energy.pdf"),
-            (fig_s, "states.png"),
-            (fig_t, "estimates.png"),
-        ):
-            write_atomic(
-                out / name, lambda tmp, fig=fig: fig.savefig(tmp, dpi=200, bbox_inches="tight")
-            )
-    if args.no_figures:
-        figures = ("energy.png", "energy.pdf", "states.png", "estimates.png")
-        stale = [f for f in figures if (out / f).exists()]
-        if stale:
-            print(f"note: {', '.join(stale)} in {out} are from an earlier run (--no-figures)")
-    print(format_table(summary))
-    print(
-        f"wrote {out}/summary.json, trajectory.csv"
-        + ("" if args.no_figures else ", energy.png, energy.pdf, states.png, estimates.png")
-    )
-    if not result.ok:
-        print(
-            f"arccm: the run failed: the energy exceeded EB2, EB3 or EB_online (tolerance rtol "
-            f"{RTOL:g}, atol {ATOL:g}), a value was not finite, or the estimate left the "
-            "certified estimation error (see summary.json)",
-            file=sys.stderr,
-        )
-        return 1
-    return 0
-
-
-def format_table(summary: dict) -> str:
-    names = [k for k in ("adaptive", "frozen") if k in summary]
-    rows = [
-        ("wall time [s]", "wall_s", "{:.2f}"),
-        ("geodesic median [ms]", "geodesic_ms_median", "{:.3f}"),
-        ("geodesic p99 [ms]", "geodesic_ms_p99", "{:.3f}"),
-        ("fallbacks", "geodesic_fallbacks", "{:d}"),
-        ("optimality residual (median)", "geodesic_residual_median", "{:.1e}"),
-        ("max E / EB2", "max_E_over_EB2", "{:.4f}"),
-        ("max E / EB3", "max_E_over_EB3", "{:.4f}"),
-        ("max E / EB_online", "max_E_over_EB_online", "{:.4f}"),
-        ("final |theta_hat - theta*|", "final_theta_error", "{:.4g}"),
-        ("E(0)", "initial_energy", "{:.4g}"),
-        ("E(t_final)", "final_energy", "{:.4g}"),
-        ("peak |u|", "peak_abs_u", "{:.4g}"),
-        ("rms u", "rms_u", "{:.4g}"),
-    ]
-    lines = [
-        f"lam = {summary['lam']:g} (distance rate), mu = {summary['mu']:g}, "
-        f"gamma = {summary['gamma']:.4g} (alpha = {summary['alpha']:.4g}), "
-        f"c = {summary['matched_damping']:.4g}, mode {summary['mode']}",
-        f"{'':<30}" + "".join(f"{n:>14}" for n in names),
-    ]
-    for label, key, fmt in rows:
-        lines.append(f"{label:<30}" + "".join(f"{fmt.format(summary[n][key]):>14}" for n in names))
-    return "\n".join(lines)

@@ -1,0 +1,104 @@
+"""What a simulation writes: summary.json, trajectory.csv, the figures, the printed table."""
+
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+
+import numpy as np
+
+from .files import write_atomic, write_json_atomic
+
+FIGURES = ("energy.png", "energy.pdf", "states.png", "estimates.png")
+
+
+def write_csv(result, path: Path) -> None:
+    """trajectory.csv: columns named after the spec (``x1``, ``x1_d``, ``u``, ``theta1_hat``),
+    the frozen run's with suffix ``_frozen``; ``x1d`` and ``theta_hat_1`` are kept as aliases."""
+    spec = result.metric.spec
+    a, f = result.runs["adaptive"], result.runs["frozen"]
+    cols = {
+        "t": a.t,
+        "E_adaptive": a.E,
+        "E_frozen": f.E,
+        "EB2_adaptive": a.EB2,
+        "EB2_frozen": f.EB2,
+        "EB3_adaptive": a.EB3,
+        "EB3_frozen": f.EB3,
+        "rho_adaptive": a.rho,
+        "rho_frozen": f.rho,
+        "EB_online": a.EB_online,
+        "EB_online_frozen": f.EB_online,
+    }
+    for run, suffix in ((a, ""), (f, "_frozen")):
+        for i, s in enumerate(spec.states):
+            cols[f"{s}{suffix}"] = run.x[:, i]
+            cols[f"{s}_d{suffix}"] = run.x_d[:, i]
+        for j, u in enumerate(spec.inputs):
+            cols[f"{u}{suffix}"] = run.u[:, j]
+        for i, t in enumerate(spec.parameters):
+            cols[f"{t}_hat{suffix}"] = run.theta_hat[:, i]
+        for i, s in enumerate(spec.states):  # the names of version 0.1
+            cols.setdefault(f"{s}d{suffix}", run.x_d[:, i])
+        for i in range(spec.p):
+            cols.setdefault(f"theta_hat_{i + 1}{suffix}", run.theta_hat[:, i])
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(cols)
+    data = np.column_stack(list(cols.values()))
+    w.writerows([[f"{v:.10g}" for v in row] for row in data])
+    write_atomic(path, lambda tmp: tmp.write_text(buf.getvalue()))
+
+
+def write_outputs(result, out: Path, figures: bool = True) -> list[str]:
+    """summary.json, trajectory.csv and (with ``figures``) the figures into ``out``, each
+    written atomically; returns the names written. Old figures left by --no-figures are named."""
+    write_json_atomic(out / "summary.json", result.summary())
+    write_csv(result, out / "trajectory.csv")
+    written = ["summary.json", "trajectory.csv"]
+    if figures:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        from .figures import energy_figure, estimates_figure, states_figure
+
+        fig_e, fig_s, fig_t = energy_figure(result), states_figure(result), estimates_figure(result)
+        for fig, name in zip((fig_e, fig_e, fig_s, fig_t), FIGURES, strict=True):
+            write_atomic(
+                out / name, lambda tmp, fig=fig: fig.savefig(tmp, dpi=200, bbox_inches="tight")
+            )
+        written += list(FIGURES)
+    else:
+        stale = [f for f in FIGURES if (out / f).exists()]
+        if stale:
+            print(f"note: {', '.join(stale)} in {out} are from an earlier run (--no-figures)")
+    return written
+
+
+def format_table(summary: dict) -> str:
+    names = [k for k in ("adaptive", "frozen") if k in summary]
+    rows = [
+        ("wall time [s]", "wall_s", "{:.2f}"),
+        ("geodesic median [ms]", "geodesic_ms_median", "{:.3f}"),
+        ("geodesic p99 [ms]", "geodesic_ms_p99", "{:.3f}"),
+        ("fallbacks", "geodesic_fallbacks", "{:d}"),
+        ("optimality residual (median)", "geodesic_residual_median", "{:.1e}"),
+        ("max E / EB2", "max_E_over_EB2", "{:.4f}"),
+        ("max E / EB3", "max_E_over_EB3", "{:.4f}"),
+        ("max E / EB_online", "max_E_over_EB_online", "{:.4f}"),
+        ("final |theta_hat - theta*|", "final_theta_error", "{:.4g}"),
+        ("E(0)", "initial_energy", "{:.4g}"),
+        ("E(t_final)", "final_energy", "{:.4g}"),
+        ("peak |u|", "peak_abs_u", "{:.4g}"),
+        ("rms u", "rms_u", "{:.4g}"),
+    ]
+    lines = [
+        f"lam = {summary['lam']:g} (distance rate), mu = {summary['mu']:g}, "
+        f"gamma = {summary['gamma']:.4g} (alpha = {summary['alpha']:.4g}), "
+        f"c = {summary['matched_damping']:.4g}, mode {summary['mode']}",
+        f"{'':<30}" + "".join(f"{n:>14}" for n in names),
+    ]
+    for label, key, fmt in rows:
+        lines.append(f"{label:<30}" + "".join(f"{fmt.format(summary[n][key]):>14}" for n in names))
+    return "\n".join(lines)
