@@ -1,4 +1,4 @@
-"""Energy bounds EB2 and EB3 (MATH.md §3).
+"""Energy bounds EB2 and EB3 (docs/math.md).
 
 EB1  Ė ≤ −ρ(t) E + γ|θ̃(t)|²,  ρ(t) = 2λ − μ Σ_{i metric} |θ̂̇ᵢ(t)|.
 EB2  E(t) ≤ E(0) e^{−ρ̄t} + (γ/ρ̄) θ̃̄² (1 − e^{−ρ̄t}),  ρ̄ = 2λ − μ·max Σ|θ̂̇ᵢ| > 0.

@@ -1,4 +1,4 @@
-"""The aRCCM feedback u = u_d + ∫₀¹ K_θ̂(γ) γ_s ds, K = Y W⁻¹ (paper eq. (control), MATH.md §7)."""
+"""The aRCCM feedback u = u_d + ∫₀¹ K_θ̂(γ) γ_s ds, K = Y W⁻¹ (paper eq. (control), docs/math.md)."""
 
 from __future__ import annotations
 

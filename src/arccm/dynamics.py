@@ -28,7 +28,7 @@ def _lambdify_matrix(expr: sympy.Matrix, args):
 
 
 class Dynamics:
-    """f, D, B, F and the Jacobian A_θ(x) = ∂F/∂x of a spec (MATH.md §1)."""
+    """f, D, B, F and the Jacobian A_θ(x) = ∂F/∂x of a spec (docs/math.md)."""
 
     def __init__(self, spec: SystemSpec):
         self.spec = spec

@@ -1,4 +1,4 @@
-"""Riemannian geodesics by a Chebyshev pseudospectral method (MATH.md §7).
+"""Riemannian geodesics by a Chebyshev pseudospectral method (docs/math.md).
 
     γ(s) = Σ_{k=0}^{N} c_k T_k(2s − 1),  γ(0) = x_d, γ(1) = x,
     E(c) = Σ_q w_q γ_s(s_q)ᵀ W(γ(s_q))⁻¹ γ_s(s_q)   (Gauss–Legendre nodes s_q on [0, 1]).

@@ -5,7 +5,7 @@ states and the metric parameters), its derivatives, M = W⁻¹ and the controlle
 
     Y_θ(x) = −B_R⁻¹ Z_θ(x),   Z = rows R of  −∂_{F_θ(x,0)}W + He(A_θ W) + 2λW + (1/γ) D Dᵀ,
 
-with the (R, R) block halved and (c/2)I added, R the actuated rows (MATH.md §5, "cancel every
+with the (R, R) block halved and (c/2)I added, R the actuated rows (docs/math.md, "cancel every
 term of C1 in the matched rows"). With this Y, C1 becomes diag(Q_UU, −cI), so C1 holds
 iff its unmatched block does, which is what the synthesis certifies.
 """

@@ -1,6 +1,6 @@
 """System specs (TOML): ẋ = f(x) + D(x)θ + B u, the state box X, metric and synthesis options.
 
-Reading a spec extracts f, D and B symbolically (MATH.md §1) and checks everything a later
+Reading a spec extracts f, D and B symbolically (docs/math.md) and checks everything a later
 step relies on, so that a mistake is reported once, as one line naming the file, the field
 and the fix.
 """
@@ -51,7 +51,7 @@ class SynthesisOptions:
     w_hi: float = 1.0
     margin: float = 1e-3  # ε in C1 ⪯ −εI etc.
     gamma_min: float = 1e-3  # lower bound on γ (upper bound 1/γ_min on β = 1/γ)
-    matched_damping: float = 1.0  # c in paper mode: C1's matched block is −c I (MATH.md §5)
+    matched_damping: float = 1.0  # c in paper mode: C1's matched block is −c I (docs/math.md)
     max_damping: float = 30.0  # rigorous mode: c is a decision variable in [0, max_damping]
     # rigorous mode: a second solve minimises c with γ ≤ (1 + damping_slack)·γ* (0: skip it)
     damping_slack: float = 0.05

@@ -274,7 +274,7 @@ def verify(
     notes = []
     if not rigorous:
         notes.append(
-            "C1-R (metric at theta_hat, dynamics at another vartheta; docs/math.md sec. 4) is "
+            "C1-R (metric at theta_hat, dynamics at another vartheta; docs/math.md sec. 3) is "
             "reported, not claimed: this metric was synthesised in paper mode"
         )
     if check.not_pd:

@@ -147,18 +147,18 @@ def synthesize(
     if not spec.metric_parameters:
         mu = 0.0  # no metric parameter: C3 is void
     form = formulation(spec, mode, parameters_as, grid)
-    if spec.p and form.DDt is None:
-        say(
-            f"  note: the parameters act only on actuated rows: gamma is limited by gamma_min = "
-            f"{opts.gamma_min:g} alone, and the controller's gain on them grows like 1/gamma; "
-            "raise gamma_min to trade the bound for a lower gain"
-        )
     say(
         f"arccm synthesize: {spec.name}: mode {form.mode}, metric parameters "
         f"{form.metric_params or 'none'} {form.parameters.how}"
         + (f" ({len(form.parameters.points)} points)" if form.parameters.how == "grid" else "")
         + f", W degree {spec.metric.degree}/{spec.metric.parameter_degree}"
     )
+    if spec.p and form.DDt is None:
+        say(
+            f"  note: the parameters act only on actuated rows: gamma is limited by gamma_min = "
+            f"{opts.gamma_min:g} alone, and the controller's gain on them grows like 1/gamma; "
+            "raise gamma_min to trade the bound for a lower gain"
+        )
     steps: list[dict] = []
 
     def attempt(lv, mv, final=False, bound=None):
@@ -173,8 +173,12 @@ def synthesize(
         except MemoryError as exc:
             raise ArccmError(f"{spec.source}: {exc}") from None
         verdict = judge(program, res)
-        if not verdict.accepted and verdict.certificates and solver in _TIGHTER:
-            # close to the margins at this tolerance: one more solve, 10x tighter
+        fails = [c for c in verdict.certificates if not c["certified"]]
+        near = bool(fails) and all(
+            not c["unboxed"] and c["deficit"] <= 10 * c["margin"] for c in fails
+        )
+        if near and solver in _TIGHTER:
+            # within 10x of the margins at this tolerance: one more solve, 10x tighter
             say(f"  {verdict.reason}; solving again with 10x tighter tolerances")
             first = res.output.solve_time
             res = program.sos.solve(solver, verbose=verbose, **{**settings, **_TIGHTER[solver]})

@@ -1,7 +1,7 @@
 """What every formulation shares: W, the treatment of θ, C3, the bounds, vertices and boxes.
 
 A formulation turns the spec into one SOS program per (λ, μ) (:meth:`Formulation.program`).
-The shared parts (MATH.md §2, §6):
+The shared parts (docs/math.md):
 
 * W_θ(x): a symmetric polynomial in the unactuated states x_U (degree ``degree``) and the
   metric parameters (degree ``parameter_degree``), so C2 holds by construction;

@@ -1,4 +1,4 @@
-"""Paper mode: C1 with the same θ in the metric and the dynamics (Gessow & Lopez, MATH.md §2).
+"""Paper mode: C1 with the same θ in the metric and the dynamics (Gessow & Lopez, docs/math.md).
 
 With constant B acting on the rows R, Y cancels every term of C1 in those rows and leaves −cI
 there (:mod:`arccm.metric`), so C1 holds iff its unmatched block does:
@@ -6,7 +6,7 @@ there (:mod:`arccm.metric`), so C1 holds iff its unmatched block does:
     Q_UU = −Σ_{k∈U} ∂W_UU/∂x_k F_k + He(A_U W_{:,U}) + 2λW_UU + β D_U D_Uᵀ ⪯ −εI,
 
 which needs no Y. This is the condition the paper states; it does not imply the energy bound
-when the true θ differs from θ̂ (MATH.md §4) — see :mod:`arccm.synthesis.rigorous`.
+when the true θ differs from θ̂ (docs/math.md) — see :mod:`arccm.synthesis.rigorous`.
 """
 
 from __future__ import annotations
