@@ -32,6 +32,7 @@ class MetricOptions:
     degree: int = 4
     parameter_degree: int = 2
     parameters: list[str] | None = None  # metric parameters; None: those on unmatched rows
+    states: list[str] | None = None  # states W depends on; None: every unactuated state
     # "continuous": the metric parameters are SOS indeterminates on Θ (every θ certified);
     # "grid": C1–C3 at the points of a grid with ``grid`` points per metric parameter
     parameters_as: str = "continuous"
@@ -298,6 +299,10 @@ def _options(cls, raw, source, fld):
             if not (isinstance(v, list) and all(isinstance(t, str) for t in v)):
                 raise SpecError(source, fld, "parameters must be a list of parameter names")
             values[k] = list(v)
+        elif k == "states":
+            if not (isinstance(v, list) and all(isinstance(t, str) for t in v)):
+                raise SpecError(source, fld, "states must be a list of state names")
+            values[k] = list(v)
         elif k == "estimation_error":
             if not (
                 isinstance(v, dict)
@@ -434,6 +439,14 @@ def _check_options(spec: SystemSpec) -> None:
                     "metric",
                     f"parameters names '{t}', which is not a declared parameter",
                 )
+    for st in spec.metric.states or []:
+        if st not in spec.states or spec.states.index(st) in spec.actuated:
+            raise SpecError(
+                spec.source,
+                "metric",
+                f"states names '{st}': W may depend only on unactuated states "
+                f"{[spec.states[i] for i in spec.unactuated]} (C2)",
+            )
     for t in spec.synthesis.estimation_error or {}:
         if t not in spec.parameters:
             raise SpecError(

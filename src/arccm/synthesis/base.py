@@ -98,7 +98,10 @@ class Formulation:
         self.metric_params = spec.metric_parameters
         self.other_params = [t for t in spec.parameters if t not in self.metric_params]
         idx = {v: i for i, v in enumerate(self.vars)}
-        mx = monomials(len(self.vars), spec.metric.degree, only=self.U)
+        w_states = (
+            [spec.states.index(st) for st in spec.metric.states] if spec.metric.states else self.U
+        )
+        mx = monomials(len(self.vars), spec.metric.degree, only=w_states)
         mp = (
             monomials(
                 len(self.vars),
