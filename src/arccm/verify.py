@@ -54,9 +54,14 @@ class VerificationReport:
 
     @property
     def ok(self) -> bool:
-        return all(
-            c.violations == 0 and c.structured_violations == 0 for c in self.conditions if c.claimed
-        ) and np.isfinite(self.realised_lam)
+        return bool(
+            all(
+                c.violations == 0 and c.structured_violations == 0
+                for c in self.conditions
+                if c.claimed
+            )
+            and np.isfinite(self.realised_lam)
+        )
 
     def to_dict(self) -> dict:
         return {

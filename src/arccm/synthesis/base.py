@@ -181,6 +181,12 @@ class Formulation:
         return float(opts.matched_damping)
 
     def certificate_basis(self) -> str:
+        """What the certificate proves, in words (recorded in the file)."""
+        if not self.spec.p:
+            return "C1 (a plain CCM: no parameters) and bounds, for all x in X"
+        return self.describe_basis()
+
+    def describe_basis(self) -> str:
         raise NotImplementedError
 
     def record(self) -> dict:

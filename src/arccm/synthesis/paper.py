@@ -20,7 +20,7 @@ class PaperFormulation(Formulation):
     def c1_conditions(self, W, point, lam, beta, damping):
         return [("C1", self.unmatched_block(W, self.A_U, self.F_U, point, lam, beta))]
 
-    def certificate_basis(self) -> str:
+    def describe_basis(self) -> str:
         return (
             f"C1 (paper mode: metric and dynamics at the same theta), C3 and bounds, for all x "
             f"in X and {self.parameters.describe()}; C1-R is not certified"

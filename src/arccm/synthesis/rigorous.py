@@ -81,7 +81,7 @@ class RigorousFormulation(Formulation):
         C = PolyMatrix.block([[T, Delta[:, U].T], [Delta[:, U], Delta[:, R] - cI]])
         return [("C1-R", C)]
 
-    def certificate_basis(self) -> str:
+    def describe_basis(self) -> str:
         return (
             f"C1-R (rigorous: metric and controller at theta_hat, dynamics at any vartheta in "
             f"Theta with |theta_hat_i - vartheta_i| <= e_i), C3 and bounds, for all x in X and "
