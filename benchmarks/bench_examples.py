@@ -7,7 +7,7 @@ lambda convention — C1 holds 2*lambda*W) reports lambda = 0.83 with condition 
 its polynomial surrogate of sin/cos (no remainder bound; the true dynamics checked on a grid
 afterwards). arccm certifies the true dynamics.
 
-    python benchmarks/bench_examples.py [--t-final 10]
+    python benchmarks/bench_examples.py [--t-final T]
 """
 
 from __future__ import annotations
@@ -25,14 +25,16 @@ t0 = time.perf_counter()
 m, r = synthesize(spec, progress=lambda s: None)
 t_syn = time.perf_counter() - t0
 rep = verify(m, samples=100_000)
-sim = simulate(m, t_final=float(sys.argv[2]), rate=1000, progress=lambda s: None)
+t_final = float(sys.argv[2]) if sys.argv[2] != "spec" else None
+sim = simulate(m, t_final=t_final, rate=1000, progress=lambda s: None)
 s = sim.summary()
 print(json.dumps({"synth_s": t_syn, "lam": m.lam, "cond": r.solver["condition_bound"],
     "gamma": m.gamma, "peak_gb": max(resource.getrusage(w).ru_maxrss
     for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)) / 2**20,
     "certified": f"{r.sos_certificate['certified']}/{r.sos_certificate['constraints']}",
     "verify": rep.ok, "sim_s": s["adaptive"]["wall_s"], "ok": sim.ok,
-    "E_ratio": s["adaptive"]["final_energy"] / s["adaptive"]["initial_energy"]}))
+    "E_ratio": s["adaptive"]["final_energy"] / s["adaptive"]["initial_energy"],
+    "t_final": s["settings"]["t_final"]}))
 """
 
 EXAMPLES = [
@@ -46,11 +48,11 @@ EXAMPLES = [
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--t-final", type=float, default=10.0)
+    ap.add_argument("--t-final", default="spec", help="seconds simulated (default: the spec's)")
     args = ap.parse_args()
     head = (
         f"{'example':<14} {'synth s':>8} {'peak GB':>8} {'lam':>6} {'cond bound':>11} "
-        f"{'certified':>10} {'verify':>7} {'sim s':>7} {'E(T)/E(0)':>10}  reference"
+        f"{'certified':>10} {'verify':>7} {'T s':>5} {'sim s':>7} {'E(T)/E(0)':>10} {'ok':>5}  reference"
     )
     print(head)
     print("-" * len(head))
@@ -64,8 +66,8 @@ def main():
         r = json.loads(out.stdout.strip().splitlines()[-1])
         print(
             f"{name:<14} {r['synth_s']:>8.1f} {r['peak_gb']:>8.2f} {r['lam']:>6.3g} "
-            f"{r['cond']:>11.4g} {r['certified']:>10} {str(r['verify']):>7} {r['sim_s']:>7.2f} "
-            f"{r['E_ratio']:>10.2e}  {ref}",
+            f"{r['cond']:>11.4g} {r['certified']:>10} {str(r['verify']):>7} {r['t_final']:>5g} "
+            f"{r['sim_s']:>7.2f} {r['E_ratio']:>10.2e} {str(r['ok']):>5}  {ref}",
             flush=True,
         )
 
