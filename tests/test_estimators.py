@@ -119,3 +119,41 @@ def test_noise_is_seeded_and_cli_options_reach_the_estimator(packaged_metric, tm
     assert summary["adaptive"]["rate_declared"] == 0.5
     header = (tmp_path / "trajectory.csv").read_text().splitlines()[0]
     assert "EB_online" in header.split(",")
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_set_membership_never_excludes_the_true_theta(packaged_metric, seed):
+    """20 noise seeds, the regression-error bound derived from A: θ* stays in every box."""
+    result = simulate(
+        packaged_metric,
+        estimator="set-membership",
+        noise=2e-3,
+        seed=seed,
+        t_final=1.5,
+        rate=250,
+        controllers=("adaptive",),
+        progress=quiet,
+    )
+    run = result["adaptive"]
+    th = result.theta_true
+    assert np.all(run.set_lo <= th + 1e-12) and np.all(run.set_hi >= th - 1e-12)
+    width = run.set_hi - run.set_lo
+    assert np.all(np.diff(width, axis=0) <= 1e-12)  # the set never grows
+    assert width[-1].sum() < width[0].sum()  # and it shrinks
+    assert not run.set_empty
+    bound = run.theta_error_bound
+    assert np.all(np.linalg.norm(run.theta_hat - th, axis=1) <= bound + 1e-12)
+
+
+def test_set_membership_with_a_violated_bound_reports_an_empty_set(packaged_metric):
+    result = simulate(
+        packaged_metric,
+        estimator="set-membership",
+        estimator_options={"noise_bound": 1e-9},  # far below the filters' sampling error
+        t_final=1.0,
+        rate=250,
+        controllers=("adaptive",),
+        progress=quiet,
+    )
+    assert result["adaptive"].set_empty
+    assert result.summary()["adaptive"]["set_empty"] is True

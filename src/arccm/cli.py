@@ -133,14 +133,15 @@ def _simulate_arguments(ap) -> None:
     )
     ap.add_argument(
         "--estimator",
-        choices=["schedule", "frozen", "gradient"],
+        choices=["schedule", "frozen", "gradient", "set-membership"],
         help="the adaptive run's estimator (default: the spec's [simulation] estimator)",
     )
     ap.add_argument(
         "--estimator-option",
         nargs="+",
         metavar="NAME=V",
-        help="gradient estimator: gain, tau, rate (override [simulation.estimator_options])",
+        help="gradient: gain, tau, rate; set-membership: tau, rate, noise_bound "
+        "(override [simulation.estimator_options])",
     )
     ap.add_argument(
         "--noise", type=float, default=0.0, help="measurement noise, uniform in [-A, A]"

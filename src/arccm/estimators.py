@@ -14,6 +14,7 @@ from __future__ import annotations
 from typing import Protocol
 
 import numpy as np
+import sympy
 
 from .errors import ArccmError
 
@@ -138,3 +139,124 @@ class Gradient:
         self._next = np.minimum(np.maximum(self.theta + h * rate, self.lo), self.hi)
         self.rate_dot = (self._next - self.theta) / h
         self.x_prev = x
+
+
+class SetMembership(Gradient):
+    """The box of parameters consistent with every measurement so far, and θ̂ moving into it.
+
+    With the filters of :class:`Gradient`, |z̃ᵢ − Φ̃ᵢ θ| ≤ ηᵢ holds for the true θ, where ηᵢ
+    bounds, rigorously, the measurement noise |n| ≤ A seen through the filters (2A/τ on the
+    filtered derivative, A·L_f and A·L_D through f and D) and the filters' sampling error
+    (filters of (1 − a)·h·|ẋ| with |ẋ| bounded from the dynamics' bounds on X × Θ and the
+    applied u); L_f, L_D and the bounds on f and D are interval-arithmetic bounds over X.
+    Each step shrinks the box by interval propagation of every row; it never grows. θ̂ moves
+    toward the box at the declared rate, and error_bound() = max over the
+    box of |θ̂ − θ|₂ (θ̂ heads for the box's centre, where that bound is smallest). A
+    measurement inconsistent with the box (a violated noise bound) leaves
+    the box as it was and sets ``empty`` instead of raising.
+    """
+
+    def __init__(
+        self, dynamics, theta0, box, metric_indices, noise=0.0, noise_bound=None, rate=1.0, tau=0.05
+    ):
+        super().__init__(dynamics, theta0, box, metric_indices, gain=1.0, tau=tau, rate=rate)
+        from . import intervals
+
+        spec = dynamics.spec
+        X = {s: spec.domain[s] for s in spec.states}
+        xs = sympy.symbols(spec.states)
+        n, p = spec.n, spec.p
+        self.noise = float(noise)
+        if not (np.isfinite(self.noise) and self.noise >= 0):
+            raise ArccmError(f"set membership: noise = {noise!r} must be >= 0")
+        try:
+            self.Lf = np.array(
+                [[intervals.abs_bound(sympy.diff(spec.f[i], x), X) for x in xs] for i in range(n)]
+            )
+            self.LD = np.array(
+                [
+                    [
+                        [intervals.abs_bound(sympy.diff(spec.D[i, j], x), X) for x in xs]
+                        for j in range(p)
+                    ]
+                    for i in range(n)
+                ]
+            )
+            fmax = np.array([intervals.abs_bound(spec.f[i], X) for i in range(n)])
+            Dmax = np.array(
+                [[intervals.abs_bound(spec.D[i, j], X) for j in range(p)] for i in range(n)]
+            )
+        except ValueError as exc:
+            raise ArccmError(f"set membership: {exc}; give noise_bound explicitly") from None
+        self.thmax = np.maximum(np.abs(self.lo), np.abs(self.hi))
+        self.vmax = fmax + Dmax @ self.thmax  # |ẋ| ≤ vmax + |B u|
+        self.noise_bound = None if noise_bound is None else float(noise_bound)
+        self.set_lo, self.set_hi = self.lo.copy(), self.hi.copy()
+        self.empty = False
+
+    def begin(self, x0) -> None:
+        super().begin(x0)
+        n, p = self.dyn.n, self.dyn.p
+        self.e_xf, self.e_q, self.e_Phi = np.zeros(n), np.zeros(n), np.zeros((n, p))
+
+    def eta(self) -> np.ndarray:
+        """ηᵢ ≥ |z̃ᵢ − Φ̃ᵢθ| for the true θ (the declared noise_bound when given)."""
+        if self.noise_bound is not None:
+            return np.full(self.dyn.n, self.noise_bound)
+        A = self.noise
+        ez = 2 * A / self.tau + self.e_xf / self.tau + self.e_q + self.Lf.sum(axis=1) * A
+        eP = self.e_Phi + self.LD.sum(axis=2) * A
+        return ez + eP @ self.thmax
+
+    def step(self, t, h, x, u) -> None:
+        if self.x_prev is None:
+            raise ArccmError("set membership: call begin(x0) before step()")
+        self.theta = self._next
+        if h != self._h:
+            self._h, self._a = h, np.exp(-h / self.tau)
+        a, b = self._a, 1.0 - self._a
+        u = np.asarray(u, dtype=float)
+        V = self.vmax + np.abs(self.dyn.B @ u)
+        self.e_xf = a * self.e_xf + b * h * V
+        self.e_q = a * self.e_q + b * h * (self.Lf @ V)
+        self.e_Phi = a * self.e_Phi + b * h * (self.LD @ V)
+        xp = self.x_prev
+        f, D = self.dyn.f_D_point(xp)
+        self.xf = a * self.xf + b * xp
+        self.q = a * self.q + b * (f + self.dyn.B @ u)
+        self.Phi = a * self.Phi + b * D
+        x = np.asarray(x, dtype=float)
+        self._shrink((x - self.xf) / self.tau - self.q, self.eta())
+        target = 0.5 * (self.set_lo + self.set_hi)  # the centre: the smallest error_bound()
+        rate = (target - self.theta) / h
+        if self.metric:
+            used = float(np.abs(rate[self.metric]).sum())
+            if used > self.rate:
+                rate[self.metric] *= self.rate / used
+        self._next = np.minimum(np.maximum(self.theta + h * rate, self.lo), self.hi)
+        self.rate_dot = (self._next - self.theta) / h
+        self.x_prev = x
+
+    def _shrink(self, z, eta) -> None:
+        """Interval propagation of |zᵢ − Φᵢθ| ≤ ηᵢ on the current box, row by row."""
+        lo, hi = self.set_lo.copy(), self.set_hi.copy()
+        for i in range(self.dyn.n):
+            row = self.Phi[i]
+            for j in np.nonzero(np.abs(row) > 1e-12)[0]:
+                others = np.delete(np.arange(len(row)), j)
+                r, l_, h_ = row[others], lo[others], hi[others]
+                smin = float(np.minimum(r * l_, r * h_).sum())
+                smax = float(np.maximum(r * l_, r * h_).sum())
+                a, b = (z[i] - eta[i] - smax) / row[j], (z[i] + eta[i] - smin) / row[j]
+                lo[j], hi[j] = max(lo[j], min(a, b)), min(hi[j], max(a, b))
+        if np.any(lo > hi):
+            self.empty = True  # inconsistent with the declared bound: keep the last box
+            return
+        self.set_lo, self.set_hi = lo, hi
+
+    def error_bound(self) -> float:
+        return float(
+            np.linalg.norm(
+                np.maximum(np.abs(self.theta - self.set_lo), np.abs(self.theta - self.set_hi))
+            )
+        )

@@ -104,6 +104,16 @@ def estimates_figure(result):
         ax = axes[i, 0]
         for name, run in result.runs.items():
             ax.plot(run.t, run.theta_hat[:, i], color=COLORS[name], lw=1.4, label=LABELS[name])
+            if run.set_lo is not None:
+                ax.fill_between(
+                    run.t,
+                    run.set_lo[:, i],
+                    run.set_hi[:, i],
+                    color=COLORS[name],
+                    alpha=0.15,
+                    lw=0,
+                    label="consistent set",
+                )
         ax.axhline(result.theta_true[i], color="k", lw=1.0, ls="--", label="true value")
         ax.set_ylim(*spec.parameters[t])
         ax.set_ylabel(f"{t} estimate")

@@ -39,6 +39,9 @@ def write_csv(result, path: Path) -> None:
             cols[f"{u}{suffix}"] = run.u[:, j]
         for i, t in enumerate(spec.parameters):
             cols[f"{t}_hat{suffix}"] = run.theta_hat[:, i]
+            if run.set_lo is not None:
+                cols[f"{t}_lo{suffix}"] = run.set_lo[:, i]
+                cols[f"{t}_hi{suffix}"] = run.set_hi[:, i]
         for i, s in enumerate(spec.states):  # the names of version 0.1
             cols.setdefault(f"{s}d{suffix}", run.x_d[:, i])
         for i in range(spec.p):

@@ -18,7 +18,7 @@ import sympy
 from .errors import SpecError
 from .expressions import ExpressionError, parse
 
-ESTIMATORS = ("schedule", "frozen", "gradient")
+ESTIMATORS = ("schedule", "frozen", "gradient", "set-membership")
 T = sympy.Symbol("t")
 
 
@@ -98,7 +98,7 @@ def parse_simulation(spec, raw) -> SimulationOptions:
         opts.estimator = raw["estimator"]
     if "estimator_options" in raw:
         eo = raw["estimator_options"]
-        known_opts = {"gain", "tau", "rate"}
+        known_opts = {"gain", "tau", "rate", "noise_bound"}
         if (
             not isinstance(eo, dict)
             or set(eo) - known_opts

@@ -20,7 +20,7 @@ import numpy as np
 from .bounds import eb3_step, energy_bound, rho
 from .controller import ArccmController
 from .errors import ArccmError
-from .estimators import Frozen, Gradient, Schedule
+from .estimators import Frozen, Gradient, Schedule, SetMembership
 from .geodesic import GeodesicSolver
 from .metric import ContractionMetric
 from .reference import SpecReference
@@ -59,6 +59,9 @@ class Run:
     theta_error_bound: np.ndarray | None = None
     rate_declared: float = 0.0
     estimator: str = ""
+    set_lo: np.ndarray | None = None  # set membership: the consistent box over time
+    set_hi: np.ndarray | None = None
+    set_empty: bool = False  # a measurement contradicted the declared error bound
 
     def bound_ratio(self, bound: np.ndarray) -> float:
         """max E/bound over t > 0 (at t = 0 both bounds equal E(0) by construction)."""
@@ -142,6 +145,7 @@ class SimulationResult:
                 if self.metric_idx
                 else 0.0,
                 "rate_declared": r.rate_declared,
+                "set_empty": r.set_empty,
                 "max_E_over_EB_online": r.bound_ratio(r.EB_online),
                 "EB_online_violations": r.violations(r.EB_online),
                 "peak_abs_u": float(np.max(np.abs(r.u))),
@@ -366,12 +370,20 @@ def simulate(
             est = Schedule(mid, theta_true, adapt_start, adapt_end)
             est.a_priori_error = half_norm  # θ̂ stays between the midpoint and θ*
             return est
-        opts = {"gain": 5.0, "tau": 0.05, "rate": metric.lam / metric.mu if metric.mu else 1.0}
+        rate_default = metric.lam / metric.mu if metric.mu else 1.0
+        if name == "gradient":
+            opts = {"gain": 5.0, "tau": 0.05, "rate": rate_default}
+        else:
+            opts = {"tau": 0.05, "rate": rate_default, "noise_bound": None}
         unknown = sorted(set(estimator_options or {}) - set(opts))
         if unknown:
-            raise ArccmError(f"estimator_options: unknown {unknown}; known: {sorted(opts)}")
+            raise ArccmError(
+                f"estimator_options for {name}: unknown {unknown}; known: {sorted(opts)}"
+            )
         opts.update(estimator_options or {})
-        return Gradient(dyn, mid, box, metric_idx, **opts)
+        if name == "gradient":
+            return Gradient(dyn, mid, box, metric_idx, **opts)
+        return SetMembership(dyn, mid, box, metric_idx, noise=noise, **opts)
 
     dyn = metric.dynamics
     chosen = estimator if estimator is not None else sim.estimator
@@ -499,6 +511,9 @@ def _run(name, est, ref, ctx: _Context) -> Run:
     TH = np.empty((K + 1, p))
     THD = np.empty((K + 1, p))
     BOUND = np.empty(K + 1)  # the estimator's online bound on |θ̂ − θ|₂
+    has_set = hasattr(est, "set_lo")
+    SETLO = np.full((K + 1, p), np.nan)
+    SETHI = np.full((K + 1, p), np.nan)
     E = np.empty(K + 1)
     EB3 = np.empty(K + 1)
     EBO = np.empty(K + 1)
@@ -531,6 +546,8 @@ def _run(name, est, ref, ctx: _Context) -> Run:
         ms[k] = 1e3 * (time.perf_counter() - t0)
         X[k], XD[k], U[k], TH[k], THD[k] = x, xd, u, th, thd
         BOUND[k] = online() if online is not None else est.a_priori_error
+        if has_set:
+            SETLO[k], SETHI[k] = est.set_lo, est.set_hi
         E[k], res[k], its[k] = geo.energy, geo.residual, geo.iterations
         RHO[k] = float(rho(metric.lam, metric.mu, np.sum(np.abs(thd[metric_idx]))))
         fallbacks += geo.fallback
@@ -610,6 +627,9 @@ def _run(name, est, ref, ctx: _Context) -> Run:
         theta_error_bound=BOUND,
         rate_declared=rate_bound,
         estimator=type(est).__name__,
+        set_lo=SETLO if has_set else None,
+        set_hi=SETHI if has_set else None,
+        set_empty=bool(getattr(est, "empty", False)),
     )
 
 
