@@ -225,6 +225,45 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def cmd_campaign(args) -> int:
+    from .campaign import Settings, replay_command, run_campaign, write_outputs
+    from .files import check_output_dir
+    from .metric import load_metric
+    from .simulate import packaged_metric_path
+
+    path = Path(args.metric) if args.metric else packaged_metric_path()
+    metric = load_metric(path)
+    out = Path(args.out)
+    check_output_dir(out)
+    settings = Settings(
+        runs=args.runs,
+        seed=args.seed,
+        estimator=args.estimator,
+        x0_radius=args.x0_radius,
+        noise=args.noise,
+        t_final=args.t_final,
+        rate=args.rate,
+    )
+    records = run_campaign(
+        metric, settings, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume
+    )
+    summary = write_outputs(records, settings, out)
+    print(
+        f"{summary['runs']} runs: {summary['ok']} ok, {summary['bound_exceeded']} exceeded a "
+        f"bound, {summary['failed']} failed"
+    )
+    for key in ("max_E_over_EB2", "max_E_over_EB3", "max_E_over_EB_online"):
+        if key in summary:
+            w = summary[key]
+            print(f"  worst {key}: {w['worst']:.4f} (run {w['worst_run']})")
+    bad = [r for r in records if r["status"] != "ok"]
+    for r in bad[:5]:
+        print(f"  run {r['run']} {r['status']} {r.get('message', '')}".rstrip())
+        print(f"    replay: {replay_command(path, settings, r, metric.spec)}")
+    print(f"wrote {out}/: runs.csv, summary.json, campaign.png")
+    return 1 if bad else 0
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with the one-line error of every other user mistake."""
 
@@ -301,6 +340,35 @@ def build_parser() -> argparse.ArgumentParser:
         )
     )
     sub.choices["simulate"].set_defaults(func=cmd_simulate)
+
+    c = sub.add_parser(
+        "campaign",
+        formatter_class=fmt,
+        help="Monte Carlo over Theta and initial states on a Dask cluster",
+    )
+    c.add_argument("metric", nargs="?", help="coefficient file (default: the packaged metric)")
+    c.add_argument("--runs", type=_positive_int, required=True, help="number of runs")
+    c.add_argument("--seed", type=_non_negative_int, default=0, help="campaign seed")
+    where = c.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=_positive_int, help="local Dask workers (default: cores)")
+    where.add_argument("--scheduler", help="address of an existing Dask scheduler, tcp://host:port")
+    c.add_argument(
+        "--estimator",
+        choices=["schedule", "frozen", "gradient", "set-membership"],
+        help="estimator",
+    )
+    c.add_argument(
+        "--x0-radius",
+        type=_non_negative_float,
+        default=0.2,
+        help="x(0) = x_d(0) + a point of this ball, scaled by X's half-widths",
+    )
+    c.add_argument("--noise", type=_non_negative_float, default=0.0, help="measurement noise A")
+    c.add_argument("--t-final", type=float, help="seconds per run (default: the spec's)")
+    c.add_argument("--rate", type=float, help="control rate in Hz (default: the spec's)")
+    c.add_argument("-o", "--out", default="campaign", help="output folder")
+    c.add_argument("--resume", action="store_true", help="skip the runs already in runs.csv")
+    c.set_defaults(func=cmd_campaign)
     return ap
 
 
