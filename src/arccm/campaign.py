@@ -95,6 +95,7 @@ def run_one(metric, settings: Settings, i: int) -> dict:
             t_final=settings.t_final,
             rate=settings.rate,
             check_domain=False,
+            controllers=("adaptive",),
             progress=lambda line: None,
         )
         a = result.summary()["adaptive"]
