@@ -92,3 +92,26 @@ def test_an_exception_in_one_run_is_recorded_and_the_rest_finish(packaged_metric
 def test_a_scheduler_that_does_not_answer_is_a_clear_error(tmp_path):
     res = run_cli("campaign", "--runs", "2", "--scheduler", "tcp://127.0.0.1:9", "--out", tmp_path)
     assert res.returncode == 2 and "does not answer" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_keep_trajectories_writes_one_file_per_run(tmp_path):
+    res = run_cli(
+        "campaign",
+        "--runs",
+        "2",
+        "--workers",
+        "1",
+        "--t-final",
+        "0.1",
+        "--rate",
+        "100",
+        "--keep-trajectories",
+        "--out",
+        tmp_path,
+    )
+    assert res.returncode == 0, res.stderr
+    for i in (0, 1):
+        header = (tmp_path / "trajectories" / f"run_{i}.csv").read_text().splitlines()[0]
+        assert header.startswith("t,E,EB2,EB3,EB_online,x1,x1_d")
+    assert (tmp_path / "campaign.png").stat().st_size > 0
+    assert '"runs": 2' in (tmp_path / "summary.json").read_text()

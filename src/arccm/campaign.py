@@ -56,6 +56,7 @@ class Settings:
     noise: float = 0.0
     t_final: float | None = None
     rate: float | None = None
+    trajectories: str | None = None  # a folder: each run's trajectory as run_<i>.csv
 
 
 def sample(spec, settings: Settings, i: int) -> dict:
@@ -100,6 +101,8 @@ def run_one(metric, settings: Settings, i: int) -> dict:
         )
         a = result.summary()["adaptive"]
         run = result["adaptive"]
+        if settings.trajectories:
+            _write_trajectory(Path(settings.trajectories) / f"run_{i}.csv", result)
         rec.update(
             status="ok" if result.ok else "bound_exceeded",
             message="",
@@ -117,6 +120,21 @@ def run_one(metric, settings: Settings, i: int) -> dict:
         rec.update(status="failed", message=f"{type(exc).__name__}: {exc}")
     rec["wall_s"] = time.perf_counter() - t0
     return rec
+
+
+def _write_trajectory(path: Path, result) -> None:
+    spec, run = result.metric.spec, result["adaptive"]
+    cols = {"t": run.t, "E": run.E, "EB2": run.EB2, "EB3": run.EB3, "EB_online": run.EB_online}
+    for k, s in enumerate(spec.states):
+        cols[s] = run.x[:, k]
+        cols[f"{s}_d"] = run.x_d[:, k]
+    for k, u in enumerate(spec.inputs):
+        cols[u] = run.u[:, k]
+    for k, t in enumerate(spec.parameters):
+        cols[f"{t}_hat"] = run.theta_hat[:, k]
+    data = np.column_stack(list(cols.values()))
+    text = ",".join(cols) + "\n" + "\n".join(",".join(f"{v:.10g}" for v in row) for row in data)
+    write_atomic(path, lambda tmp: tmp.write_text(text + "\n"))
 
 
 def replay_command(metric_path, settings: Settings, rec: dict, spec) -> str:

@@ -243,6 +243,7 @@ def cmd_campaign(args) -> int:
         noise=args.noise,
         t_final=args.t_final,
         rate=args.rate,
+        trajectories=str((out / "trajectories").resolve()) if args.keep_trajectories else None,
     )
     records = run_campaign(
         metric, settings, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume
@@ -368,6 +369,11 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--rate", type=float, help="control rate in Hz (default: the spec's)")
     c.add_argument("-o", "--out", default="campaign", help="output folder")
     c.add_argument("--resume", action="store_true", help="skip the runs already in runs.csv")
+    c.add_argument(
+        "--keep-trajectories",
+        action="store_true",
+        help="also write each run's trajectory to OUT/trajectories/run_<i>.csv",
+    )
     c.set_defaults(func=cmd_campaign)
     return ap
 
