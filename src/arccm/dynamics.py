@@ -36,7 +36,6 @@ class Dynamics:
         self.n, self.m, self.p = spec.n, spec.m, spec.p
         self.B = np.array(spec.B, dtype=float)
         F0 = spec.f + (spec.D * sympy.Matrix(th) if spec.p else sympy.zeros(spec.n, 1))
-        self._f = _lambdify_matrix(spec.f, list(x))
         self._D = _lambdify_matrix(spec.D, list(x)) if spec.p else None
         args = list(x) + list(th)
         self._F0 = _lambdify_matrix(F0, args)
@@ -59,10 +58,6 @@ class Dynamics:
             if width
             else np.zeros((np.atleast_2d(a).shape[0], 0))
         )
-
-    def f(self, x) -> np.ndarray:
-        """f(x): (N, n)."""
-        return self._f(self._batch(x, self.n))[:, :, 0]
 
     def D(self, x) -> np.ndarray:
         """D(x): (N, n, p)."""

@@ -117,20 +117,29 @@ class Gradient:
         self.xf, self.q, self.Phi = self.x_prev.copy(), np.zeros(n), np.zeros((n, p))
 
     def step(self, t, h, x, u) -> None:
+        x, _ = self._advance(h, x, u)
+        e = self.Phi @ self.theta - (x - self.xf) / self.tau + self.q  # Φθ̂ − z
+        rate = (-self.gain / (1.0 + float((self.Phi * self.Phi).sum()))) * (e @ self.Phi)
+        self._announce(rate, h, x)
+
+    def _advance(self, h, x, u):
+        """θ̂ takes its announced value; the filters take in the interval's data."""
         if self.x_prev is None:
-            raise ArccmError("gradient estimator: call begin(x0) before step()")
+            raise ArccmError(f"{type(self).__name__}: call begin(x0) before step()")
         self.theta = self._next  # θ̂ moves with the rate announced for this interval
         if h != self._h:
             self._h, self._a = h, np.exp(-h / self.tau)
         a, b = self._a, 1.0 - self._a
+        u = np.asarray(u, dtype=float)
         xp = self.x_prev
         f, D = self.dyn.f_D_point(xp)
         self.xf = a * self.xf + b * xp
         self.q = a * self.q + b * (f + self.dyn.B @ u)
         self.Phi = a * self.Phi + b * D
-        x = np.asarray(x, dtype=float)
-        e = self.Phi @ self.theta - (x - self.xf) / self.tau + self.q  # Φθ̂ − z
-        rate = (-self.gain / (1.0 + float((self.Phi * self.Phi).sum()))) * (e @ self.Phi)
+        return np.asarray(x, dtype=float), u
+
+    def _announce(self, rate, h, x) -> None:
+        """Scale the rate to the declared bound and project the next θ̂ onto Θ."""
         if self.metric:
             used = float(np.abs(rate[self.metric]).sum())
             if used > self.rate:
@@ -209,33 +218,15 @@ class SetMembership(Gradient):
         return ez + eP @ self.thmax
 
     def step(self, t, h, x, u) -> None:
-        if self.x_prev is None:
-            raise ArccmError("set membership: call begin(x0) before step()")
-        self.theta = self._next
-        if h != self._h:
-            self._h, self._a = h, np.exp(-h / self.tau)
+        x, u = self._advance(h, x, u)
         a, b = self._a, 1.0 - self._a
-        u = np.asarray(u, dtype=float)
         V = self.vmax + np.abs(self.dyn.B @ u)
         self.e_xf = a * self.e_xf + b * h * V
         self.e_q = a * self.e_q + b * h * (self.Lf @ V)
         self.e_Phi = a * self.e_Phi + b * h * (self.LD @ V)
-        xp = self.x_prev
-        f, D = self.dyn.f_D_point(xp)
-        self.xf = a * self.xf + b * xp
-        self.q = a * self.q + b * (f + self.dyn.B @ u)
-        self.Phi = a * self.Phi + b * D
-        x = np.asarray(x, dtype=float)
         self._shrink((x - self.xf) / self.tau - self.q, self.eta())
         target = 0.5 * (self.set_lo + self.set_hi)  # the centre: the smallest error_bound()
-        rate = (target - self.theta) / h
-        if self.metric:
-            used = float(np.abs(rate[self.metric]).sum())
-            if used > self.rate:
-                rate[self.metric] *= self.rate / used
-        self._next = np.minimum(np.maximum(self.theta + h * rate, self.lo), self.hi)
-        self.rate_dot = (self._next - self.theta) / h
-        self.x_prev = x
+        self._announce((target - self.theta) / h, h, x)
 
     def _shrink(self, z, eta) -> None:
         """Interval propagation of |zᵢ − Φᵢθ| ≤ ηᵢ on the current box, row by row."""

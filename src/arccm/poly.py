@@ -445,6 +445,10 @@ def from_sympy(expr, variables: Sequence[str]) -> PolyMatrix:
     Raises :class:`NotPolynomialError` naming the offending term if an entry is not a
     polynomial in ``variables`` with numeric coefficients.
     """
+    if isinstance(expr, str) or (
+        isinstance(expr, list | tuple) and any(isinstance(e, str) for e in expr)
+    ):
+        raise TypeError("from_sympy() takes sympy objects, not text (use arccm.expressions)")
     if isinstance(expr, sympy.MatrixBase):
         M = expr
     elif isinstance(expr, (list, tuple)):
