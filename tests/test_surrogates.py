@@ -4,44 +4,76 @@ Independent facts: the bounds hold against the true functions on a grid 50x fine
 one they were computed on; ẋ1 = −x1 + ½ sin x1, ẋ2 = u has the closed-form best rate
 λ* = min(1 − ½ cos x1) = ½ (at x1 = 0 C1 reads 2(λ − ½)W11 ≤ 0), which the synthesis
 approaches from below by at most the remainder's effect; a coarse surrogate (large
-remainder) must cost rate, which shows the remainder is in the certificate.
+remainder) must cost rate, which shows the remainder is in the certificate. At an
+equilibrium x* of a scalar unactuated row C1 reads 2(λ + ∂f/∂x1(x*))W11 ≤ 0, a cap on λ
+for any function (tan, tanh, log, sqrt). Dominated remainders are sound (verify on the
+true functions) and at most as good as the exact vertices.
 """
 
 import numpy as np
 import pytest
+import sympy
 
 from arccm import parse_spec, synthesize, verify
 from arccm.errors import SpecError
-from arccm.surrogates import build
+from arccm.surrogates import build, find
+from arccm.synthesis import formulation
 
 from .conftest import run_cli
 
 
-@pytest.mark.parametrize("function", ["sin", "cos", "exp"])
-@pytest.mark.parametrize("interval", [(-1.5, 1.5), (-np.pi / 3, np.pi / 3), (0.2, 2.0)])
+X = sympy.Symbol("s")
+TERMS = {
+    "sin": (sympy.sin(X), [(-1.5, 1.5), (-np.pi / 3, np.pi / 3), (0.2, 2.0)]),
+    "cos": (sympy.cos(X), [(-1.5, 1.5), (0.2, 2.0)]),
+    "exp": (sympy.exp(X), [(-1.5, 1.5), (0.2, 2.0)]),
+    "tan": (sympy.tan(X), [(-1.2, 1.2), (2.0, 4.0)]),
+    "tanh": (sympy.tanh(X), [(-2.0, 2.0)]),
+    "sqrt": (sympy.sqrt(X + 2), [(-1.0, 1.0)]),
+    "log": (sympy.log(X), [(0.2, 2.0)]),
+    "pow": (1 / (1 + X**2), [(-2.0, 2.0)]),
+    "nested": (sympy.exp(sympy.sin(X)), [(-2.0, 2.0)]),
+    "asin": (sympy.asin(X), [(-0.8, 0.8)]),
+}
+
+
+@pytest.mark.parametrize(
+    "name, interval", [(k, iv) for k, (_, ivs) in TERMS.items() for iv in ivs]
+)
 @pytest.mark.parametrize("degree", [2, 4, 7])
-def test_remainder_bounds_hold_on_a_much_finer_grid(function, interval, degree):
-    sur = build(function, "s", interval, degree=degree)
+def test_remainder_bounds_hold_on_a_much_finer_grid(name, interval, degree):
+    term = TERMS[name][0]
+    sur = build(term, "s", interval, degree=degree)
     s = np.linspace(*interval, 1_000_001)
-    g, dg = {
-        "sin": (np.sin, np.cos),
-        "cos": (np.cos, lambda v: -np.sin(v)),
-        "exp": (np.exp, np.exp),
-    }[function]
+    g, dg = sympy.lambdify(X, term), sympy.lambdify(X, sympy.diff(term, X))
     assert np.abs(g(s) - sur.evaluate(s)).max() <= sur.bound
     assert np.abs(dg(s) - sur.evaluate(s, derivative=True)).max() <= sur.derivative_bound
     # the polynomial sympy sees is the same polynomial
-    import sympy
-
-    x = sympy.Symbol("s")
-    p = sympy.lambdify(x, sur.polynomial(x))
+    p = sympy.lambdify(X, sur.polynomial(X))
     np.testing.assert_allclose(p(s[::1000]), sur.evaluate(s[::1000]), atol=1e-10)
 
 
+def test_a_pole_inside_the_interval_is_refused():
+    with pytest.raises(ValueError, match="pole of tan"):
+        build(sympy.tan(2 * X), "s", (0.5, 1.5), degree=4)
+    with pytest.raises(ValueError, match="leaves its domain"):
+        build(sympy.sqrt(X), "s", (-0.5, 1.0), degree=4)
+
+
+def test_find_takes_maximal_terms_of_one_state():
+    x1, x2 = sympy.symbols("x1 x2")
+    e = x1 * sympy.sin(x2) * sympy.cos(x2) + sympy.exp(sympy.sin(x1)) + 1 / (1 + x1**2)
+    found = find([e], ["x1", "x2"])
+    assert {str(t) for t, _ in found} == {"sin(x2)", "cos(x2)", "exp(sin(x1))", "1/(x1**2 + 1)"}
+    with pytest.raises(ValueError, match="single state"):
+        find([sympy.sin(x1 * x2)], ["x1", "x2"])
+
+
 def test_tolerance_picks_the_smallest_degree():
-    sur = build("sin", "phi", (-np.pi / 3, np.pi / 3), tolerance=1e-6)
+    phi = sympy.Symbol("phi")
+    sur = build(sympy.sin(phi), "phi", (-np.pi / 3, np.pi / 3), tolerance=1e-6)
     assert max(sur.bound, sur.derivative_bound) <= 1e-6
-    lower = build("sin", "phi", (-np.pi / 3, np.pi / 3), degree=sur.degree - 1)
+    lower = build(sympy.sin(phi), "phi", (-np.pi / 3, np.pi / 3), degree=sur.degree - 1)
     assert max(lower.bound, lower.derivative_bound) > 1e-6
 
 
@@ -79,12 +111,80 @@ def test_a_coarse_surrogate_costs_rate_because_its_remainder_is_certified():
     assert verify(coarse, samples=5000).ok
 
 
+def scalar_spec(row, domain, remainders="vertices", lam=(0.2, 0.8)):
+    return parse_spec(
+        {
+            "name": "scalar",
+            "states": ["x1", "x2"],
+            "inputs": ["u"],
+            "dynamics": {"x1": row, "x2": "u"},
+            "domain": {"x1": list(domain), "x2": [-1.0, 1.0]},
+            "metric": {"degree": 2, "surrogate_degree": 6, "remainders": remainders},
+            "synthesis": {"lam": list(lam), "bisection_steps": 7},
+        },
+        "scalar",
+    )
+
+
+@pytest.mark.parametrize(
+    "row, domain, cap",
+    [
+        ("-x1 + 0.5*tanh(x1)", (-1.0, 1.0), 0.5),
+        ("-x1 + 0.5*tan(x1)", (-0.5, 0.5), 0.5),
+        ("-x1 + 0.5*log(1 + x1)", (-0.5, 1.0), 0.5),
+        ("-x1 + sqrt(x1 + 4) - 2", (-1.0, 1.0), 0.75),
+    ],
+)
+def test_any_smooth_function_is_certified_below_its_equilibrium_cap(row, domain, cap):
+    metric, _ = synthesize(scalar_spec(row, domain, lam=(0.2, 1.2)), progress=lambda s: None)
+    assert 0.3 <= metric.lam <= cap
+    assert verify(metric, samples=5000).ok  # on the true function
+
+
+def test_dominated_remainders_are_sound_cheaper_and_no_better_than_vertices():
+    spec = {
+        "name": "three",
+        "states": ["x1", "x2", "x3"],
+        "inputs": ["u"],
+        "dynamics": {
+            "x1": "-2*x1 + 0.8*sin(x1) + 0.2*cos(x2)*x1",
+            "x2": "-x2 + 0.5*tanh(x1) + x3",
+            "x3": "u",
+        },
+        "domain": {"x1": [-1.0, 1.0], "x2": [-1.0, 1.0], "x3": [-1.0, 1.0]},
+        "metric": {"degree": 2, "surrogate_degree": 3},
+        "synthesis": {"lam": [0.2, 1.5], "bisection_steps": 6},
+    }
+    count = {}
+    for how in ("vertices", "dominated"):
+        spec["metric"]["remainders"] = how
+        s = parse_spec(spec, "three")
+        prog = formulation(s).program(0.5, 0.5, s.synthesis).sos
+        count[how] = sum(c.name.startswith("C1") for c in prog.constraints)
+    # 6 remainders at 2^6 vertices, times the two vertices of x3; dominated: 2 main + 2 per
+    # remainder (x3 does not enter their coefficient matrices E_m)
+    assert count == {"vertices": 128, "dominated": 14}
+    dominated, _ = synthesize(s, progress=lambda m: None)
+    assert verify(dominated, samples=5000).ok
+    # the exact treatment reaches 0.972 on this system (measured; 40 s, not run here)
+    assert 0.85 <= dominated.lam <= 0.972 + 1.3 / 2**6
+
+
+def test_dominated_equals_vertices_for_one_remainder():
+    row = "-x1 + 0.5*sin(x1)"
+    lams = [
+        synthesize(scalar_spec(row, (-1.5, 1.5), how), progress=lambda s: None)[0].lam
+        for how in ("vertices", "dominated")
+    ]
+    assert lams[0] == pytest.approx(lams[1], abs=0.6 / 2**7)
+
+
 @pytest.mark.parametrize(
     "term, needle",
     [
-        ("tanh(x1)", "has no surrogate"),
-        ("sin(x1*x1)", "of a single state"),
-        ("x1**(1/2)", "no surrogate"),
+        ("sin(x1*x2)", "single state"),
+        ("tan(2*x1)", "pole of tan"),
+        ("exp(x1)**theta", "not a declared"),
     ],
 )
 def test_unsupported_terms_in_unactuated_rows(tmp_path, term, needle):
@@ -96,7 +196,4 @@ def test_unsupported_terms_in_unactuated_rows(tmp_path, term, needle):
     )
     res = run_cli("synthesize", spec, "-o", tmp_path / "m.json")
     assert res.returncode == 2 and needle in res.stderr and "Traceback" not in res.stderr
-    with pytest.raises(SpecError):
-        from arccm import load_spec
-
-        load_spec(spec)
+    assert not (tmp_path / "m.json").exists()

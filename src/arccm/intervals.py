@@ -2,8 +2,9 @@
 
 ``bound(expr, box)`` returns (lo, hi) with lo ≤ expr(x) ≤ hi for every x in the box (up to
 floating-point rounding, widened by a relative 1e-12). Supported: numbers, symbols, + and ×,
-integer powers, and the spec language's functions (monotone ones through their ends, sin and
-cos through their extrema, cosh and sech through |x|).
+integer powers, rational powers of positive intervals, and the spec language's functions
+(monotone ones through their ends, tan between two poles, sin and cos through their extrema,
+cosh and sech through |x|).
 """
 
 from __future__ import annotations
@@ -92,8 +93,13 @@ def _iv(e, box):
             raise ValueError(f"{e}: the base's interval contains 0")
         inv = (1.0 / base[1], 1.0 / base[0])
         return _pow(inv, -k)
-    if e.is_Pow and e.exp == sympy.Rational(1, 2):
-        return _iv(sympy.sqrt(e.base), box)
+    if e.is_Pow and e.exp.is_Rational:
+        q = float(e.exp)
+        base = _iv(e.base, box)
+        if base[0] < 0 or (q < 0 and base[0] == 0):
+            raise ValueError(f"{e}: the base's interval [{base[0]:g}, {base[1]:g}] leaves its domain")
+        ends = base[0] ** q, base[1] ** q
+        return min(ends), max(ends)
     if isinstance(e, sympy.Function) and len(e.args) == 1:
         name = type(e).__name__
         a = _iv(e.args[0], box)
@@ -103,6 +109,11 @@ def _iv(e, box):
         if name in _DECREASING:
             f = _DECREASING[name]
             return f(a[1]), f(a[0])
+        if name == "tan":
+            k = math.floor((a[0] + math.pi / 2) / math.pi)
+            if a[1] >= math.pi / 2 + k * math.pi:  # a pole inside
+                raise ValueError(f"{e}: a pole of tan lies in [{a[0]:g}, {a[1]:g}]")
+            return math.tan(a[0]), math.tan(a[1])
         if name == "sin":
             return _trig(a, math.sin, [(math.pi / 2, 1.0), (-math.pi / 2, -1.0)])
         if name == "cos":

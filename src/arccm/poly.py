@@ -310,6 +310,23 @@ class PolyMatrix:
         coef = sp.diags_array(np.repeat(scale, rc)) @ self.coef[src]
         return PolyMatrix(exps, coef, self.shape, self.variables)
 
+    def split(self, names: Sequence[str]) -> dict[tuple[int, ...], PolyMatrix]:
+        """P = Σ_m v_S^m P_m: for each monomial m in the variables S = ``names``, the
+        coefficient polynomial P_m (free of S)."""
+        cols = [self.variables.index(n) for n in names]
+        keys = self.exps[:, cols]
+        rc = self.shape[0] * self.shape[1]
+        out = {}
+        for key in np.unique(keys, axis=0):
+            keep = np.nonzero(np.all(keys == key, axis=1))[0]
+            exps = self.exps[keep].copy()
+            exps[:, cols] = 0
+            src = (keep[:, None] * rc + np.arange(rc)[None, :]).ravel()
+            out[tuple(int(k) for k in key)] = PolyMatrix(
+                exps, self.coef[src], self.shape, self.variables
+            )
+        return out
+
     def subs(self, values: dict) -> PolyMatrix:
         """Substitute numbers for some variables (their exponents become 0)."""
         factor = np.ones(self.nterms)

@@ -24,6 +24,7 @@ from .surrogates import find as find_surrogates
 MODES = ("rigorous", "paper")
 PARAMETERS_AS = ("continuous", "grid")
 OBJECTIVES = ("gamma", "condition")
+REMAINDERS = ("vertices", "dominated")
 SOLVERS = ("clarabel", "scs")
 
 
@@ -41,6 +42,9 @@ class MetricOptions:
     # of the smallest degree whose remainder bounds are below the tolerance
     surrogate_degree: int | None = None
     surrogate_tolerance: float = 1e-4
+    # how C1 covers the remainders ρ: "vertices" (exact, 2^k constraints for k remainders) or
+    # "dominated" (C₀ + Σ ε_m S_m ⪯ 0 with S_m ⪰ ±E_m: one constraint plus two per remainder)
+    remainders: str = "vertices"
 
 
 @dataclass
@@ -314,8 +318,9 @@ def _options(cls, raw, source, fld):
                     "estimation_error must be a table name = bound > 0, e.g. { theta3 = 0.3 }",
                 )
             values[k] = {t: float(e) for t, e in v.items()}
-        elif k in ("mode", "solver", "parameters_as", "objective"):
+        elif k in ("mode", "solver", "parameters_as", "objective", "remainders"):
             allowed = {
+                "remainders": REMAINDERS,
                 "mode": MODES,
                 "solver": SOLVERS,
                 "parameters_as": PARAMETERS_AS,

@@ -1,37 +1,35 @@
 """Polynomial surrogates of non-polynomial terms, with rigorous remainder bounds.
 
-A term g(s) of one state s on its interval [a, b] is replaced, for the SOS program only, by
+A non-polynomial term g(s) of one state s on its interval [a, b] — sin(phi), tanh(x2),
+sqrt(x1 + 2), 1/(1 + x1**2), exp(sin(x1)): any maximal subexpression of the spec language that
+is not a polynomial and depends on a single state — is replaced, for the SOS program only, by
 
     g(s) = p(s) + r(s),   |r(s)| ≤ ε₀,   |r′(s)| ≤ ε₁   on [a, b],
 
 p the Chebyshev interpolant of degree d. The remainder enters the dynamics' value and
-Jacobian as two bounded quantities ρ ∈ [−ε₀, ε₀], ρ′ ∈ [−ε₁, ε₁] that C1 is affine in, so C1
-is imposed at their vertices and the certificate holds for the *true* g (``verify`` always
-evaluates the true functions).
+Jacobian as two bounded quantities ρ ∈ [−ε₀, ε₀], ρ′ ∈ [−ε₁, ε₁] that C1 is affine in (see
+:meth:`arccm.synthesis.base.Formulation.impose_negative`), so the certificate holds for the
+*true* g (``verify`` always evaluates the true functions).
 
 The bounds: on a grid of spacing h, |r| ≤ max_grid |r| + (h²/8)·sup|r″| and
 |r′| ≤ max_grid |r′| + (h²/8)·sup|r‴| (the error of linear interpolation between grid
-points), with sup|r^(j)| ≤ sup|g^(j)| + sup|p^(j)|; sup|g^(j)| is
-known in closed form for the supported functions (1 for sin and cos, e^b for exp) and
+points), with sup|r^(j)| ≤ sup|g^(j)| + sup|p^(j)|; sup|g^(j)| is bounded by interval
+arithmetic on the symbolic derivative over 64 sub-intervals (:mod:`arccm.intervals`), and
 sup|p^(j)| ≤ Σ_k |c_k| T_k^(j)(1) (2/(b − a))^j (Markov: |T_k^(j)| ≤ T_k^(j)(1) on [−1, 1]).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 import sympy
 from numpy.polynomial import chebyshev as C
 
-#: functions with a closed-form bound on every derivative over an interval [a, b]
-SUPPORTED = {
-    "sin": (np.sin, np.cos, lambda a, b: 1.0),
-    "cos": (np.cos, lambda s: -np.sin(s), lambda a, b: 1.0),
-    "exp": (np.exp, np.exp, lambda a, b: math.exp(b)),
-}
+from . import intervals
+
 GRID = 20_001
+PIECES = 64  # sub-intervals for the interval bounds of sup|g″|, sup|g‴|
 MAX_DEGREE = 20
 
 
@@ -39,7 +37,7 @@ MAX_DEGREE = 20
 class Surrogate:
     """g(state) ≈ p(state) on [a, b] with |g − p| ≤ bound and |g′ − p′| ≤ derivative_bound."""
 
-    function: str
+    term: sympy.Expr  # g, e.g. sin(phi)
     state: str
     interval: tuple[float, float]
     degree: int
@@ -48,12 +46,19 @@ class Surrogate:
     derivative_bound: float
 
     @property
+    def function(self) -> str:
+        """The outermost function of g ("sin", "sqrt", "pow", ...)."""
+        if isinstance(self.term, sympy.Pow):
+            return "sqrt" if self.term.exp == sympy.Rational(1, 2) else "pow"
+        return type(self.term).__name__
+
+    @property
     def value_variable(self) -> str:
-        return f"rho.{self.function}({self.state})"
+        return f"rho.{self.term}"
 
     @property
     def derivative_variable(self) -> str:
-        return f"drho.{self.function}({self.state})"
+        return f"drho.{self.term}"
 
     def polynomial(self, s: sympy.Symbol) -> sympy.Expr:
         """p(s) as a sympy polynomial in s."""
@@ -72,6 +77,7 @@ class Surrogate:
 
     def record(self) -> dict:
         return {
+            "term": str(self.term),
             "function": self.function,
             "state": self.state,
             "interval": list(self.interval),
@@ -91,31 +97,56 @@ def _markov(c: np.ndarray, j: int, scale: float) -> float:
     return float(np.sum(np.abs(c) * np.maximum(factor, 0.0)) * scale**j)
 
 
-def build(function: str, state: str, interval, degree=None, tolerance=1e-4) -> Surrogate:
-    """The surrogate of ``function(state)`` on ``interval``: the given degree, or the smallest
-    with both bounds at most ``tolerance``."""
-    g, dg, sup = SUPPORTED[function]
+def _numeric(expr, s: sympy.Symbol):
+    f = sympy.lambdify(s, expr, "numpy")
+    return lambda v: np.broadcast_to(np.asarray(f(v), dtype=float), np.shape(v))
+
+
+def _sup_abs(expr, state: str, a: float, b: float) -> float:
+    """An upper bound of |expr| on [a, b] by interval arithmetic on PIECES sub-intervals."""
+    edges = np.linspace(a, b, PIECES + 1)
+    return max(
+        intervals.abs_bound(expr, {state: (lo, hi)})
+        for lo, hi in zip(edges[:-1], edges[1:], strict=True)
+    )
+
+
+def build(term, state: str, interval, degree=None, tolerance=1e-4) -> Surrogate:
+    """The surrogate of ``term`` (a sympy expression in ``state`` alone) on ``interval``: the
+    given degree, or the smallest with both bounds at most ``tolerance``. Raises ValueError
+    if g is not smooth on the interval (its derivatives cannot be bounded there)."""
+    x = sympy.Symbol(state)
+    if not isinstance(term, sympy.Basic):
+        raise TypeError("build() takes a sympy expression (parse text with arccm.expressions)")
     a, b = map(float, interval)
+    g, dg = _numeric(term, x), _numeric(sympy.diff(term, x), x)
+    try:
+        sup2 = _sup_abs(sympy.diff(term, x, 2), state, a, b)
+        sup3 = _sup_abs(sympy.diff(term, x, 3), state, a, b)
+    except (ValueError, ZeroDivisionError, OverflowError) as exc:
+        raise ValueError(f"{term} is not smooth on {state} in [{a:g}, {b:g}] ({exc})") from None
     degrees = [degree] if degree is not None else range(1, MAX_DEGREE + 1)
     s = np.linspace(a, b, GRID)
     h = (b - a) / (GRID - 1)
     scale = 2 / (b - a)
     for d in degrees:
-        c = C.chebinterpolate(lambda t, g=g: g(0.5 * (b - a) * t + 0.5 * (a + b)), d)
+        c = C.chebinterpolate(lambda t: g(0.5 * (b - a) * t + 0.5 * (a + b)), d)
         t = (2 * s - a - b) / (b - a)
         r = np.abs(g(s) - C.chebval(t, c)).max()
         dr = np.abs(dg(s) - C.chebval(t, C.chebder(c)) * scale).max()
         # between grid points: |r| <= the larger end value + (h²/8) sup|r″| (linear
         # interpolation error), and the same for r′ with sup|r‴|
-        e0 = r + h * h / 8 * (sup(a, b) + _markov(c, 2, scale))
-        e1 = dr + h * h / 8 * (sup(a, b) + _markov(c, 3, scale))
+        e0 = r + h * h / 8 * (sup2 + _markov(c, 2, scale))
+        e1 = dr + h * h / 8 * (sup3 + _markov(c, 3, scale))
         # rounding of the evaluations above: a relative 1e-12 of the magnitudes involved
         e0 += 1e-12 * (1 + np.abs(c).sum())
         e1 += 1e-12 * (1 + _markov(c, 1, scale))
+        if not (np.isfinite(e0) and np.isfinite(e1)):
+            raise ValueError(f"{term} is not finite on {state} in [{a:g}, {b:g}]")
         if degree is not None or max(e0, e1) <= tolerance:
-            return Surrogate(function, state, (a, b), d, c.tolist(), float(e0), float(e1))
+            return Surrogate(term, state, (a, b), d, c.tolist(), float(e0), float(e1))
     raise ValueError(
-        f"{function}({state}) on [{a:g}, {b:g}] needs more than degree {MAX_DEGREE} for "
+        f"{term} on [{a:g}, {b:g}] needs more than degree {MAX_DEGREE} for "
         f"tolerance {tolerance:g}; raise surrogate_tolerance or shrink the domain"
     )
 
@@ -126,12 +157,11 @@ def substitute(expr_matrix: sympy.Matrix, surrogates: list[Surrogate], states: l
     x = sympy.symbols(states)
     remainder = {}
     replaced = expr_matrix
-    for sur in surrogates:
+    for k, sur in enumerate(surrogates):
         s = sympy.Symbol(sur.state)
-        R = sympy.Function(f"R_{sur.function}_{sur.state}")(s)
+        R = sympy.Function(f"R{k}")(s)
         remainder[sur] = R
-        fn = getattr(sympy, sur.function)
-        replaced = replaced.subs(fn(s), sur.polynomial(s) + R)
+        replaced = replaced.xreplace({sur.term: sur.polynomial(s) + R})
     jac = replaced.jacobian(sympy.Matrix(x))
     for sur, R in remainder.items():
         jac = jac.subs(
@@ -142,28 +172,30 @@ def substitute(expr_matrix: sympy.Matrix, surrogates: list[Surrogate], states: l
     return sympy.expand(F), sympy.expand(A)
 
 
-def find(exprs, states: list[str]) -> list[tuple[str, str]]:
-    """The (function, state) pairs of the non-polynomial terms in ``exprs``; raises ValueError
-    naming a term that is not a supported function of one state."""
-    names = set(states)
+def _is_polynomial_node(e) -> bool:
+    if isinstance(e, sympy.Pow):
+        return e.exp.is_Integer and e.exp >= 0
+    return not isinstance(e, sympy.Function)
+
+
+def find(exprs, states: list[str]) -> list[tuple[sympy.Expr, str]]:
+    """The (term, state) pairs of the maximal non-polynomial subexpressions of ``exprs`` that
+    depend on the states; raises ValueError naming a term that depends on more than one
+    state (or on anything else), which has no univariate surrogate."""
+    names = {sympy.Symbol(n) for n in states}
     found = []
     for e in exprs:
-        for sub in sympy.preorder_traversal(e):
-            if isinstance(sub, sympy.Function) and sub.free_symbols & {
-                sympy.Symbol(n) for n in names
-            }:
-                name = type(sub).__name__
-                arg = sub.args[0] if len(sub.args) == 1 else None
-                if name not in SUPPORTED or not (
-                    arg is not None and arg.is_Symbol and str(arg) in names
-                ):
-                    raise ValueError(
-                        f"{sub} has no surrogate: unactuated rows may hold "
-                        f"{sorted(SUPPORTED)} of a single state (e.g. sin(phi))"
-                    )
-                if (name, str(arg)) not in found:
-                    found.append((name, str(arg)))
-            elif isinstance(sub, sympy.Pow) and sub.free_symbols & {sympy.Symbol(n) for n in names}:
-                if not (sub.exp.is_Integer and sub.exp >= 0):
-                    raise ValueError(f"{sub} has no surrogate (only integer powers)")
+        walk = sympy.preorder_traversal(e)
+        for sub in walk:
+            if _is_polynomial_node(sub) or not (sub.free_symbols & names):
+                continue
+            walk.skip()  # the whole term gets one surrogate
+            free = sub.free_symbols
+            if len(free) != 1 or not free <= names:
+                raise ValueError(
+                    f"{sub} has no surrogate: a non-polynomial term in an unactuated row "
+                    "must depend on a single state (e.g. sin(phi), sqrt(x1 + 2))"
+                )
+            if all(sub != t for t, _ in found):
+                found.append((sub, str(next(iter(free)))))
     return found

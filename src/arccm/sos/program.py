@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
+from ..errors import ArccmError
 from ..poly import PolyMatrix
 from . import basis as gb
 from .conic import ConicProblem, SolverError, SolverOutput, smat, svec_indices, svec_size
@@ -421,7 +422,11 @@ def _interruptible(solve):
     try:
         while not receive.poll(0.2):
             if not worker.is_alive():
-                raise RuntimeError(f"the solver process died (exit code {worker.exitcode})")
+                raise ArccmError(
+                    f"the solver process died (exit code {worker.exitcode}"
+                    + (", most likely out of memory" if worker.exitcode in (-6, -9) else "")
+                    + "); lower [metric] degree or the number of vertex variables"
+                )
         kind, value = receive.recv()
     except BaseException:
         worker.kill()

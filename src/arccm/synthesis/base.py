@@ -87,14 +87,20 @@ class Formulation:
         self.parameters = parameters
         self.U, self.R = spec.unactuated, spec.actuated
         m = spec.metric
-        self.surrogates = [
-            surrogates.build(fn, st, spec.domain[st], m.surrogate_degree, m.surrogate_tolerance)
-            for fn, st in surrogates.find([spec.f[i] for i in self.U], spec.states)
-        ]
-        remainders = [
+        self.surrogates = []
+        for term, st in surrogates.find([spec.f[i] for i in self.U], spec.states):
+            try:
+                self.surrogates.append(
+                    surrogates.build(
+                        term, st, spec.domain[st], m.surrogate_degree, m.surrogate_tolerance
+                    )
+                )
+            except ValueError as exc:
+                raise ArccmError(f"{spec.source}: [metric] no surrogate: {exc}") from None
+        self.remainders = [
             v for sur in self.surrogates for v in (sur.value_variable, sur.derivative_variable)
         ]
-        self.vars = spec.states + list(spec.parameters) + list(extra_variables) + remainders
+        self.vars = spec.states + list(spec.parameters) + list(extra_variables) + self.remainders
         self.metric_params = spec.metric_parameters
         self.other_params = [t for t in spec.parameters if t not in self.metric_params]
         idx = {v: i for i, v in enumerate(self.vars)}
@@ -242,14 +248,7 @@ class Formulation:
             at = f"@{g}" if len(points) > 1 else ""
             Wg = W.subs(point)
             for name, C in self.c1_conditions(Wg, point, lam, beta, damping):
-                for vertex, domain in self.vertices_and_domain(C, box):
-                    prog.add_sos(
-                        -C.subs(vertex),
-                        domain=domain,
-                        margin=eps,
-                        name=f"{name}{at}" + _vertex_label(vertex),
-                        multiplier_degree=md,
-                    )
+                self.impose_negative(prog, C, box, f"{name}{at}", eps, md)
             prog.add_sos(Wg - lo, domain=box, margin=eps, name=f"W>=w_lo{at}", multiplier_degree=md)
             prog.add_sos(hi - Wg, domain=box, margin=eps, name=f"W<=w_hi{at}", multiplier_degree=md)
             for t, dWt in zip(self.metric_params, dW, strict=True):
@@ -287,6 +286,65 @@ class Formulation:
         keep = primary - limit if program.objective == "gamma" else limit - primary
         prog.add_sos(keep, name="objective within bound", auxiliary=True)
         prog.minimize(program.damping)
+
+    def impose_negative(self, prog: SOSProgram, C: PolyMatrix, box: dict, name, eps, md):
+        """C(v) ⪯ −εI for all v: ``box`` as SOS indeterminates, the variables C is
+        multi-affine in at their vertices, and the surrogates' remainders ρ either at their
+        vertices too ("vertices", exact) or dominated ("dominated", one constraint plus two
+        per remainder monomial instead of 2^k): with C = C₀ + Σ_m ρ^m E_m,
+
+            C ⪯ C₀ + Σ_m ε^m s_m I ⪯ −εI,   s_m I ± E_m ⪰ εI,   |ρ^m| ≤ ε^m,
+
+        s_m a free scalar polynomial in the box variables E_m uses (ρ^m E_m ⪯ |ρ^m| s_m I
+        because s_m I ⪰ ±E_m; a full matrix S_m would be tighter but couples every vertex
+        through a dense block of decision variables, docs/math.md §5).
+        """
+        used = [v for v in self.remainders if C.exps[:, self.vars.index(v)].max(initial=0) > 0]
+        if not used or self.spec.metric.remainders == "vertices":
+            for vertex, domain in self.vertices_and_domain(C, box):
+                prog.add_sos(
+                    -C.subs(vertex),
+                    domain=domain,
+                    margin=eps,
+                    name=name + _vertex_label(vertex),
+                    multiplier_degree=md,
+                )
+            return
+        parts = C.split(used)
+        zero = (0,) * len(used)
+        total = parts.pop(zero) if zero in parts else PolyMatrix.constant(np.zeros(C.shape), self.vars)
+        for key, E in parts.items():
+            size = float(np.prod([self.boxes[v][1] ** k for v, k in zip(used, key, strict=True)]))
+            S = prog.new_poly(self._dominator_monomials(E, box)) * PolyMatrix.constant(
+                np.eye(C.shape[0]), self.vars
+            )
+            total = total + size * S
+            label = "*".join(f"{v}^{k}" if k > 1 else v for v, k in zip(used, key) if k)
+            for sign, s in ((-1.0, "-"), (1.0, "+")):
+                P = S + sign * E
+                for vertex, domain in self.vertices_and_domain(P, box):
+                    prog.add_sos(
+                        P.subs(vertex),
+                        domain=domain,
+                        margin=eps,
+                        name=f"{name}:S[{label}]{s}E" + _vertex_label(vertex),
+                        multiplier_degree=md,
+                    )
+        for vertex, domain in self.vertices_and_domain(total, box):
+            prog.add_sos(
+                -total.subs(vertex),
+                domain=domain,
+                margin=eps,
+                name=name + "(remainders dominated)" + _vertex_label(vertex),
+                multiplier_degree=md,
+            )
+
+    def _dominator_monomials(self, E: PolyMatrix, box: dict) -> np.ndarray:
+        """s_m's monomials: all, up to the even degree at or above E's, in the box variables E
+        uses."""
+        idx = [i for i, v in enumerate(self.vars) if v in box and E.exps[:, i].max(initial=0)]
+        degree = int(E.exps[:, idx].sum(axis=1).max(initial=0)) if idx else 0
+        return monomials(len(self.vars), degree + degree % 2, only=idx)
 
     def vertices_and_domain(self, C: PolyMatrix, box: dict):
         """[(vertex, domain)]: the variables C is multi-affine in (other than the SOS box's
