@@ -15,12 +15,10 @@ import pytest
 import sympy
 
 from arccm import parse_spec, synthesize, verify
-from arccm.errors import SpecError
 from arccm.surrogates import build, find
 from arccm.synthesis import formulation
 
 from .conftest import run_cli
-
 
 X = sympy.Symbol("s")
 TERMS = {
@@ -37,9 +35,7 @@ TERMS = {
 }
 
 
-@pytest.mark.parametrize(
-    "name, interval", [(k, iv) for k, (_, ivs) in TERMS.items() for iv in ivs]
-)
+@pytest.mark.parametrize("name, interval", [(k, iv) for k, (_, ivs) in TERMS.items() for iv in ivs])
 @pytest.mark.parametrize("degree", [2, 4, 7])
 def test_remainder_bounds_hold_on_a_much_finer_grid(name, interval, degree):
     term = TERMS[name][0]

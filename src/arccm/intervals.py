@@ -97,7 +97,9 @@ def _iv(e, box):
         q = float(e.exp)
         base = _iv(e.base, box)
         if base[0] < 0 or (q < 0 and base[0] == 0):
-            raise ValueError(f"{e}: the base's interval [{base[0]:g}, {base[1]:g}] leaves its domain")
+            raise ValueError(
+                f"{e}: the base's interval [{base[0]:g}, {base[1]:g}] leaves its domain"
+            )
         ends = base[0] ** q, base[1] ** q
         return min(ends), max(ends)
     if isinstance(e, sympy.Function) and len(e.args) == 1:

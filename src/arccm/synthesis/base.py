@@ -312,14 +312,18 @@ class Formulation:
             return
         parts = C.split(used)
         zero = (0,) * len(used)
-        total = parts.pop(zero) if zero in parts else PolyMatrix.constant(np.zeros(C.shape), self.vars)
+        total = (
+            parts.pop(zero) if zero in parts else PolyMatrix.constant(np.zeros(C.shape), self.vars)
+        )
         for key, E in parts.items():
             size = float(np.prod([self.boxes[v][1] ** k for v, k in zip(used, key, strict=True)]))
             S = prog.new_poly(self._dominator_monomials(E, box)) * PolyMatrix.constant(
                 np.eye(C.shape[0]), self.vars
             )
             total = total + size * S
-            label = "*".join(f"{v}^{k}" if k > 1 else v for v, k in zip(used, key) if k)
+            label = "*".join(
+                f"{v}^{k}" if k > 1 else v for v, k in zip(used, key, strict=True) if k
+            )
             for sign, s in ((-1.0, "-"), (1.0, "+")):
                 P = S + sign * E
                 for vertex, domain in self.vertices_and_domain(P, box):
