@@ -6,7 +6,8 @@ states and the metric parameters), its derivatives, M = W⁻¹ and the controlle
     Y_θ(x) = −B_R⁻¹ Z_θ(x),   Z = rows R of  −∂_{F_θ(x,0)}W + He(A_θ W) + 2λW + (1/γ) D Dᵀ,
 
 with the (R, R) block halved and (c/2)I added, R the actuated rows (docs/math.md, "cancel every
-term of C1 in the matched rows"). With this Y, C1 becomes diag(Q_UU, −cI), so C1 holds
+term of C1 in the matched rows"); when B acts on more than m rows, in the coordinates
+z = T x of :mod:`arccm.coordinates`. With this Y, C1 becomes diag(Q_UU, −cI), so C1 holds
 iff its unmatched block does, which is what the synthesis certifies.
 """
 
@@ -33,12 +34,15 @@ CONVENTIONS = {
     "C1": "-d_F W + He(A W + B Y) + 2 lam W + (1/gamma) D D^T <= 0, F = f + D theta (u = 0)",
     "C1-R": "C1 with W, Y at theta_hat and F, A at any vartheta in Theta with "
     "|theta_hat_i - vartheta_i| <= estimation_error_i (rigorous mode)",
-    "C2": "W does not depend on actuated states (constant B)",
+    "C2": "W does not change along the columns of B (constant B): W is a polynomial in the "
+    "unactuated coordinates",
     "C3": "-mu W <= dW/dtheta_i <= mu W for each metric parameter",
     "bounds": "w_lo I <= W <= w_hi I",
     "gamma": "gamma = alpha^2 = 1/beta",
     "Y": "Y = -B_R^{-1} (Z + c/2 [0 I]) with Z the actuated rows R of the C1 terms at theta_hat, "
-    "(R,R) block halved (c = Y.matched_damping); B_R = rows R of B, invertible",
+    "(R,R) block halved (c = Y.matched_damping); B_R = rows R of B, invertible; with "
+    "Y.coordinates (B acting on more than m rows) this holds in z = T x, Q_z = T Q T^T, and "
+    "Y = Y_z T^-T; W is stored in x",
     "dW_dx": "dW_dx[..., k, i, j] = dW_ij / dx_k",
 }
 REQUIRED = (
@@ -100,6 +104,9 @@ class ContractionMetric:
         self._warned = False
         self._frozen = None
         self._B_R_inv = np.linalg.inv(self.dynamics.B[self.actuated, :])
+        coords = spec.coordinates
+        self._T = None if coords is None else coords.T
+        self._T_inv_T = None if coords is None else coords.T_inv.T
         # derivative polynomials ∂W/∂v for every variable v = (x, θ)
         self._dexps, self._dcoef = [], []
         for v in range(n + self.p):
@@ -239,12 +246,15 @@ class ContractionMetric:
     def y_from_terms(self, Q):
         """Y = −B_R⁻¹ (Z + (c/2)[0 I]), Z the actuated rows R of Q with its (R, R) block halved:
         He(B Y) then cancels rows and columns R of Q and leaves −cI there."""
-        R = self.actuated
+        R, T = self.actuated, self._T
+        if T is not None:  # in z = T x: Q_z = T Q Tᵀ, and Y_x = Y_z T⁻ᵀ (arccm.coordinates)
+            Q = T @ Q @ T.T
         Z = Q[:, R, :].copy()
         Z[:, :, R] *= 0.5
         idx = np.arange(len(R))
         Z[:, idx, np.array(R)] += 0.5 * self.matched_damping
-        return -np.einsum("jr,nrk->njk", self._B_R_inv, Z)
+        Y = -np.einsum("jr,nrk->njk", self._B_R_inv, Z)
+        return Y if T is None else Y @ self._T_inv_T
 
     # ---- file ---------------------------------------------------------------------------
     def to_dict(self) -> dict:
@@ -258,7 +268,15 @@ class ContractionMetric:
             spec=copy.deepcopy(self.spec.raw),
             variables=self.spec.states + list(self.spec.parameters),
             W={"monomials": self.exps.tolist(), "coefficients": self.coefficients.tolist()},
-            Y={"form": "matched_cancellation", "matched_damping": self.matched_damping},
+            Y={
+                "form": "matched_cancellation",
+                "matched_damping": self.matched_damping,
+                **(
+                    {"coordinates": self.spec.coordinates.record(self.spec.states)}
+                    if self.spec.coordinates is not None
+                    else {}
+                ),
+            },
             lam=self.lam,
             mu=self.mu,
             gamma=self.gamma,
@@ -336,6 +354,20 @@ class ContractionMetric:
             isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) and c >= 0
         ):
             raise MetricFileError(f"{source}: Y.matched_damping must be a number >= 0, got {c!r}")
+        coords = spec.coordinates
+        recorded = Y.get("coordinates")
+        if (recorded is None) != (coords is None) or (
+            coords is not None
+            and not (
+                isinstance(recorded, dict)
+                and np.shape(recorded.get("T")) == coords.T.shape
+                and np.allclose(np.array(recorded["T"], dtype=float), coords.T, atol=1e-12)
+            )
+        ):
+            raise MetricFileError(
+                f"{source}: Y.coordinates does not match the change of coordinates the embedded "
+                "spec's B needs; re-run 'arccm synthesize'"
+            )
         err = data.get("estimation_error", {})
         if not (
             isinstance(err, dict)

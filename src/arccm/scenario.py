@@ -164,6 +164,14 @@ def parse_reference(spec, raw) -> ReferenceSpec:
     th = [sympy.Symbol(t) for t in spec.parameters]
     thd = [sympy.Symbol(f"{t}__dot") for t in spec.parameters]
     solved = [u for u in spec.inputs if u not in ref.given_inputs]
+    if solved and spec.coordinates is not None:
+        raise SpecError(
+            src,
+            fld,
+            f"the inputs act on more than m = {spec.m} rows, so u_d cannot be solved from "
+            f'prescribed states; give every input by name ({solved[0]} = "...") and each '
+            "state its x_d(0) as a number",
+        )
     rows = [i for i in spec.actuated if spec.states[i] in ref.prescribed]
     block = spec.B.extract(rows, [spec.inputs.index(u) for u in solved])
     if len(rows) != len(solved) or (solved and block.det() == 0):

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import sympy
 
+from .coordinates import Coordinates
 from .errors import SpecError
 from .expressions import CONSTANTS, FUNCTIONS, ExpressionError, parse
 from .poly import _non_polynomial_part
@@ -93,6 +94,11 @@ class SystemSpec:
     f: sympy.Matrix = field(repr=False, default=None)
     D: sympy.Matrix = field(repr=False, default=None)
     B: sympy.Matrix = field(repr=False, default=None)
+    # z = T x when B acts on more than m rows (arccm.coordinates), else None
+    coordinates: object = field(repr=False, default=None)
+    # on a spec already transformed to z: the Coordinates it came from (the bounds on W hold
+    # for W_x = T⁻¹ W T⁻ᵀ)
+    transformed_by: object = field(repr=False, default=None)
 
     @property
     def n(self) -> int:
@@ -113,7 +119,10 @@ class SystemSpec:
 
     @property
     def actuated(self) -> list[int]:
-        """Rows of B with a nonzero entry (the matched, directly actuated states)."""
+        """The m rows R the inputs act on (in the coordinates z = T x when B acts on more
+        rows, :mod:`arccm.coordinates`)."""
+        if self.coordinates is not None:
+            return list(self.coordinates.rows)
         return [i for i in range(self.n) if any(self.B[i, j] != 0 for j in range(self.m))]
 
     @property
@@ -131,7 +140,8 @@ class SystemSpec:
         if self.metric.parameters is not None:
             return list(self.metric.parameters)
         U = self.unactuated
-        return [th for i, th in enumerate(self.parameters) if any(self.D[r, i] != 0 for r in U)]
+        D = self.coordinates.transform(self).D if self.coordinates is not None else self.D
+        return [th for i, th in enumerate(self.parameters) if any(D[r, i] != 0 for r in U)]
 
 
 def load_spec(path: str | Path) -> SystemSpec:
@@ -400,19 +410,18 @@ def _extract(spec: SystemSpec) -> None:
                 f"{spec.source}: [parameters] {t} appears in no right-hand side; it has no effect"
             )
     _check_finite_on_domain(spec, f, D)
-    act = spec.actuated
-    B_R = np.array(B.extract(act, list(range(spec.m))), dtype=float)
-    if (
-        len(act) != spec.m
-        or abs(np.linalg.det(B_R)) < 1e-12 * max(1.0, np.abs(B_R).max()) ** spec.m
-    ):
+    try:
+        spec.coordinates = Coordinates.for_input_matrix(np.array(B, dtype=float))
+    except ValueError:
         raise SpecError(
             spec.source,
             "dynamics",
-            f"the inputs act on the rows {[spec.states[i] for i in act]}: arccm needs B to act on "
-            f"exactly m = {spec.m} rows with an invertible block B_R (full column rank); merge "
-            "inputs that act alike",
-        )
+            f"the input matrix B = {B.tolist()} has dependent columns: arccm needs a constant B "
+            "of full column rank; merge inputs that act alike",
+        ) from None
+    # the structure below is that of the coordinates in which B acts on m rows
+    zspec = spec.coordinates.transform(spec) if spec.coordinates else spec
+    f, D = zspec.f, zspec.D
     for i in spec.unactuated:
         for part in (D[i, j] for j in range(spec.p)):
             bad = _non_polynomial_part(part, x)
@@ -427,7 +436,8 @@ def _extract(spec: SystemSpec) -> None:
         try:
             find_surrogates([f[i]], spec.states)
         except ValueError as exc:
-            raise SpecError(spec.source, "dynamics", f"{spec.states[i]}: {exc}") from None
+            where = " (in z = T x, where B acts on m rows)" if spec.coordinates else ""
+            raise SpecError(spec.source, "dynamics", f"{spec.states[i]}{where}: {exc}") from None
     if not spec.unactuated:
         raise SpecError(
             spec.source, "inputs", "every state is actuated; there is nothing to certify"

@@ -85,6 +85,8 @@ def formulation(spec: SystemSpec, mode=None, parameters_as=None, grid=None) -> F
         raise ArccmError(
             f"grid = {grid!r}: need an integer of at least 2 points per metric parameter"
         )
+    if spec.coordinates is not None:  # B acts on more than m rows: formulate in z = T x
+        spec = spec.coordinates.transform(spec)
     form = FORMULATIONS[mode](spec, Parameters(spec, parameters_as, int(grid)))
     form.check_size()
     return form
@@ -245,10 +247,13 @@ def synthesize(
     Wn = res.value(program.W)
     coef = Wn.coefficients()
     keep = np.abs(coef).max(axis=(1, 2)) > 0
+    exps, coef = Wn.exps[keep][:, : spec.n + spec.p], coef[keep]
+    if spec.coordinates is not None:  # W_x(x) = T⁻¹ W_z(T x) T⁻ᵀ
+        exps, coef = spec.coordinates.metric_to_x(exps, coef, spec.n, spec.p)
     metric = ContractionMetric(
         spec,
-        Wn.exps[keep][:, : spec.n + spec.p],
-        coef[keep],
+        exps,
+        coef,
         lam=lam,
         mu=mu,
         gamma=gamma,

@@ -233,14 +233,16 @@ class Formulation:
         beta = prog.new_scalar() if self.spec.p else None
         damping = self.new_damping(prog, opts)
         eps, md = opts.margin, opts.multiplier_degree
-        I = np.eye(spec.n)
-        lo = PolyMatrix.constant(opts.w_lo * I, self.vars)
+        # w_lo I ⪯ W ⪯ w_hi I, in x: in z = T x that is w_lo T Tᵀ ⪯ W_z ⪯ w_hi T Tᵀ
+        T = spec.transformed_by.T if spec.transformed_by is not None else np.eye(spec.n)
+        shape = T @ T.T
+        lo = PolyMatrix.constant(opts.w_lo * shape, self.vars)
         if objective == "condition":
             w_hi = prog.new_scalar()
-            hi = w_hi * PolyMatrix.constant(I, self.vars)
+            hi = w_hi * PolyMatrix.constant(shape, self.vars)
         else:
             w_hi = float(opts.w_hi)
-            hi = PolyMatrix.constant(w_hi * I, self.vars)
+            hi = PolyMatrix.constant(w_hi * shape, self.vars)
         dW = [W.diff(t) for t in self.metric_params]
         box = {**self.box_U, **self.parameters.domain}
         points = self.parameters.points
