@@ -2,7 +2,8 @@
 
 Independent facts: T B vanishes outside the rows R; the polynomial W_x that is stored equals
 T⁻¹ W_z(T x) T⁻ᵀ evaluated numerically at random points; the synthesised metric passes
-``verify``, which evaluates C1 with the spec's own B (acting on two rows) in x; the closed
+``verify``, which evaluates C1 with the spec's own B (acting on two rows) in x, and C2 fails
+once W depends on the actuated direction; the closed
 loop obeys E(t) ≤ E(0) e^{−2λt}; a file whose T was tampered with is refused.
 """
 
@@ -72,6 +73,22 @@ def test_b_on_two_rows_is_certified_in_x_and_contracts(tmp_path):
     data = json.loads(path.read_text())
     assert data["Y"]["coordinates"]["rows"] == ["x3"]
     assert load_metric(path).Y(np.zeros(3), []).shape == (1, 3)
+    # W depending on the actuated direction breaks C2, which verify checks in x
+    from arccm.metric import ContractionMetric
+
+    bent = ContractionMetric(
+        metric.spec,
+        np.vstack([metric.exps, [[0, 0, 1]]]),
+        np.concatenate([metric.coefficients, 1e-3 * np.eye(3)[None]]),
+        metric.lam,
+        metric.mu,
+        metric.gamma,
+        metric.w_lo,
+        metric.w_hi,
+        mode=metric.mode,
+    )
+    c2 = next(c for c in verify(bent, samples=500).conditions if c.name == "C2")
+    assert c2.violations == 500 and c2.claimed
     data["Y"]["coordinates"]["T"][1][2] = -0.4
     path.write_text(json.dumps(data))
     with pytest.raises(MetricFileError, match="coordinates"):

@@ -5,6 +5,8 @@ sech², …), with the Jacobian by complex-step differentiation rather than symp
 
     C1    −∂_F W + He(A W + B Y) + 2λW + (1/γ) D Dᵀ ⪯ 0        (θ the same everywhere)
     C1-R  the same with A_ϑ, F_ϑ in the dynamics slots, ϑ ∈ Θ, |ϑᵢ − θ̂ᵢ| ≤ eᵢ  (§4)
+    C2    ∂_{b_j} W = 0 along every column b_j of B (value: the largest row sum of |∂_{b_j} W|
+          over 1 + max |W_ij|)
     C3    −μW ⪯ ∂W/∂θᵢ ⪯ μW  (metric parameters)
     bounds  w_lo I ⪯ W ⪯ w_hi I
 
@@ -27,7 +29,7 @@ import numpy as np
 from .metric import ContractionMetric
 
 TOL = 1e-8  # an eigenvalue above this counts as a violation
-NAMES = ("C1", "C1-R", "C3", "bounds")
+NAMES = ("C1", "C1-R", "C2", "C3", "bounds")
 
 
 @dataclass
@@ -172,6 +174,10 @@ class _Checker:
         self.not_pd += int(np.sum(~pd))
         L = np.linalg.cholesky(W[pd])
         dW = metric.dW_dx(x, th).reshape(N, n, n, n)
+        dBW = np.einsum("nkij,kb->nbij", dW, dyn.B)  # ∂_{b_j} W
+        scale = 1.0 + np.abs(W).max(axis=(1, 2))
+        c2 = np.abs(dBW).sum(axis=-1).max(axis=(1, 2)) if metric.m else np.zeros(N)
+        self._record("C2", c2 / scale)
         Y = metric.Y(x, th).reshape(N, metric.m, n)
         BY = dyn.B @ Y
         D = dyn.D(x)
