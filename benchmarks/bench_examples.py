@@ -7,7 +7,7 @@ lambda convention — C1 holds 2*lambda*W) reports lambda = 0.83 with condition 
 its polynomial surrogate of sin/cos (no remainder bound; the true dynamics checked on a grid
 afterwards). arccm certifies the true dynamics.
 
-    python benchmarks/bench_examples.py [--t-final T]
+    python benchmarks/bench_examples.py [--t-final T] [--only pvtol_drag]
 """
 
 from __future__ import annotations
@@ -42,21 +42,28 @@ EXAMPLES = [
         "PVTOL (CCM)",
         "examples/pvtol.toml",
         "MATLAB (RobustMP): lam 0.83, cond 132.8, surrogate only",
-    )
+    ),
+    ("arm (CCM)", "examples/flexible_joint.toml", ""),
+    ("PVTOL drag", "examples/pvtol_drag.toml", "aRCCM, rigorous, dominated remainders"),
 ]
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--t-final", default="spec", help="seconds simulated (default: the spec's)")
+    ap.add_argument(
+        "--only", default="", help="run the examples whose spec path contains this text"
+    )
     args = ap.parse_args()
     head = (
-        f"{'example':<14} {'synth s':>8} {'peak GB':>8} {'lam':>6} {'cond bound':>11} "
+        f"{'example':<14} {'synth s':>8} {'peak GB':>8} {'lam':>6} {'gamma':>7} {'cond bound':>11} "
         f"{'certified':>10} {'verify':>7} {'T s':>5} {'sim s':>7} {'E(T)/E(0)':>10} {'ok':>5}  reference"
     )
     print(head)
     print("-" * len(head))
     for name, path, ref in EXAMPLES:
+        if args.only not in path:
+            continue
         out = subprocess.run(
             [sys.executable, "-c", CHILD, path, str(args.t_final)], capture_output=True, text=True
         )
@@ -66,6 +73,7 @@ def main():
         r = json.loads(out.stdout.strip().splitlines()[-1])
         print(
             f"{name:<14} {r['synth_s']:>8.1f} {r['peak_gb']:>8.2f} {r['lam']:>6.3g} "
+            f"{r['gamma']:>7.4g} "
             f"{r['cond']:>11.4g} {r['certified']:>10} {str(r['verify']):>7} {r['t_final']:>5g} "
             f"{r['sim_s']:>7.2f} {r['E_ratio']:>10.2e} {str(r['ok']):>5}  {ref}",
             flush=True,

@@ -130,6 +130,9 @@ class GeodesicSolver:
                     H = np.eye(nz) * np.abs(H).max()
                     p = -H @ gf
                     slope = gf @ p
+                if -slope <= 1e-13 * E:  # the possible decrease is below E's rounding error
+                    converged = True
+                    break
                 step = 1.0
                 while True:
                     zn = z + step * p.reshape(z.shape)

@@ -39,8 +39,8 @@ class MetricOptions:
     # "grid": C1–C3 at the points of a grid with ``grid`` points per metric parameter
     parameters_as: str = "continuous"
     grid: int = 21
-    # sin/cos/exp of a state in an unactuated row: a Chebyshev surrogate of this degree, or
-    # of the smallest degree whose remainder bounds are below the tolerance
+    # a non-polynomial term of one state in an unactuated row: a Chebyshev surrogate of this
+    # degree, or of the smallest degree whose remainder bounds are below the tolerance
     surrogate_degree: int | None = None
     surrogate_tolerance: float = 1e-4
     # how C1 covers the remainders ρ: "vertices" (exact, 2^k constraints for k remainders) or
