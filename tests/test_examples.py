@@ -5,7 +5,7 @@ import tomllib
 
 import numpy as np
 
-from arccm import parse_spec, simulate, synthesize, verify
+from arccm import load_metric, parse_spec, simulate, synthesize, verify
 
 from .conftest import ROOT
 
@@ -32,3 +32,18 @@ def test_flexible_joint_arm_ccm_tracks_its_swinging_reference():
     assert verify(metric, samples=5000).ok
     run = simulate(metric, progress=lambda s: None)["adaptive"]
     assert np.all(run.E <= run.E[0] * np.exp(-2 * metric.lam * run.t) * (1 + 1e-3) + 1e-12)
+
+
+def test_pvtol_drag_arccm_shipped_metric_is_certified_and_adapts():
+    """The shipped aRCCM of examples/pvtol_drag.toml (the synthesis takes ~6 min and 8.5 GB:
+    benchmarks/bench_examples.py): verify on the true sin/cos passes, and a short adaptive run
+    stays under EB2 and EB3 while the gradient estimator moves towards theta*."""
+    metric = load_metric(ROOT / "examples" / "pvtol_drag.metric.json")
+    assert metric.mode == "rigorous" and metric.record["parameters_as"] == "continuous"
+    assert {s["function"] for s in metric.record["surrogates"]} == {"sin", "cos"}
+    assert verify(metric, samples=5000).ok
+    out = simulate(metric, t_final=1.5, rate=500, progress=lambda s: None)
+    run, summary = out["adaptive"], out.summary()["adaptive"]
+    assert out.ok and summary["max_E_over_EB2"] <= 1 and summary["max_E_over_EB3"] <= 1
+    start = np.linalg.norm(run.theta_hat[0] - out.theta_true)
+    assert np.linalg.norm(run.theta_hat[-1] - out.theta_true) < 0.7 * start
