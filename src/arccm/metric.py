@@ -271,11 +271,12 @@ class ContractionMetric:
             Y={
                 "form": "matched_cancellation",
                 "matched_damping": self.matched_damping,
-                **(
-                    {"coordinates": self.spec.coordinates.record(self.spec.states)}
-                    if self.spec.coordinates is not None
-                    else {}
-                ),
+                "coordinates": self.spec.coordinates.record(self.spec.states)
+                if self.spec.coordinates is not None
+                else {
+                    "method": "none: B acts on the m rows R",
+                    "rows": [self.spec.states[i] for i in self.actuated],
+                },
             },
             lam=self.lam,
             mu=self.mu,
@@ -354,20 +355,7 @@ class ContractionMetric:
             isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) and c >= 0
         ):
             raise MetricFileError(f"{source}: Y.matched_damping must be a number >= 0, got {c!r}")
-        coords = spec.coordinates
-        recorded = Y.get("coordinates")
-        if (recorded is None) != (coords is None) or (
-            coords is not None
-            and not (
-                isinstance(recorded, dict)
-                and np.shape(recorded.get("T")) == coords.T.shape
-                and np.allclose(np.array(recorded["T"], dtype=float), coords.T, atol=1e-12)
-            )
-        ):
-            raise MetricFileError(
-                f"{source}: Y.coordinates does not match the change of coordinates the embedded "
-                "spec's B needs; re-run 'arccm synthesize'"
-            )
+        _check_coordinates(Y.get("coordinates"), spec.coordinates, source)
         err = data.get("estimation_error", {})
         if not (
             isinstance(err, dict)
@@ -388,6 +376,24 @@ class ContractionMetric:
             matched_damping=float(c),
             record=record,
             **scalars,
+        )
+
+
+def _check_coordinates(recorded, coords, source: str) -> None:
+    """Y.coordinates must carry the T the embedded spec's B needs (none when B acts on m rows;
+    the key is absent in files written before it existed)."""
+    recorded = {} if recorded is None else recorded
+    try:
+        ok = isinstance(recorded, dict) and ("T" in recorded) == (coords is not None)
+        if ok and coords is not None:
+            T = np.array(recorded["T"], dtype=float)
+            ok = T.shape == coords.T.shape and np.allclose(T, coords.T, atol=1e-12)
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise MetricFileError(
+            f"{source}: Y.coordinates does not match the change of coordinates the embedded "
+            "spec's B needs; re-run 'arccm synthesize'"
         )
 
 

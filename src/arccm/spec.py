@@ -44,7 +44,8 @@ class MetricOptions:
     surrogate_degree: int | None = None
     surrogate_tolerance: float = 1e-4
     # how C1 covers the remainders ρ: "vertices" (exact, 2^k constraints for k remainders) or
-    # "dominated" (C₀ + Σ ε_m S_m ⪯ 0 with S_m ⪰ ±E_m: one constraint plus two per remainder)
+    # "dominated" (C₀ + Σ ε^m s_m I ⪯ 0 with s_m I ⪰ ±E_m: one constraint plus two per
+    # remainder monomial)
     remainders: str = "vertices"
 
 
