@@ -100,7 +100,8 @@ class ContractionMetric:
         self._flat = self.coefficients.reshape(len(self.coefficients), n * n)
         X = np.array([spec.domain[v] for v in spec.states]).T
         T = np.array([spec.parameters[t] for t in spec.parameters]).reshape(-1, 2).T
-        self._box = ((X[0] - 1e-9, X[1] + 1e-9), (T[0] - 1e-9, T[1] + 1e-9))
+        self._lo = np.concatenate([X[0], T[0]]) - 1e-9
+        self._hi = np.concatenate([X[1], T[1]]) + 1e-9
         self._warned = False
         self._frozen = None
         self._B_R_inv = np.linalg.inv(self.dynamics.B[self.actuated, :])
@@ -150,13 +151,15 @@ class ContractionMetric:
 
     # ---- evaluation ---------------------------------------------------------------------
     def _points(self, x, theta):
+        """(N, n + p) points [x, θ] after checking shapes and finiteness (warns once outside
+        X × Θ); the hot path of every evaluation, so a handful of numpy calls."""
         x = np.asarray(x, dtype=float)
-        single = x.ndim == 1
-        x = np.atleast_2d(x)
+        shape, single = x.shape, x.ndim == 1
+        x = x[None] if single else x
         if x.ndim != 2 or x.shape[1] != self.n:
             raise ValueError(
                 f"x must have n = {self.n} entries ({', '.join(self.spec.states)}) per point, "
-                f"got shape {np.shape(x)}"
+                f"got shape {shape}"
             )
         th = np.asarray(theta, dtype=float)
         if self.p and th.shape[-1:] != (self.p,):
@@ -166,24 +169,23 @@ class ContractionMetric:
                 f"got {th.shape[-1] if th.ndim else 1}"
             )
         th = th.reshape(-1, self.p) if self.p else np.zeros((1, 0))
-        if th.shape[0] == 1 and x.shape[0] > 1:
-            th = np.broadcast_to(th, (x.shape[0], self.p))
-        if th.shape[0] != x.shape[0]:
-            raise ValueError(f"x has {x.shape[0]} points but theta has {th.shape[0]}")
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(th))):
+        N = x.shape[0]
+        if th.shape[0] not in (1, N):
+            raise ValueError(f"x has {N} points but theta has {th.shape[0]}")
+        pts = np.empty((N, self.n + self.p))
+        pts[:, : self.n] = x
+        pts[:, self.n :] = th
+        if not np.isfinite(pts).all():
             raise ValueError("x and theta must be finite (got NaN or inf)")
         if not self._warned and (
-            np.any(x < self._box[0][0])
-            or np.any(x > self._box[0][1])
-            or np.any(th < self._box[1][0])
-            or np.any(th > self._box[1][1])
+            (pts.min(axis=0) < self._lo).any() or (pts.max(axis=0) > self._hi).any()
         ):
             self._warned = True
             warnings.warn(
                 "x or theta lies outside X x Theta: the metric is certified only on the box",
                 stacklevel=3,
             )
-        return np.hstack([x, th]), single
+        return pts, single
 
     def _eval(self, exps, coef, pts):
         if exps.shape[0] == 0:
