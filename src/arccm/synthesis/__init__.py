@@ -172,8 +172,14 @@ def synthesize(
         settings = {**_SOLVER_DEFAULTS.get(solver, {}), **(solver_options or {})}
         try:
             res = program.sos.solve(solver, verbose=verbose, **settings)
-        except MemoryError as exc:
-            raise ArccmError(f"{spec.source}: {exc}") from None
+        except (MemoryError, ArccmError) as exc:
+            hint = (
+                f"; with {len(form.remainders)} surrogate remainders at their vertices, "
+                '[metric] remainders = "dominated" needs far fewer constraints'
+                if form.remainders and spec.metric.remainders == "vertices"
+                else ""
+            )
+            raise ArccmError(f"{spec.source}: {exc}{hint}") from None
         verdict = judge(program, res)
         fails = [c for c in verdict.certificates if not c["certified"]]
         near = bool(fails) and all(
