@@ -115,3 +115,14 @@ def test_non_polynomial_input_names_the_term(expr, culprit):
 def test_unknown_symbol_is_rejected():
     with pytest.raises(NotPolynomialError, match="'w'"):
         from_sympy(X + sympy.Symbol("w"), VARS)
+
+
+def test_from_sympy_refuses_text_at_any_depth():
+    """sympy would parse text (sympify is eval-like): only sympy objects are accepted."""
+    import pytest
+
+    from arccm.poly import from_sympy
+
+    for text in ("x", ["x"], [["x", 1]], ([1, ("x",)],)):
+        with pytest.raises(TypeError, match="not text"):
+            from_sympy(text, ["x"])

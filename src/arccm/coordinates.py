@@ -68,6 +68,7 @@ class Coordinates:
         back = dict(zip(list(x), list(_matrix(self.T_inv) * x), strict=True))
         T = _matrix(self.T)
         z = copy.copy(spec)
+        z.__dict__.pop("input_coordinates", None)  # a cached view of the original
         z.f = sympy.expand(T * spec.f.xreplace(back))
         z.D = sympy.expand(T * spec.D.xreplace(back)) if spec.p else spec.D
         z.B = sympy.Matrix(np.round(self.T @ np.array(spec.B, dtype=float), 15))

@@ -456,15 +456,20 @@ def _non_polynomial_part(expr, symbols):
     return None
 
 
+def _holds_text(obj) -> bool:
+    """Whether ``obj`` is, or nests anywhere in lists/tuples, a str (which sympify would parse)."""
+    if isinstance(obj, str):
+        return True
+    return isinstance(obj, list | tuple) and any(_holds_text(e) for e in obj)
+
+
 def from_sympy(expr, variables: Sequence[str]) -> PolyMatrix:
     """Numeric PolyMatrix from a sympy expression or Matrix polynomial in ``variables``.
 
     Raises :class:`NotPolynomialError` naming the offending term if an entry is not a
     polynomial in ``variables`` with numeric coefficients.
     """
-    if isinstance(expr, str) or (
-        isinstance(expr, list | tuple) and any(isinstance(e, str) for e in expr)
-    ):
+    if _holds_text(expr):
         raise TypeError("from_sympy() takes sympy objects, not text (use arccm.expressions)")
     if isinstance(expr, sympy.MatrixBase):
         M = expr

@@ -7,6 +7,7 @@ and the fix.
 
 from __future__ import annotations
 
+import functools
 import keyword
 import math
 import tomllib
@@ -141,8 +142,14 @@ class SystemSpec:
         if self.metric.parameters is not None:
             return list(self.metric.parameters)
         U = self.unactuated
-        D = self.coordinates.transform(self).D if self.coordinates is not None else self.D
+        D = self.input_coordinates.D
         return [th for i, th in enumerate(self.parameters) if any(D[r, i] != 0 for r in U)]
+
+    @functools.cached_property
+    def input_coordinates(self) -> SystemSpec:
+        """This spec in the coordinates where B acts on m rows: itself, or its transform
+        z = T x (:mod:`arccm.coordinates`), computed once."""
+        return self.coordinates.transform(self) if self.coordinates is not None else self
 
 
 def load_spec(path: str | Path) -> SystemSpec:
@@ -421,8 +428,7 @@ def _extract(spec: SystemSpec) -> None:
             "of full column rank; merge inputs that act alike",
         ) from None
     # the structure below is that of the coordinates in which B acts on m rows
-    zspec = spec.coordinates.transform(spec) if spec.coordinates else spec
-    f, D = zspec.f, zspec.D
+    f, D = spec.input_coordinates.f, spec.input_coordinates.D
     for i in spec.unactuated:
         for part in (D[i, j] for j in range(spec.p)):
             bad = _non_polynomial_part(part, x)

@@ -85,8 +85,7 @@ def formulation(spec: SystemSpec, mode=None, parameters_as=None, grid=None) -> F
         raise ArccmError(
             f"grid = {grid!r}: need an integer of at least 2 points per metric parameter"
         )
-    if spec.coordinates is not None:  # B acts on more than m rows: formulate in z = T x
-        spec = spec.coordinates.transform(spec)
+    spec = spec.input_coordinates  # B acting on more than m rows: formulate in z = T x
     form = FORMULATIONS[mode](spec, Parameters(spec, parameters_as, int(grid)))
     form.check_size()
     return form
