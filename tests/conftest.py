@@ -1,6 +1,10 @@
+import contextlib
+import io
 import os
+import signal
 import subprocess
 import sys
+import traceback
 from pathlib import Path
 
 import pytest
@@ -12,9 +16,40 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 
 def run_cli(*args, cwd=None):
-    """Run ``python -m arccm ...`` and return the CompletedProcess (text mode)."""
+    """Run ``arccm ARGS`` in this process (as the console script would) and return a
+    CompletedProcess with its exit code, stdout and stderr; an uncaught exception is a
+    traceback on stderr and exit code 1, as in a real process."""
+    from arccm.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    here = os.getcwd()
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGHUP)}
+    try:
+        if cwd is not None:
+            os.chdir(cwd)
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = main([str(a) for a in args])
+            except SystemExit as exc:
+                code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+            except Exception:  # noqa: BLE001 - reported as a real process would
+                traceback.print_exc()
+                code = 1
+    finally:
+        os.chdir(here)
+        for s, h in handlers.items():
+            signal.signal(s, h)
+    return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
+
+
+def run_process(*args, cwd=None, **kwargs):
+    """Run ``python -m arccm ARGS`` as a separate process (for signals, exit paths)."""
     return subprocess.run(
-        [sys.executable, "-m", "arccm", *map(str, args)], capture_output=True, text=True, cwd=cwd
+        [sys.executable, "-m", "arccm", *map(str, args)],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        **kwargs,
     )
 
 

@@ -58,7 +58,10 @@ def test_dask_gives_the_serial_records_and_resume_finishes_without_repeating(
     assert sorted(ids) == [0, 1, 2, 3]  # nothing repeated
     for a, b in zip(serial, dask, strict=True):
         for key in DETERMINISTIC:
-            assert a[key] == pytest.approx(b[key], rel=1e-9), key
+            if isinstance(a[key], str):
+                assert a[key] == b[key], key
+            else:
+                assert a[key] == pytest.approx(b[key], rel=1e-9), key
     with pytest.raises(ArccmError, match="--resume"):
         run_campaign(packaged_metric, SETTINGS, tmp_path / "d", serial=True, progress=quiet)
 

@@ -125,4 +125,4 @@ def test_rigorous_metric_refuses_an_estimate_outside_its_estimation_error(packag
     metric = ContractionMetric.from_dict(data)
     assert metric.estimation_error["theta3"] == 0.01
     with pytest.raises(ArccmError, match="exceeds the estimation error"):
-        simulate(metric, t_final=0.1, progress=lambda s: None)
+        simulate(metric, t_final=0.1, progress=lambda s: None, uncertified=True)

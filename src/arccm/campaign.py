@@ -4,28 +4,42 @@ Run i is defined by (seed, i) alone: θ* (the corners of Θ first, then uniform 
 x_d(0) + a point uniform in the ball of radius R scaled by the half-widths of X, and the noise
 seed — so any run can be replayed alone with ``arccm simulate`` (:func:`replay_command`).
 Runs go to a local Dask cluster (``workers``) or an existing scheduler (``scheduler``); each
-worker loads the metric once (it is scattered to the workers). Records are appended to
-``runs.csv`` as they arrive, so an interruption loses at most the runs in flight, and
-``resume`` skips the runs already recorded.
+task carries the metric file's text and each worker loads it once, so a lost worker loses
+nothing but its runs in flight, which are retried.
+
+The campaign folder holds ``campaign.json`` (the settings and the metric's digest, written
+once and compared on ``resume``: a mismatch is an error naming the field), ``runs.csv``
+(one record per run, appended and fsynced as it arrives; a torn last line is dropped and the
+run done again), ``summary.json`` and ``campaign.png``. A lock keeps two campaigns from
+writing the same folder. A run that raises is recorded as ``failed`` with its message; a run
+the infrastructure failed (a lost worker, a cancelled task) is retried and, if it keeps
+failing, recorded as ``lost`` — ``resume`` runs those again.
 """
 
 from __future__ import annotations
 
 import csv
+import fcntl
+import functools
 import itertools
 import json
 import math
 import os
+import shlex
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+from . import __version__
 from .errors import ArccmError
 from .files import write_atomic, write_json_atomic
+from .limits import exceeded, limit, read_bounded
 
+STATUSES = ("ok", "bound_exceeded", "failed", "lost")
+RETRIES = 3  # attempts of a run the infrastructure failed before it is recorded as lost
 COLUMNS = (
     "run",
     "status",
@@ -47,7 +61,7 @@ COLUMNS = (
 
 @dataclass
 class Settings:
-    """What every run of a campaign shares."""
+    """What every run of a campaign shares (written to campaign.json, compared on resume)."""
 
     runs: int
     seed: int = 0
@@ -57,6 +71,7 @@ class Settings:
     t_final: float | None = None
     rate: float | None = None
     trajectories: str | None = None  # a folder: each run's trajectory as run_<i>.csv
+    uncertified: bool = False  # run a metric that is not certified (simulate's --uncertified)
 
 
 def sample(spec, settings: Settings, i: int) -> dict:
@@ -98,6 +113,8 @@ def run_one(metric, settings: Settings, i: int) -> dict:
             check_domain=False,
             controllers=("adaptive",),
             progress=lambda line: None,
+            uncertified=settings.uncertified,
+            checked=True,
         )
         a = result.summary()["adaptive"]
         run = result["adaptive"]
@@ -122,6 +139,35 @@ def run_one(metric, settings: Settings, i: int) -> dict:
     return rec
 
 
+def _guarded(fn, metric, settings: Settings, i: int) -> dict:
+    """``fn(metric, settings, i)``; anything it raises is the run's failure, recorded."""
+    t0 = time.perf_counter()
+    try:
+        return fn(metric, settings, i)
+    except Exception as exc:  # noqa: BLE001 - a failed run is data, recorded with its message
+        return {
+            "run": i,
+            "status": "failed",
+            "message": f"{type(exc).__name__}: {exc}",
+            "wall_s": time.perf_counter() - t0,
+        }
+
+
+@functools.lru_cache(maxsize=4)
+def _metric_from_text(text: str, uncertified: str | None):
+    """The metric of a task, loaded once per worker process (keyed by the file's text)."""
+    from .metric import ContractionMetric
+
+    metric = ContractionMetric.from_dict(json.loads(text), "campaign metric")
+    metric.uncertified = uncertified
+    return metric
+
+
+def _task(fn, payload, settings: Settings, i: int) -> dict:
+    """What a Dask worker runs: the metric from the task's own payload, then one run."""
+    return _guarded(fn, _metric_from_text(*payload), settings, i)
+
+
 def _write_trajectory(path: Path, result) -> None:
     spec, run = result.metric.spec, result["adaptive"]
     cols = {"t": run.t, "E": run.E, "EB2": run.EB2, "EB3": run.EB3, "EB_online": run.EB_online}
@@ -138,7 +184,7 @@ def _write_trajectory(path: Path, result) -> None:
 
 
 def replay_command(metric_path, settings: Settings, rec: dict, spec) -> str:
-    """The ``arccm simulate`` command that replays run ``rec`` alone."""
+    """The ``arccm simulate`` command that replays run ``rec`` alone (shell-quoted)."""
     s = sample(spec, settings, rec["run"])
     parts = ["arccm", "simulate", str(metric_path)]
     if spec.p:
@@ -146,27 +192,138 @@ def replay_command(metric_path, settings: Settings, rec: dict, spec) -> str:
             f"{t}={v:.17g}" for t, v in zip(spec.parameters, s["theta_true"], strict=True)
         ]
     parts += ["--x0-offset"] + [f"{v:.17g}" for v in s["offset"]]
-    parts += ["--seed", str(s["seed"]), "--noise", f"{settings.noise:g}", "--no-domain-check"]
+    parts += ["--seed", str(s["seed"]), "--noise", f"{settings.noise:.17g}", "--no-domain-check"]
     if settings.estimator:
         parts += ["--estimator", settings.estimator]
     if settings.t_final:
-        parts += ["--t-final", f"{settings.t_final:g}"]
+        parts += ["--t-final", f"{settings.t_final:.17g}"]
     if settings.rate:
-        parts += ["--rate", f"{settings.rate:g}"]
-    return " ".join(parts)
+        parts += ["--rate", f"{settings.rate:.17g}"]
+    if settings.uncertified:
+        parts += ["--uncertified"]
+    return shlex.join(parts)
 
 
-def _recorded(path: Path) -> dict[int, dict]:
+# ---- the campaign folder ----------------------------------------------------------------
+def _manifest(metric, settings: Settings) -> dict:
+    from .metric import digest
+
+    fields = {k: v for k, v in asdict(settings).items() if k != "runs"}
+    return {
+        "format": "arccm-campaign",
+        "version": 1,
+        "arccm": __version__,
+        "metric_digest": digest(metric.to_dict()),
+        "settings": fields,
+    }
+
+
+def _check_manifest(path: Path, expected: dict) -> None:
+    """campaign.json must hold the same settings and metric as this campaign."""
+    try:
+        found = json.loads(read_bounded(path, "spec_bytes"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+        raise ArccmError(
+            f"{path} cannot be read as an arccm campaign manifest; choose another --out"
+        ) from None
+    if not isinstance(found, dict) or found.get("format") != "arccm-campaign":
+        raise ArccmError(f"{path} is not an arccm campaign manifest; choose another --out")
+    if found.get("metric_digest") != expected["metric_digest"]:
+        raise ArccmError(
+            f"--resume: {path.parent} was started with another metric (its digest differs); "
+            "resume with the same metric file or choose another --out"
+        )
+    old = found.get("settings") if isinstance(found.get("settings"), dict) else {}
+    for key, value in expected["settings"].items():
+        if old.get(key) != value:
+            raise ArccmError(
+                f"--resume: {key} = {value!r} differs from the campaign's {key} = "
+                f"{old.get(key)!r} ({path}); resume with the same settings or choose another --out"
+            )
+
+
+class _Lock:
+    """An exclusive lock on the campaign folder for the life of the campaign."""
+
+    def __init__(self, folder: Path):
+        self.path = folder / ".campaign.lock"
+
+    def __enter__(self):
+        self.fh = open(self.path, "a")
+        try:
+            fcntl.flock(self.fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self.fh.close()
+            raise ArccmError(
+                f"another arccm campaign is writing to {self.path.parent}; wait for it to "
+                "finish or choose another --out"
+            ) from None
+        return self
+
+    def __exit__(self, *exc):
+        fcntl.flock(self.fh, fcntl.LOCK_UN)
+        self.fh.close()
+
+
+def _read_runs(path: Path, runs: int, say) -> dict[int, tuple[dict, str]]:
+    """The valid records of runs.csv as {run: (record, its line)}; a torn or malformed line
+    is dropped (that run is done again), and the file is rewritten without it."""
     if not path.exists():
         return {}
-    with open(path, newline="") as fh:
-        return {int(r["run"]): r for r in csv.DictReader(fh)}
+    try:
+        text = read_bounded(path, "campaign_bytes", binary=True).decode("utf-8")
+    except UnicodeDecodeError:
+        raise ArccmError(f"{path} is not a text file; it is not an arccm campaign's") from None
+    header = ",".join(COLUMNS)
+    lines = text.split("\n")
+    if lines and lines[0] and lines[0] != header:
+        raise ArccmError(
+            f"{path} has another header ({lines[0][:60]!r}); it is not an arccm campaign's "
+            "runs.csv; choose another --out"
+        )
+    complete = lines[1:-1]  # the last piece has no newline: empty, or a torn line
+    dropped = [lines[-1]] if len(lines) > 1 and lines[-1] else []
+    records: dict[int, tuple[dict, str]] = {}
+    for line in complete:
+        rec = _parse_line(line, runs)
+        if rec is None:
+            dropped.append(line)
+        else:
+            records[rec["run"]] = (rec, line)
+    if dropped or not text.endswith("\n") or lines[0] != header:
+        if dropped:
+            say(
+                f"  runs.csv: {len(dropped)} torn or malformed line(s) dropped; those runs run again"
+            )
+        body = "".join(line + "\n" for _, line in records.values())
+        write_atomic(path, lambda tmp: tmp.write_text(header + "\n" + body))
+    return records
+
+
+def _parse_line(line: str, runs: int) -> dict | None:
+    """A record from one line of runs.csv, or None if the line is not a whole record."""
+    try:
+        fields = next(csv.reader([line]))
+    except (csv.Error, StopIteration):
+        return None
+    if len(fields) != len(COLUMNS):
+        return None
+    row = dict(zip(COLUMNS, fields, strict=True))
+    try:
+        rec = _parse_row(row)
+    except (ValueError, TypeError):
+        return None
+    if rec["status"] not in STATUSES or rec["run"] is None or rec["run"] < 0:
+        return None
+    if rec["status"] in ("ok", "bound_exceeded") and rec.get("wall_s") is None:
+        return None  # a whole record of a finished run ends with its wall time
+    return rec
 
 
 def _append(path: Path, rec: dict) -> None:
-    new = not path.exists()
+    new = not path.exists() or path.stat().st_size == 0
     with open(path, "a", newline="") as fh:
-        w = csv.writer(fh)
+        w = csv.writer(fh, lineterminator="\n")
         if new:
             w.writerow(COLUMNS)
         w.writerow([_cell(rec.get(c, "")) for c in COLUMNS])
@@ -179,6 +336,8 @@ def _cell(v):
         return json.dumps(v)
     if isinstance(v, float):
         return f"{v:.10g}"
+    if isinstance(v, str):
+        return " ".join(v.split())  # one record, one line
     return "" if v is None else v
 
 
@@ -197,17 +356,75 @@ def run_campaign(
     """Run (or finish, with ``resume``) a campaign; returns every record in run order.
 
     ``serial`` runs in this process (no Dask); ``run_function(metric, settings, i)`` replaces
-    :func:`run_one` (e.g. to inject a failure in a test).
+    :func:`run_one` (e.g. to inject a failure in a test). Every option and the metric are
+    checked before a cluster starts.
     """
+    from .simulate import check_metric, check_run_options
+
     say = progress or (lambda s: print(s, file=sys.stderr, flush=True))
     fn = run_function or run_one
+    if settings.runs > limit("campaign_runs"):
+        raise ArccmError(exceeded("campaign_runs", settings.runs, "--runs"))
+    if workers is not None and workers > limit("workers"):
+        raise ArccmError(exceeded("workers", workers, "--workers"))
+    if not (math.isfinite(settings.x0_radius) and settings.x0_radius >= 0):
+        raise ArccmError(f"x0_radius = {settings.x0_radius!r} must be a finite number >= 0")
+    check_run_options(
+        metric,
+        t_final=settings.t_final,
+        rate=settings.rate,
+        estimator=settings.estimator,
+        estimator_options=None,
+        noise=settings.noise,
+        seed=settings.seed,
+        controllers=("adaptive",),
+    )
+    check_metric(metric, uncertified=settings.uncertified)
     out.mkdir(parents=True, exist_ok=True)
-    path = out / "runs.csv"
-    if path.exists() and not resume:
-        raise ArccmError(f"{path} exists; pass --resume to finish that campaign or choose --out")
-    done = _recorded(path)
-    todo = [i for i in range(settings.runs) if i not in done]
-    say(f"arccm campaign: {settings.runs} runs, {len(done)} recorded, {len(todo)} to go")
+    path, manifest_path = out / "runs.csv", out / "campaign.json"
+    manifest = _manifest(metric, settings)
+    with _Lock(out):
+        if (path.exists() or manifest_path.exists()) and not resume:
+            raise ArccmError(
+                f"{out} holds a campaign; pass --resume to finish it or choose another --out"
+            )
+        if manifest_path.exists():
+            _check_manifest(manifest_path, manifest)
+        elif path.exists() and path.stat().st_size:
+            raise ArccmError(
+                f"{path} has no campaign.json beside it (written by an older arccm?); its "
+                "settings cannot be checked, so it cannot be resumed: choose another --out"
+            )
+        else:
+            write_json_atomic(manifest_path, manifest)
+        done = _read_runs(path, settings.runs, say)
+        beyond = sorted(i for i in done if i >= settings.runs)
+        if beyond:
+            raise ArccmError(
+                f"--resume: runs.csv already holds run {beyond[-1]}; --runs must be at least "
+                f"{beyond[-1] + 1}"
+            )
+        lost = [i for i, (r, _) in done.items() if r["status"] == "lost"]
+        if lost:
+            done = {i: v for i, v in done.items() if i not in lost}
+            header = ",".join(COLUMNS) + "\n"
+            body = "".join(line + "\n" for _, line in done.values())
+            write_atomic(path, lambda tmp: tmp.write_text(header + body))
+        todo = [i for i in range(settings.runs) if i not in done]
+        say(
+            f"arccm campaign: {settings.runs} runs, {len(done)} recorded, {len(todo)} to go"
+            + (f" ({len(lost)} lost before, run again)" if lost else "")
+        )
+        records = _execute(fn, metric, settings, todo, path, workers, scheduler, serial, say)
+    all_records = {
+        **{i: r for i, (r, _) in done.items()},
+        **{r["run"]: r for r in records},
+    }
+    return [all_records[i] for i in sorted(all_records)]
+
+
+def _execute(fn, metric, settings, todo, path, workers, scheduler, serial, say) -> list[dict]:
+    """Run ``todo`` (serially or on Dask), appending each record to runs.csv as it arrives."""
     records = []
     t0 = time.perf_counter()
     failures = 0
@@ -223,33 +440,40 @@ def run_campaign(
 
     if serial or not todo:
         for i in todo:
-            record(fn(metric, settings, i))
-    else:
-        client, cluster = _client(workers, scheduler)
-        try:
-            from dask.distributed import as_completed
+            record(_guarded(fn, metric, settings, i))
+        return records
+    client, cluster = _client(min(workers or limit("workers"), len(todo)), scheduler)
+    try:
+        from dask.distributed import as_completed
 
-            shared = client.scatter(metric, broadcast=True)
-            futures = client.map(fn, [shared] * len(todo), [settings] * len(todo), todo, pure=False)
-            for fut in as_completed(futures):
-                try:
-                    rec = fut.result()
-                except Exception as exc:  # noqa: BLE001 - the worker itself failed
-                    rec = {
-                        "run": todo[futures.index(fut)],
-                        "status": "failed",
-                        "message": f"{type(exc).__name__}: {exc}",
-                    }
-                record(rec)
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
-    all_records = {
-        **{int(k): _parse_row(v) for k, v in done.items()},
-        **{r["run"]: r for r in records},
-    }
-    return [all_records[i] for i in sorted(all_records)]
+        payload = (json.dumps(metric.to_dict()), metric.uncertified)
+        attempts = {}
+
+        def submit(i):
+            attempts[i] = attempts.get(i, 0) + 1
+            fut = client.submit(_task, fn, payload, settings, i, pure=False)
+            pending[fut] = i
+            return fut
+
+        pending = {}
+        queue = as_completed([submit(i) for i in todo])
+        for fut in queue:
+            i = pending.pop(fut)
+            try:
+                rec = fut.result()
+            except Exception as exc:  # noqa: BLE001 - the infrastructure failed the run
+                why = f"{type(exc).__name__}: {exc}"
+                if attempts[i] < RETRIES:
+                    say(f"  run {i}: {why}; trying again ({attempts[i]}/{RETRIES})")
+                    queue.add(submit(i))
+                    continue
+                rec = {"run": i, "status": "lost", "message": f"{why} ({RETRIES} attempts)"}
+            record(rec)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    return records
 
 
 def _parse_row(row: dict) -> dict:
@@ -260,7 +484,7 @@ def _parse_row(row: dict) -> dict:
         elif k in ("status", "message"):
             out[k] = v
         elif k in ("run", "seed", "geodesic_fallbacks", "steps_outside_domain"):
-            out[k] = int(float(v)) if v else None
+            out[k] = int(v) if v else None
         else:
             out[k] = float(v) if v else None
     return out
@@ -275,15 +499,24 @@ def _client(workers, scheduler):
         ) from None
     if scheduler:
         try:
-            return Client(scheduler, timeout="5s"), None
-        except (OSError, TimeoutError) as exc:
+            client = Client(scheduler, timeout="5s")
+        except (OSError, TimeoutError, ValueError, TypeError) as exc:
             raise ArccmError(
                 f"the Dask scheduler {scheduler} does not answer ({type(exc).__name__}); start "
-                "one with 'dask scheduler' and 'dask worker ADDRESS' or use --workers"
+                "one with 'dask scheduler' and 'dask worker ADDRESS' or use --workers; the "
+                "address looks like tcp://host:8786"
             ) from None
-    n = workers or os.cpu_count() or 1
+        try:
+            client.wait_for_workers(1, timeout=10)
+        except (OSError, TimeoutError) as exc:
+            client.close()
+            raise ArccmError(
+                f"the Dask scheduler {scheduler} has no workers ({type(exc).__name__}); start "
+                f"one with 'dask worker {scheduler}'"
+            ) from None
+        return client, None
     cluster = LocalCluster(
-        n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None
+        n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
     )
     return Client(cluster), cluster
 
@@ -296,7 +529,8 @@ def summarize(records: list[dict], settings: Settings) -> dict:
         "ok": len(ok),
         "bound_exceeded": sum(r["status"] == "bound_exceeded" for r in records),
         "failed": sum(r["status"] == "failed" for r in records),
-        "settings": settings.__dict__,
+        "lost": sum(r["status"] == "lost" for r in records),
+        "settings": asdict(settings),
     }
     for key in ("max_E_over_EB2", "max_E_over_EB3", "max_E_over_EB_online", "final_energy"):
         vals = [

@@ -9,11 +9,12 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import signal
 import sys
 from pathlib import Path
 
 from . import __version__
-from .errors import ArccmError
+from .errors import ArccmError, Interrupted, SynthesisFailed, printable
 
 
 def _interval_or_number(text: str):
@@ -60,8 +61,14 @@ def cmd_synthesize(args) -> int:
 
     check_output_file(args.output)
     spec = load_spec(args.spec)
+    parameters_as = args.parameters_as or spec.metric.parameters_as
+    if args.grid is not None and parameters_as != "grid":
+        raise ArccmError(
+            f"--grid {args.grid} applies to grid parameters, but the metric parameters are "
+            f"{parameters_as}; add --parameters-as grid (or drop --grid)"
+        )
     for line in spec.warnings:
-        print(f"arccm: warning: {line}", file=sys.stderr)
+        print(f"arccm: warning: {printable(line)}", file=sys.stderr)
     metric, result = synthesize(
         spec,
         lam=args.lam,
@@ -74,9 +81,10 @@ def cmd_synthesize(args) -> int:
         verbose=args.solver_log,
         progress=None if not args.quiet else (lambda s: None),
     )
+    _save(metric, args.output)  # before the closing check: a failed check loses no solve
     report = verify(metric, samples=args.samples, seed=args.seed)
     metric.record["verification"] = report.to_dict()
-    metric.save(args.output)
+    _save(metric, args.output)
     if not args.quiet:
         print(report.table(metric))
     print(f"certified: {metric.record['certificate_basis']}")
@@ -88,12 +96,33 @@ def cmd_synthesize(args) -> int:
     return 0 if report.ok else 1
 
 
+def _save(metric, path) -> None:
+    """Write the metric; if that fails (a full disk), keep the solve in the temporary folder."""
+    try:
+        metric.save(path)
+    except OSError as exc:
+        import tempfile
+
+        rescue = Path(tempfile.gettempdir()) / f"arccm-{os.getpid()}-{Path(path).name[:100]}"
+        try:
+            metric.save(rescue)
+        except OSError:
+            raise ArccmError(
+                f"{path}: cannot be written ({exc.strerror}); the solve is lost"
+            ) from None
+        raise ArccmError(
+            f"{path}: cannot be written ({exc.strerror}); the metric was saved to {rescue}"
+        ) from None
+
+
 def cmd_verify(args) -> int:
     from .metric import load_metric
     from .verify import verify
 
     metric = load_metric(args.metric)
     report = verify(metric, samples=args.samples, seed=args.seed)
+    if not metric.certified:
+        print(f"note: the file is uncertified: {metric.uncertified}")
     print(report.table(metric))
     return 0 if report.ok else 1
 
@@ -155,6 +184,11 @@ def _simulate_arguments(ap) -> None:
         action="store_true",
         help="allow an initial state outside the certified domain (a warning, not an error)",
     )
+    ap.add_argument(
+        "--uncertified",
+        action="store_true",
+        help="run a metric whose file fails its digest or spot check (the summary says so)",
+    )
 
 
 def _assignments(items, flag):
@@ -210,6 +244,7 @@ def cmd_simulate(args) -> int:
         degree=args.degree,
         nodes=args.nodes,
         check_domain=not args.no_domain_check,
+        uncertified=args.uncertified,
     )
     written = write_outputs(result, out, figures=not args.no_figures)
     print(format_table(result.summary()))
@@ -244,6 +279,7 @@ def cmd_campaign(args) -> int:
         t_final=args.t_final,
         rate=args.rate,
         trajectories=str((out / "trajectories").resolve()) if args.keep_trajectories else None,
+        uncertified=args.uncertified,
     )
     records = run_campaign(
         metric, settings, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume
@@ -252,6 +288,11 @@ def cmd_campaign(args) -> int:
     print(
         f"{summary['runs']} runs: {summary['ok']} ok, {summary['bound_exceeded']} exceeded a "
         f"bound, {summary['failed']} failed"
+        + (
+            f", {summary['lost']} lost to the infrastructure (--resume runs them again)"
+            if summary["lost"]
+            else ""
+        )
     )
     for key in ("max_E_over_EB2", "max_E_over_EB3", "max_E_over_EB_online"):
         if key in summary:
@@ -259,7 +300,7 @@ def cmd_campaign(args) -> int:
             print(f"  worst {key}: {w['worst']:.4f} (run {w['worst_run']})")
     bad = [r for r in records if r["status"] != "ok"]
     for r in bad[:5]:
-        print(f"  run {r['run']} {r['status']} {r.get('message', '')}".rstrip())
+        print(f"  run {r['run']} {r['status']} {printable(r.get('message', ''))}".rstrip())
         print(f"    replay: {replay_command(path, settings, r, metric.spec)}")
     print(f"wrote {out}/: runs.csv, summary.json, campaign.png")
     return 1 if bad else 0
@@ -370,6 +411,11 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("-o", "--out", default="campaign", help="output folder")
     c.add_argument("--resume", action="store_true", help="skip the runs already in runs.csv")
     c.add_argument(
+        "--uncertified",
+        action="store_true",
+        help="run a metric whose file fails its digest or spot check (the summary says so)",
+    )
+    c.add_argument(
         "--keep-trajectories",
         action="store_true",
         help="also write each run's trajectory to OUT/trajectories/run_<i>.csv",
@@ -378,19 +424,37 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _raise_interrupted(signum, frame):
+    raise Interrupted(signum)
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, _raise_interrupted)
     try:
         return args.func(args)
+    except SynthesisFailed as exc:
+        print(f"arccm: {exc}", file=sys.stderr)
+        return 1
     except ArccmError as exc:
         print(f"arccm: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except OSError as exc:  # a full disk, a file removed under us: not a user mistake
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(
+            printable(f"arccm: {where}{exc.strerror or exc}; files written before are unchanged"),
+            file=sys.stderr,
+        )
+        return 1
+    except (KeyboardInterrupt, Interrupted) as exc:
         # a solver may still run in a worker thread: leave at once, nothing more is written
-        print("arccm: interrupted; files written before are unchanged", file=sys.stderr, flush=True)
+        code = 130 if isinstance(exc, KeyboardInterrupt) else 128 + exc.signum
+        name = "interrupted" if code == 130 else f"stopped by {signal.Signals(code - 128).name}"
+        print(f"arccm: {name}; files written before are unchanged", file=sys.stderr, flush=True)
         sys.stdout.flush()
-        os._exit(130)
+        os._exit(code)
 
 
 if __name__ == "__main__":

@@ -1,8 +1,25 @@
-"""User-facing errors: the CLI prints them as one line and exits with code 2."""
+"""User-facing errors: the CLI prints them as one line and exits with code 2.
+
+Messages quote text from files (keys, names, expressions); :func:`printable` escapes every
+control character in them, so a file cannot move the cursor, clear the screen or print a
+second, fake line.
+"""
+
+import re
+
+_CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f]")
+
+
+def printable(text: str) -> str:
+    """``text`` with every control character (newline included) as a visible escape."""
+    return _CONTROL.sub(lambda m: repr(m.group())[1:-1], str(text))
 
 
 class ArccmError(Exception):
     """A mistake in the user's input (spec, metric file, option) with a message naming the fix."""
+
+    def __init__(self, message: str = ""):
+        super().__init__(printable(message))
 
 
 class SpecError(ArccmError):
@@ -16,3 +33,15 @@ class SpecError(ArccmError):
 
 class MetricFileError(ArccmError):
     """A coefficient file that is missing, corrupted, of another version or another system."""
+
+
+class SynthesisFailed(ArccmError):
+    """No certified metric was found (an honest negative result: exit code 1, not 2)."""
+
+
+class Interrupted(BaseException):
+    """SIGTERM or SIGHUP received: leave like Ctrl-C, with exit code 128 + ``signum``."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum

@@ -199,6 +199,8 @@ class SetMembership(Gradient):
             raise ArccmError(f"set membership: {exc}; give noise_bound explicitly") from None
         self.thmax = np.maximum(np.abs(self.lo), np.abs(self.hi))
         self.vmax = fmax + Dmax @ self.thmax  # |ẋ| ≤ vmax + |B u|
+        if noise_bound is not None and not (np.isfinite(noise_bound) and noise_bound > 0):
+            raise ArccmError(f"set membership: noise_bound = {noise_bound!r} must be a number > 0")
         self.noise_bound = None if noise_bound is None else float(noise_bound)
         self.set_lo, self.set_hi = self.lo.copy(), self.hi.copy()
         self.empty = False

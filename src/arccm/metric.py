@@ -14,6 +14,7 @@ iff its unmatched block does, which is what the synthesis certifies.
 from __future__ import annotations
 
 import copy
+import hashlib
 import json
 import math
 import warnings
@@ -24,6 +25,7 @@ import numpy as np
 from .dynamics import Dynamics
 from .errors import ArccmError, MetricFileError
 from .files import write_json_atomic
+from .limits import exceeded, limit, read_bounded
 from .poly import monomial_values
 from .spec import SystemSpec, parse_spec
 
@@ -103,7 +105,17 @@ class ContractionMetric:
         self._lo = np.concatenate([X[0], T[0]]) - 1e-9
         self._hi = np.concatenate([X[1], T[1]]) + 1e-9
         self._warned = False
+        # at(θ): the x-monomials of W and the map collapsing the θ-monomials onto them are
+        # fixed; the last frozen metric is cached as one (θ, FrozenMetric) tuple, replaced
+        # whole, so threads sharing this object never see another thread's θ
+        x_exps, index = np.unique(self.exps[:, :n], axis=0, return_inverse=True)
+        self._collapse = np.zeros((x_exps.shape[0], len(self.exps)))
+        self._collapse[index.ravel(), np.arange(len(self.exps))] = 1.0
+        self._frozen_structure = _FrozenStructure(x_exps, n)
         self._frozen = None
+        #: whether the file's digest matched (None: not loaded from a file); see ``uncertified``
+        self.uncertified: str | None = None
+        self._spot = None
         self._B_R_inv = np.linalg.inv(self.dynamics.B[self.actuated, :])
         coords = spec.coordinates
         self._T = None if coords is None else coords.T
@@ -131,23 +143,65 @@ class ContractionMetric:
         full = {t: hi - lo for t, (lo, hi) in self.spec.parameters.items()}
         return {**full, **self.record.get("estimation_error", {})}
 
+    @property
+    def spot_check(self):
+        """:func:`arccm.verify.verify` at 500 samples and up to 1500 corner and face points
+        (about 0.1 s), computed once: what ``simulate`` checks before it runs."""
+        if self._spot is None:
+            from .verify import verify
+
+            self._spot = verify(self, samples=500, max_structured=1500, seed=1)
+        return self._spot
+
+    @property
+    def certified(self) -> bool:
+        """False when the file's content does not match its digest (``uncertified`` says why)."""
+        return self.uncertified is None
+
     def at(self, theta) -> FrozenMetric:
-        """W_θ(x) for one fixed θ (e.g. the current estimate θ̂), fast for few points."""
-        th = np.asarray(theta, dtype=float).reshape(self.p)
-        if self._frozen is None:
-            x_exps, index = np.unique(self.exps[:, : self.n], axis=0, return_inverse=True)
-            self._collapse = np.zeros((x_exps.shape[0], len(self.exps)))
-            self._collapse[index.ravel(), np.arange(len(self.exps))] = 1.0
-            self._frozen = FrozenMetric(x_exps, np.zeros((x_exps.shape[0], self.n, self.n)))
-            self._frozen_theta = None
-        if self._frozen_theta is None or not np.array_equal(th, self._frozen_theta):
-            th_mono = (
-                np.prod(th ** self.exps[:, self.n :], axis=1) if self.p else np.ones(len(self.exps))
+        """W_θ(x) for one fixed θ (e.g. the current estimate θ̂), fast for few points.
+
+        Thread-safe: the cache is one immutable tuple, replaced whole."""
+        th = self._theta(theta)
+        cached = self._frozen
+        if cached is not None and np.array_equal(cached[0], th):
+            return cached[1]
+        th_mono = (
+            np.prod(th ** self.exps[:, self.n :], axis=1) if self.p else np.ones(len(self.exps))
+        )
+        frozen = FrozenMetric._of(
+            self._frozen_structure, self._collapse @ (th_mono[:, None] * self._flat)
+        )
+        self._frozen = (th, frozen)
+        return frozen
+
+    def _theta(self, theta) -> np.ndarray:
+        """One θ as a (p,) array: finite, the right length (warns once outside Θ)."""
+        th = np.asarray(theta, dtype=float)
+        if th.size != self.p or th.ndim > 1:
+            raise ValueError(
+                f"theta must be one vector of p = {self.p} entries {list(self.spec.parameters)}, "
+                f"got shape {th.shape}"
             )
-            self._frozen = copy.copy(self._frozen)  # shares the monomial structure
-            self._frozen._C = self._collapse @ (th_mono[:, None] * self._flat)
-            self._frozen_theta = th.copy()
-        return self._frozen
+        th = th.reshape(self.p)
+        if not np.isfinite(th).all():
+            raise ValueError("theta must be finite (got NaN or inf)")
+        self._warn_outside(th[None], slice(self.n, None))
+        return th
+
+    def _warn_outside(self, pts, columns=slice(None)) -> None:
+        """Warn once if points of X × Θ (or of the ``columns`` of it) leave the box."""
+        lo, hi = self._lo[columns], self._hi[columns]
+        if (
+            not self._warned
+            and pts.size
+            and ((pts.min(axis=0) < lo).any() or (pts.max(axis=0) > hi).any())
+        ):
+            self._warned = True
+            warnings.warn(
+                "x or theta lies outside X x Theta: the metric is certified only on the box",
+                stacklevel=4,
+            )
 
     # ---- evaluation ---------------------------------------------------------------------
     def _points(self, x, theta):
@@ -162,11 +216,12 @@ class ContractionMetric:
                 f"got shape {shape}"
             )
         th = np.asarray(theta, dtype=float)
+        if self.p == 1 and th.ndim == 0:
+            th = th.reshape(1)
         if self.p and th.shape[-1:] != (self.p,):
-            names = list(self.spec.parameters)
             raise ValueError(
-                f"theta must have p = {self.p} entries ({names[0]}..{names[-1]}), "
-                f"got {th.shape[-1] if th.ndim else 1}"
+                f"theta must have p = {self.p} entries {list(self.spec.parameters)} per point, "
+                f"got shape {th.shape}"
             )
         th = th.reshape(-1, self.p) if self.p else np.zeros((1, 0))
         N = x.shape[0]
@@ -177,14 +232,7 @@ class ContractionMetric:
         pts[:, self.n :] = th
         if not np.isfinite(pts).all():
             raise ValueError("x and theta must be finite (got NaN or inf)")
-        if not self._warned and (
-            (pts.min(axis=0) < self._lo).any() or (pts.max(axis=0) > self._hi).any()
-        ):
-            self._warned = True
-            warnings.warn(
-                "x or theta lies outside X x Theta: the metric is certified only on the box",
-                stacklevel=3,
-            )
+        self._warn_outside(pts)
         return pts, single
 
     def _eval(self, exps, coef, pts):
@@ -287,6 +335,8 @@ class ContractionMetric:
             w_lo=self.w_lo,
             w_hi=self.w_hi,
         )
+        rec.pop("digest", None)
+        rec["digest"] = {"algorithm": "sha256", "value": digest(rec)}
         return rec
 
     def save(self, path: str | Path) -> None:
@@ -337,6 +387,8 @@ class ContractionMetric:
             )
         if not np.all(np.isfinite(coef)) or not all(math.isfinite(v) for v in scalars.values()):
             raise MetricFileError(f"{source}: non-finite numbers in the coefficients or scalars")
+        _check_terms(exps, coef, spec, source)
+        coef = 0.5 * (coef + np.swapaxes(coef, 1, 2))  # both triangles identical from here on
         v = scalars
         if not (v["lam"] > 0 and v["mu"] >= 0 and 0 < v["w_lo"] < v["w_hi"]):
             raise MetricFileError(f"{source}: need lam > 0, mu >= 0 and 0 < w_lo < w_hi")
@@ -370,7 +422,7 @@ class ContractionMetric:
                 f"{source}: estimation_error must map parameters of the spec to numbers > 0"
             )
         record = {k: v for k, v in data.items() if k not in ("W", "Y")}
-        return cls(
+        metric = cls(
             spec,
             exps,
             coef,
@@ -379,6 +431,60 @@ class ContractionMetric:
             record=record,
             **scalars,
         )
+        metric.uncertified = _digest_problem(data)
+        return metric
+
+
+def digest(data: dict) -> str:
+    """SHA-256 of the file's content without its ``digest`` field, as canonical JSON (sorted
+    keys, no spaces, floats in shortest round-trip form). It ties the certified figures to W,
+    Y and the spec: an edit that does not recompute it makes the file "uncertified". It is an
+    integrity check, not a signature (anyone can recompute it)."""
+    body = {k: v for k, v in data.items() if k != "digest"}
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _digest_problem(data: dict) -> str | None:
+    """None if the file's digest matches its content, else why the file is uncertified."""
+    recorded = data.get("digest")
+    if recorded is None:
+        return "it has no digest (written by an older arccm, or by hand)"
+    if not isinstance(recorded, dict) or recorded.get("algorithm") != "sha256":
+        return "its digest is not a sha256 record"
+    try:
+        actual = digest(data)
+    except (TypeError, ValueError):
+        return "its content cannot be digested (non-finite numbers?)"
+    if recorded.get("value") != actual:
+        return "its content does not match its digest: it was changed after synthesis"
+    return None
+
+
+def _check_terms(exps, coef, spec, source: str) -> None:
+    """W's terms: not too many, no monomial twice, symmetric coefficients, and (B acting on m
+    rows) no actuated state in any monomial — C2 in its strong form, exactly."""
+    if len(exps) > limit("metric_monomials"):
+        raise MetricFileError(f"{source}: W {exceeded('metric_monomials', len(exps))}")
+    if len(np.unique(exps, axis=0)) != len(exps):
+        raise MetricFileError(
+            f"{source}: W lists a monomial more than once; the file is not one arccm wrote"
+        )
+    scale = float(np.abs(coef).max(initial=0.0))
+    asym = float(np.abs(coef - np.swapaxes(coef, 1, 2)).max(initial=0.0))
+    if asym > 1e-9 * (1.0 + scale):
+        raise MetricFileError(
+            f"{source}: W is not symmetric (its coefficients differ from their transposes by "
+            f"{asym:.3g}); the file is corrupted"
+        )
+    if spec.coordinates is None and spec.actuated:
+        moving = np.nonzero(exps[:, spec.actuated].any(axis=0))[0]
+        if moving.size:
+            state = spec.states[spec.actuated[moving[0]]]
+            raise MetricFileError(
+                f"{source}: W depends on the actuated state {state}, which C2 forbids; the "
+                "file is not one arccm wrote"
+            )
 
 
 def _check_coordinates(recorded, coords, source: str) -> None:
@@ -399,41 +505,58 @@ def _check_coordinates(recorded, coords, source: str) -> None:
         )
 
 
-class FrozenMetric:
-    """W(x) = Σ_t x^{α_t} C_t and ∂W/∂x for a fixed θ, evaluated in one product per call."""
+class _FrozenStructure:
+    """The monomials of W(x) and of each ∂W/∂x_k, stacked: (1 + n)·T exponent rows and the
+    factors from differentiation (shared, read-only, by every FrozenMetric of a metric)."""
 
-    def __init__(self, exps, coef):
+    def __init__(self, exps, n: int):
         self.exps = np.asarray(exps, dtype=np.int64)
-        T, n, _ = coef.shape
-        self.n = n
+        T = self.exps.shape[0]
+        self.n, self.T = n, T
         self.deg = int(self.exps.max()) if T else 0
-        # stacked monomials of W and of each ∂W/∂x_k: exponents (1+n)·T and factors
         blocks, factors = [self.exps], [np.ones(T)]
         for k in range(n):
             e = self.exps.copy()
             factors.append(e[:, k].astype(float))
             e[:, k] = np.maximum(e[:, k] - 1, 0)
             blocks.append(e)
-        self._all = np.vstack(blocks)
-        self._factor = np.concatenate(factors)
-        self._used = [j for j in range(n) if np.any(self._all[:, j])]
-        self._C = coef.reshape(T, n * n)
-        self._T = T
+        self.all = np.vstack(blocks)
+        self.factor = np.concatenate(factors)
+        self.used = [j for j in range(n) if np.any(self.all[:, j])]
+
+
+class FrozenMetric:
+    """W(x) = Σ_t x^{α_t} C_t and ∂W/∂x for a fixed θ, evaluated in one product per call."""
+
+    def __init__(self, exps, coef):
+        coef = np.asarray(coef, dtype=float)
+        self._init(_FrozenStructure(exps, coef.shape[1]), coef)
+
+    @classmethod
+    def _of(cls, structure: _FrozenStructure, coef) -> FrozenMetric:
+        """A frozen metric sharing ``structure`` (no monomial work)."""
+        self = cls.__new__(cls)
+        self._init(structure, coef)
+        return self
+
+    def _init(self, structure, coef):
+        self._s = structure
+        self.n = structure.n
+        self._C = np.asarray(coef, dtype=float).reshape(structure.T, self.n * self.n)
 
     def W_dW(self, points):
         """W (Q, n, n) and ∂W/∂x (Q, n, n, n) at points (Q, n)."""
+        s = self._s
         pts = np.asarray(points, dtype=float)
         Q = pts.shape[0]
-        pw = np.ones((Q, pts.shape[1], self.deg + 1))
-        for e in range(1, self.deg + 1):
+        pw = np.ones((Q, pts.shape[1], s.deg + 1))
+        for e in range(1, s.deg + 1):
             pw[:, :, e] = pw[:, :, e - 1] * pts
-        mono = np.ones((Q, self._all.shape[0]))
-        for j in self._used:
-            mono *= pw[:, j, self._all[:, j]]
-        mono *= self._factor
-        out = (mono.reshape(Q * (1 + self.n), self._T) @ self._C).reshape(
-            Q, 1 + self.n, self.n, self.n
-        )
+        mono = np.ones((Q, s.all.shape[0]))
+        for j in s.used:
+            mono *= pw[:, j, s.all[:, j]]
+        mono *= s.factor
+        out = (mono.reshape(Q * (1 + self.n), s.T) @ self._C).reshape(Q, 1 + self.n, self.n, self.n)
         return out[:, 0], out[:, 1:]
 
     def W(self, points):
@@ -441,10 +564,14 @@ class FrozenMetric:
 
 
 def load_metric(path: str | Path) -> ContractionMetric:
-    """Load a coefficient file written by ``arccm synthesize``; clear errors for bad files."""
+    """Load a coefficient file written by ``arccm synthesize``; clear errors for bad files.
+
+    A file whose content does not match its digest loads with ``metric.certified`` False
+    (``metric.uncertified`` says why): ``verify`` runs on it, ``simulate`` refuses it unless
+    told ``uncertified=True``."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = read_bounded(path, "metric_bytes")
     except FileNotFoundError:
         raise MetricFileError(f"{path}: metric file not found") from None
     except UnicodeDecodeError:
@@ -456,9 +583,29 @@ def load_metric(path: str | Path) -> ContractionMetric:
     except OSError as exc:
         raise MetricFileError(f"{path}: cannot be read ({exc.strerror})") from None
     try:
-        data = json.loads(text)
+        data = json.loads(text, object_pairs_hook=_unique_keys)
     except json.JSONDecodeError as exc:
         raise MetricFileError(
             f"{path}: corrupted (not valid JSON: {exc.msg} at line {exc.lineno})"
         ) from None
+    except (RecursionError, MemoryError):
+        raise MetricFileError(f"{path}: nested too deeply to be a metric file") from None
+    except _DuplicateKey as exc:
+        raise MetricFileError(
+            f"{path}: the key '{exc.args[0]}' appears twice in one object; the file is not one "
+            "arccm wrote"
+        ) from None
     return ContractionMetric.from_dict(data, str(path))
+
+
+class _DuplicateKey(ValueError):
+    pass
+
+
+def _unique_keys(pairs):
+    out = {}
+    for k, v in pairs:
+        if k in out:
+            raise _DuplicateKey(k)
+        out[k] = v
+    return out

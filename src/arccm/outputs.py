@@ -4,18 +4,20 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 from pathlib import Path
 
 import numpy as np
 
-from .files import write_atomic, write_json_atomic
+from .files import staged, write_atomic
 
 FIGURES = ("energy.png", "energy.pdf", "states.png", "estimates.png")
 
 
-def write_csv(result, path: Path) -> None:
-    """trajectory.csv: columns named after the spec (``x1``, ``x1_d``, ``u``, ``theta1_hat``),
-    the frozen run's with suffix ``_frozen``; ``x1d`` and ``theta_hat_1`` are kept as aliases."""
+def trajectory_columns(result) -> dict[str, np.ndarray]:
+    """trajectory.csv's columns: named after the spec (``x1``, ``x1_d``, ``u``,
+    ``theta1_hat``), the frozen run's with suffix ``_frozen``; ``x1d`` and ``theta_hat_1`` are
+    kept as aliases."""
     spec = result.metric.spec
     a, f = result.runs["adaptive"], result.runs["frozen"]
     cols = {
@@ -46,36 +48,58 @@ def write_csv(result, path: Path) -> None:
             cols.setdefault(f"{s}d{suffix}", run.x_d[:, i])
         for i in range(spec.p):
             cols.setdefault(f"theta_hat_{i + 1}{suffix}", run.theta_hat[:, i])
-    buf = io.StringIO()
-    w = csv.writer(buf)
-    w.writerow(cols)
+    return cols
+
+
+def write_table(path: Path, cols: dict[str, np.ndarray], chunk: int = 10_000) -> None:
+    """A CSV of equal-length columns, written in chunks of rows (bounded memory)."""
     data = np.column_stack(list(cols.values()))
-    w.writerows([[f"{v:.10g}" for v in row] for row in data])
-    write_atomic(path, lambda tmp: tmp.write_text(buf.getvalue()))
+    with open(path, "w", newline="") as fh:
+        csv.writer(fh, lineterminator="\n").writerow(cols)
+        for k in range(0, data.shape[0], chunk):
+            buf = io.StringIO()
+            np.savetxt(buf, data[k : k + chunk], fmt="%.10g", delimiter=",")
+            fh.write(buf.getvalue())
+
+
+def write_csv(result, path: Path) -> None:
+    """trajectory.csv (:func:`trajectory_columns`), atomically."""
+    write_atomic(path, lambda tmp: write_table(tmp, trajectory_columns(result)))
 
 
 def write_outputs(result, out: Path, figures: bool = True) -> list[str]:
-    """summary.json, trajectory.csv and (with ``figures``) the figures into ``out``, each
-    written atomically; returns the names written. Old figures left by --no-figures are named."""
-    write_json_atomic(out / "summary.json", result.summary())
-    write_csv(result, out / "trajectory.csv")
+    """summary.json, trajectory.csv and (with ``figures``) the figures into ``out`` as one
+    set: all are staged and renamed into place together, so the folder never mixes two runs;
+    figures of an earlier run are removed with ``figures=False``. Returns the names written."""
     written = ["summary.json", "trajectory.csv"]
-    if figures:
-        import matplotlib
+    with staged(remove=[] if figures else [out / f for f in FIGURES]) as stage:
+        stage.write(
+            out / "summary.json",
+            lambda tmp: tmp.write_text(json.dumps(result.summary(), indent=1) + "\n"),
+        )
+        stage.write(
+            out / "trajectory.csv", lambda tmp: write_table(tmp, trajectory_columns(result))
+        )
+        if figures:
+            import matplotlib
 
-        matplotlib.use("Agg")
-        from .figures import energy_figure, estimates_figure, states_figure
+            matplotlib.use("Agg")
+            import matplotlib.pyplot as plt
 
-        fig_e, fig_s, fig_t = energy_figure(result), states_figure(result), estimates_figure(result)
-        for fig, name in zip((fig_e, fig_e, fig_s, fig_t), FIGURES, strict=True):
-            write_atomic(
-                out / name, lambda tmp, fig=fig: fig.savefig(tmp, dpi=200, bbox_inches="tight")
+            from .figures import energy_figure, estimates_figure, states_figure
+
+            fig_e, fig_s, fig_t = (
+                energy_figure(result),
+                states_figure(result),
+                estimates_figure(result),
             )
-        written += list(FIGURES)
-    else:
-        stale = [f for f in FIGURES if (out / f).exists()]
-        if stale:
-            print(f"note: {', '.join(stale)} in {out} are from an earlier run (--no-figures)")
+            for fig, name in zip((fig_e, fig_e, fig_s, fig_t), FIGURES, strict=True):
+                stage.write(
+                    out / name, lambda tmp, fig=fig: fig.savefig(tmp, dpi=200, bbox_inches="tight")
+                )
+            for fig in (fig_e, fig_s, fig_t):
+                plt.close(fig)
+            written += list(FIGURES)
     return written
 
 

@@ -19,6 +19,13 @@ from .errors import SpecError
 from .expressions import ExpressionError, parse
 
 ESTIMATORS = ("schedule", "frozen", "gradient", "set-membership")
+#: the options each estimator takes (all numbers > 0)
+ESTIMATOR_OPTIONS = {
+    "schedule": (),
+    "frozen": (),
+    "gradient": ("gain", "tau", "rate"),
+    "set-membership": ("tau", "rate", "noise_bound"),
+}
 T = sympy.Symbol("t")
 
 
@@ -98,7 +105,7 @@ def parse_simulation(spec, raw) -> SimulationOptions:
         opts.estimator = raw["estimator"]
     if "estimator_options" in raw:
         eo = raw["estimator_options"]
-        known_opts = {"gain", "tau", "rate", "noise_bound"}
+        known_opts = {k for opts in ESTIMATOR_OPTIONS.values() for k in opts}
         if (
             not isinstance(eo, dict)
             or set(eo) - known_opts
@@ -162,7 +169,8 @@ def parse_reference(spec, raw) -> ReferenceSpec:
             )
     x = sympy.symbols(spec.states)
     th = [sympy.Symbol(t) for t in spec.parameters]
-    thd = [sympy.Symbol(f"{t}__dot") for t in spec.parameters]
+    # θ̂̇ᵢ as "d<name>/dt": not an identifier, so no declared name can be the same symbol
+    thd = [sympy.Symbol(f"d{t}/dt") for t in spec.parameters]
     solved = [u for u in spec.inputs if u not in ref.given_inputs]
     if solved and spec.coordinates is not None:
         raise SpecError(
@@ -213,6 +221,6 @@ def parse_reference(spec, raw) -> ReferenceSpec:
                 src,
                 fld,
                 f"{s} = {raw[s]!r} does not satisfy its row d{s}/dt = {F[i]}: residual "
-                f"{str(residual).replace('__dot', '_dot')}; prescribe it consistently or make it a number",
+                f"{residual}; prescribe it consistently or make it a number",
             )
     return ref

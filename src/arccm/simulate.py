@@ -22,12 +22,12 @@ from .controller import ArccmController
 from .errors import ArccmError
 from .estimators import Frozen, Gradient, Schedule, SetMembership
 from .geodesic import GeodesicSolver
+from .limits import exceeded, limit
 from .metric import ContractionMetric
 from .reference import SpecReference
-from .scenario import ESTIMATORS
+from .scenario import ESTIMATOR_OPTIONS, ESTIMATORS
 
 MAX_DEGREE, MAX_NODES = 40, 200  # beyond these one geodesic solve takes far longer than a step
-MAX_STEPS = 5e7
 RTOL, ATOL = 1e-3, 1e-9  # E may exceed a bound by this much before it counts (ZOH, quadrature)
 PACKAGED_METRIC = "gessow_lopez_metric.json"
 
@@ -201,6 +201,8 @@ def simulate(
     estimator_options: dict | None = None,
     noise: float = 0.0,
     seed: int = 0,
+    uncertified: bool = False,
+    checked: bool = False,
 ) -> SimulationResult:
     """Simulate the adaptive controller and the frozen baseline on the spec's scenario.
 
@@ -236,31 +238,34 @@ def simulate(
         Receives lines of text (default: stderr).
     check_domain : bool
         False lets x(0) lie outside X (a warning instead of an error).
+    uncertified : bool
+        Run a metric whose file fails its digest or whose spot check fails (refused
+        otherwise); the summary says so.
+    checked : bool
+        The caller has already run :func:`check_metric` on this metric (a campaign does it
+        once for all runs).
     """
     spec = metric.spec
     say = progress or (lambda s: print(s, file=sys.stderr, flush=True))
     sim = spec.simulation
+    t_final, rate = check_run_options(
+        metric,
+        t_final=t_final,
+        rate=rate,
+        estimator=estimator,
+        estimator_options=estimator_options,
+        noise=noise,
+        seed=seed,
+        controllers=controllers,
+    )
     if estimator_options is None:
         estimator_options = sim.estimator_options
-    if not (isinstance(noise, int | float) and math.isfinite(noise) and noise >= 0):
-        raise ArccmError(f"noise = {noise!r} must be a finite number >= 0")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ArccmError(f"seed = {seed!r} must be an integer >= 0")
-    t_final = sim.t_final if t_final is None else t_final
-    rate = sim.rate if rate is None else rate
     if x0 is None and x_offset is None:
         x0, x_offset = sim.x0, sim.x0_offset
     adapt_start = sim.schedule[0] if adapt_start is None else adapt_start
     adapt_end = sim.schedule[1] if adapt_end is None else adapt_end
     if x2d0 is not None:
         reference_initial = {**(reference_initial or {}), "x2": x2d0}
-    for name, v in (("t_final", t_final), ("rate", rate)):
-        if (
-            isinstance(v, bool)
-            or not isinstance(v, int | float)
-            or not (math.isfinite(v) and v > 0)
-        ):
-            raise ArccmError(f"{name} = {v!r} must be a finite number > 0")
     if isinstance(degree, bool) or not isinstance(degree, int) or not 2 <= degree <= MAX_DEGREE:
         raise ArccmError(
             f"degree = {degree!r}: the geodesic degree must be an integer in [2, {MAX_DEGREE}]"
@@ -273,10 +278,7 @@ def simulate(
         raise ArccmError(
             f"nodes = {nodes!r}: need an integer in [degree + 1, {MAX_NODES}] = [{degree + 1}, {MAX_NODES}]"
         )
-    if t_final * rate > MAX_STEPS:
-        raise ArccmError(
-            f"t_final * rate = {t_final * rate:.3g} control steps; at most {MAX_STEPS:.0e} per run"
-        )
+    check_metric(metric, uncertified=uncertified, checked=checked)
     for name, v in (("x0", x0), ("x_offset", x_offset)):
         if v is not None:
             arr = np.asarray(v, dtype=float)
@@ -293,7 +295,6 @@ def simulate(
     half_norm = float(np.linalg.norm(0.5 * (hi - lo)))
     if np.any(theta_true < lo) or np.any(theta_true > hi):
         raise ArccmError(f"theta_true {theta_true.tolist()} lies outside Theta")
-    _check_positive_definite(metric)
     err = np.array([metric.estimation_error[t] for t in spec.parameters])
     if metric.mode == "rigorous" and np.any(np.abs(mid - theta_true) > err + 1e-12):
         raise ArccmError(
@@ -341,6 +342,9 @@ def simulate(
         "seed": seed,
         "integrator": "RK4, zero-order hold",
         "metric_file": metric.record.get("source_file", ""),
+        "certified": metric.certified and metric.spot_check.ok,
+        "uncertified_reason": metric.uncertified
+        or (None if metric.spot_check.ok else "the spot check of its conditions failed"),
     }
     ctx = _Context(
         metric,
@@ -375,11 +379,6 @@ def simulate(
             opts = {"gain": 5.0, "tau": 0.05, "rate": rate_default}
         else:
             opts = {"tau": 0.05, "rate": rate_default, "noise_bound": None}
-        unknown = sorted(set(estimator_options or {}) - set(opts))
-        if unknown:
-            raise ArccmError(
-                f"estimator_options for {name}: unknown {unknown}; known: {sorted(opts)}"
-            )
         opts.update(estimator_options or {})
         if name == "gradient":
             return Gradient(dyn, mid, box, metric_idx, **opts)
@@ -387,16 +386,12 @@ def simulate(
 
     dyn = metric.dynamics
     chosen = estimator if estimator is not None else sim.estimator
-    if isinstance(chosen, str) and chosen not in ESTIMATORS:
-        raise ArccmError(f"estimator {chosen!r} is not one of {list(ESTIMATORS)}")
     runs = {}
     for name in controllers:
         if name == "adaptive":
             est = make(chosen) if isinstance(chosen, str) else chosen
-        elif name == "frozen":
-            est = make("frozen")
         else:
-            raise ValueError(f"unknown controller '{name}' (adaptive, frozen)")
+            est = make("frozen")
         rb = float(rho(metric.lam, metric.mu, est.rate_bound(metric_idx)))
         if rb <= 0:
             raise ArccmError(
@@ -407,6 +402,89 @@ def simulate(
         ref.reset(reference_initial)
         runs[name] = _run(name, est, ref, ctx)
     return SimulationResult(runs, metric, settings)
+
+
+def check_run_options(
+    metric, *, t_final, rate, estimator, estimator_options, noise, seed, controllers
+) -> tuple[float, float]:
+    """Every run option checked before any work (a campaign calls this before its cluster
+    starts); returns (t_final, rate) with the spec's defaults filled in."""
+    sim = metric.spec.simulation
+    if not (isinstance(noise, int | float) and math.isfinite(noise) and noise >= 0):
+        raise ArccmError(f"noise = {noise!r} must be a finite number >= 0")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ArccmError(f"seed = {seed!r} must be an integer >= 0")
+    t_final = sim.t_final if t_final is None else t_final
+    rate = sim.rate if rate is None else rate
+    for name, v in (("t_final", t_final), ("rate", rate)):
+        if (
+            isinstance(v, bool)
+            or not isinstance(v, int | float)
+            or not (math.isfinite(v) and v > 0)
+        ):
+            raise ArccmError(f"{name} = {v!r} must be a finite number > 0")
+    steps = t_final * rate
+    if not steps >= 1:
+        raise ArccmError(
+            f"t_final * rate = {steps:.3g}: fewer than one control step; raise --t-final or --rate"
+        )
+    if steps > limit("simulation_steps"):
+        raise ArccmError(exceeded("simulation_steps", steps, "t_final * rate"))
+    if not controllers or any(c not in ("adaptive", "frozen") for c in controllers):
+        raise ArccmError(
+            f"controllers = {tuple(controllers)!r}: give one or both of 'adaptive', 'frozen'"
+        )
+    chosen = sim.estimator if estimator is None else estimator
+    if isinstance(chosen, str):
+        if chosen not in ESTIMATORS:
+            raise ArccmError(f"estimator {chosen!r} is not one of {list(ESTIMATORS)}")
+        options = estimator_options or {}
+        allowed = ESTIMATOR_OPTIONS[chosen]
+        unknown = sorted(set(options) - set(allowed))
+        if estimator_options and not allowed:
+            raise ArccmError(f"the {chosen} estimator takes no options; got {sorted(options)}")
+        if unknown:
+            raise ArccmError(
+                f"estimator_options for {chosen}: unknown {unknown}; known: {sorted(allowed)}"
+            )
+        for k, v in options.items():
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, int | float)
+                or not (math.isfinite(v) and v > 0)
+            ):
+                raise ArccmError(f"estimator option {k} = {v!r} must be a finite number > 0")
+    return float(t_final), float(rate)
+
+
+def check_metric(metric: ContractionMetric, *, uncertified: bool = False, checked: bool = False):
+    """Refuse a metric that cannot be simulated honestly: W not positive definite (always), a
+    file that fails its digest or a failed spot check of its conditions (unless
+    ``uncertified``). The spot check is :func:`arccm.verify.verify` at 500 samples and up to
+    1500 corner and face points (about 0.1 s), run once per metric object."""
+    if checked:
+        return
+    _check_positive_definite(metric)
+    report = metric.spot_check
+    if uncertified:
+        return
+    if not metric.certified:
+        raise ArccmError(
+            f"the metric is uncertified: {metric.uncertified}; run 'arccm verify' on it or "
+            "re-run 'arccm synthesize' (pass --uncertified to simulate it anyway)"
+        )
+    if not report.ok:
+        worst = max(
+            (c for c in report.conditions if c.claimed),
+            key=lambda c: max(c.max_eig, c.structured_max_eig),
+        )
+        raise ArccmError(
+            f"the metric fails a spot check of its conditions: {worst.name} has the largest "
+            f"eigenvalue {max(worst.max_eig, worst.structured_max_eig):.3g} > 0 at "
+            f"{worst.violations + worst.structured_violations} of "
+            f"{report.samples + report.structured_points} points; run 'arccm verify' on it (pass "
+            "--uncertified to simulate it anyway)"
+        )
 
 
 def _check_positive_definite(metric: ContractionMetric, samples: int = 4000) -> None:
@@ -541,6 +619,13 @@ def _run(name, est, ref, ctx: _Context) -> Run:
         tk = t[k]
         th, thd = est.estimate()
         xd, ud = ref.output(tk, th, thd)
+        if not (np.isfinite(xm).all() and np.isfinite(xd).all() and np.isfinite(ud).all()):
+            X[k], XD[k] = x, xd  # the state or the reference diverged: the run stops here
+            for arr in (U, TH, THD, BOUND, E, EB3, EBO, RHO, ms, res):
+                arr[k] = np.nan
+            its[k] = 0
+            k -= 1
+            break
         t0 = time.perf_counter()
         u, geo = ctrl(xm, xd, ud, th)
         ms[k] = 1e3 * (time.perf_counter() - t0)
@@ -583,11 +668,11 @@ def _run(name, est, ref, ctx: _Context) -> Run:
                 f"{time.perf_counter() - wall0:5.1f} s wall"
             )
             next_report += 1.0
-    if k < K:  # a non-finite input ended the run: the rest is NaN, and the run fails
+    if k < K:  # a non-finite value ended the run: the rest is NaN, and the run fails
         for arr in (X, XD, U, TH, THD, BOUND, E, EB3, EBO, RHO, ms, res):
             arr[k + 1 :] = np.nan
         its[k + 1 :] = 0
-        say(f"  {name}: the control became non-finite at t = {t[k]:.3f} s; the run stops")
+        say(f"  {name}: a value became non-finite at t = {t[k + 1]:.3f} s; the run stops")
     wall = time.perf_counter() - wall0
     rate_bound = est.rate_bound(metric_idx)
     EB2 = energy_bound(t, E[0], metric.lam, metric.mu, metric.gamma, rate_bound, est.a_priori_error)

@@ -20,6 +20,7 @@ import sympy
 from .coordinates import Coordinates
 from .errors import SpecError
 from .expressions import CONSTANTS, FUNCTIONS, ExpressionError, parse
+from .limits import exceeded, limit, read_bounded
 from .poly import _non_polynomial_part
 from .surrogates import find as find_surrogates
 
@@ -28,6 +29,15 @@ PARAMETERS_AS = ("continuous", "grid")
 OBJECTIVES = ("gamma", "condition")
 REMAINDERS = ("vertices", "dominated")
 SOLVERS = ("clarabel", "scs")
+#: option -> the limit of arccm.limits that bounds it
+_LIMITED = {
+    ("metric", "degree"): "w_degree",
+    ("metric", "parameter_degree"): "parameter_degree",
+    ("metric", "surrogate_degree"): "surrogate_degree",
+    ("metric", "grid"): "grid_points",
+    ("synthesis", "multiplier_degree"): "multiplier_degree",
+    ("synthesis", "bisection_steps"): "bisection_steps",
+}
 
 
 @dataclass
@@ -157,15 +167,21 @@ def load_spec(path: str | Path) -> SystemSpec:
     path = Path(path)
     source = path.name
     try:
-        text = path.read_text()
+        text = read_bounded(path, "spec_bytes")
     except FileNotFoundError:
         raise SpecError(str(path), "", "file not found") from None
+    except IsADirectoryError:
+        raise SpecError(str(path), "", "is a folder, not a spec file") from None
+    except UnicodeDecodeError:
+        raise SpecError(str(path), "", "is not a text file (not UTF-8); is it a spec?") from None
     except OSError as exc:
         raise SpecError(str(path), "", f"cannot be read ({exc.strerror})") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise SpecError(source, "", f"is not valid TOML: {exc}") from None
+    except (RecursionError, MemoryError):
+        raise SpecError(source, "", "is nested too deeply to be a spec") from None
     data.setdefault("name", path.stem)
     return parse_spec(data, source)
 
@@ -195,6 +211,12 @@ def parse_spec(data: dict, source: str = "spec") -> SystemSpec:
     params_raw = data.get("parameters", {})
     if not isinstance(params_raw, dict):
         raise SpecError(source, "parameters", "must be a table of name = [low, high]")
+    for key, count, top in (
+        ("states", len(states), "states"),
+        ("parameters", len(params_raw), "parameters"),
+    ):
+        if count > limit(top):
+            raise SpecError(source, key, exceeded(top, count))
     parameters = {k: _interval(v, source, "parameters", k) for k, v in params_raw.items()}
     for k in parameters:
         _check_identifier(k, source, "parameters")
@@ -284,6 +306,10 @@ def _interval(v, source, fld, key):
     if not (isinstance(v, list) and len(v) == 2 and all(_number(t) for t in v)):
         raise SpecError(source, fld, f"{key} must be an interval [low, high] of two numbers")
     lo, hi = float(v[0]), float(v[1])
+    if not math.isfinite(hi - lo):
+        raise SpecError(
+            source, fld, f"{key} = [{v[0]}, {v[1]}] is too wide (its width overflows a float)"
+        )
     if not lo < hi:
         what = "empty" if lo == hi else "inverted"
         raise SpecError(
@@ -358,6 +384,9 @@ def _options(cls, raw, source, fld):
                 extra = ' (or "full")' if k == "multiplier_degree" else ""
                 raise SpecError(source, fld, f"{k} must be a non-negative integer{extra}")
             values[k] = v
+            top = _LIMITED.get((fld, k))
+            if top and v > limit(top):
+                raise SpecError(source, fld, exceeded(top, v, k))
         else:
             if not (_number(v) and v >= 0):
                 raise SpecError(source, fld, f"{k} must be a non-negative number")
@@ -387,16 +416,7 @@ def _extract(spec: SystemSpec) -> None:
     B = sympy.zeros(spec.n, spec.m)
     for i, s in enumerate(spec.states):
         expr = sympy.expand(_parse(spec.dynamics[s], spec, s))
-        for a in lin:
-            for b in lin:
-                if sympy.simplify(sympy.diff(expr, a, b)) != 0:
-                    pair = f"'{a}'" if a == b else f"'{a}' and '{b}' together"
-                    raise SpecError(
-                        spec.source,
-                        "dynamics",
-                        f"{s} is not affine in {pair}; the dynamics must have the form "
-                        "f(x) + D(x)·theta + B(x)·u",
-                    )
+        _check_affine(expr, lin, spec, s)
         for j, a in enumerate(u):
             B[i, j] = sympy.diff(expr, a)
         for j, a in enumerate(th):
@@ -412,6 +432,13 @@ def _extract(spec: SystemSpec) -> None:
                     f"factor {B[i, j]}; arccm needs a constant input matrix B",
                 )
     spec.f, spec.D, spec.B = f, D, B
+    for j, name in enumerate(spec.inputs):
+        if all(B[i, j] == 0 for i in range(spec.n)):
+            raise SpecError(
+                spec.source,
+                "inputs",
+                f"'{name}' appears in no right-hand side; remove it from inputs or use it",
+            )
     for j, t in enumerate(spec.parameters):
         if all(D[i, j] == 0 for i in range(spec.n)):
             spec.warnings.append(
@@ -449,6 +476,41 @@ def _extract(spec: SystemSpec) -> None:
         raise SpecError(
             spec.source, "inputs", "every state is actuated; there is nothing to certify"
         )
+
+
+def _check_affine(expr, lin, spec: SystemSpec, state: str) -> None:
+    """``expr`` (expanded) must be affine in the inputs and parameters ``lin`` jointly: a
+    polynomial of total degree at most 1 in them, with any coefficients in the states."""
+    if not lin or not expr.free_symbols & set(lin):
+        return
+    bad = None
+    try:
+        poly = sympy.Poly(expr, *lin)
+    except sympy.PolynomialError:
+        bad = next((a for a in lin if not _polynomial_in(expr, a)), lin[0])
+        pair = f"'{bad}'"
+    else:
+        for mono in poly.monoms():
+            if sum(mono) > 1:
+                used = [str(a) for a, k in zip(lin, mono, strict=True) if k]
+                pair = f"'{used[0]}'" if len(used) == 1 else f"'{used[0]}' and '{used[1]}' together"
+                bad = used
+                break
+    if bad is not None:
+        raise SpecError(
+            spec.source,
+            "dynamics",
+            f"{state} is not affine in {pair}; the dynamics must have the form "
+            "f(x) + D(x)·theta + B(x)·u",
+        )
+
+
+def _polynomial_in(expr, symbol) -> bool:
+    try:
+        sympy.Poly(expr, symbol)
+    except sympy.PolynomialError:
+        return False
+    return True
 
 
 def _check_options(spec: SystemSpec) -> None:

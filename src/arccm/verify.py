@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .errors import ArccmError
+from .limits import check as check_limit
 from .metric import ContractionMetric
 
 TOL = 1e-8  # an eigenvalue above this counts as a violation
@@ -164,6 +166,10 @@ class _Checker:
         self.not_pd = 0
 
     def __call__(self, x, th, vth):
+        with np.errstate(all="ignore"):  # a non-finite value is a violation, not a warning
+            self._check(x, th, vth)
+
+    def _check(self, x, th, vth):
         metric, dyn = self.metric, self.metric.dynamics
         N, n = x.shape
         W = metric.W(x, th).reshape(N, n, n)
@@ -222,6 +228,18 @@ class _Checker:
         return out
 
 
+#: memory one chunk of points may take (the arrays of every condition at once)
+CHUNK_BYTES = 256 * 2**20
+
+
+def _chunk_for(metric) -> int:
+    """Points per chunk so that one chunk's arrays (W, ∂W/∂x, Y, A, the condition matrices,
+    the monomial values) stay within CHUNK_BYTES: memory grows as n³ per point."""
+    n, m, p, T = metric.n, metric.m, metric.p, len(metric.exps)
+    per_point = 8 * (24 * n * n + 4 * n**3 + 2 * m * n * n + 4 * p * n * n + (n + p + 2) * T)
+    return max(1, CHUNK_BYTES // per_point)
+
+
 def _dynamics_box(th, lo, hi, err):
     """ϑ-box for each θ̂: Θ ∩ [θ̂ − e, θ̂ + e] (N, p) lower and upper ends."""
     return np.maximum(lo, th - err), np.minimum(hi, th + err)
@@ -238,8 +256,13 @@ def verify(
 
     C1-R is claimed for rigorous-mode metrics and reported for paper-mode ones.
     """
+    for name, v, low in (("samples", samples, 1), ("seed", seed, 0), ("chunk", chunk, 1)):
+        if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < low:
+            raise ArccmError(f"verify: {name} = {v!r} must be an integer >= {low}")
+    check_limit("samples", samples, "samples")
     t0 = time.perf_counter()
     spec = metric.spec
+    chunk = min(chunk, _chunk_for(metric))
     rng = np.random.default_rng(seed)
     X = [spec.domain[s] for s in spec.states]
     TH = [spec.parameters[t] for t in spec.parameters]

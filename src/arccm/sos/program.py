@@ -13,6 +13,7 @@ sparse equality block per constraint: G·svec(Q) = coefficients of P (affine in 
 from __future__ import annotations
 
 import multiprocessing
+import os
 import signal
 import time
 from dataclasses import dataclass, field
@@ -398,20 +399,40 @@ def _available_memory() -> float:
     return 0.0
 
 
+def _die_with_parent(parent: int) -> None:
+    """In the solver child: be killed by the kernel when the parent dies (Linux
+    PR_SET_PDEATHSIG), so a SIGKILLed arccm leaves no solver behind."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        pass  # not Linux: the parent still kills the child on every signal it handles
+    if os.getppid() != parent:  # the parent died before prctl took effect
+        os._exit(1)
+
+
 def _interruptible(solve):
     """Run ``solve()`` in a forked child so that Ctrl-C reaches the caller within 0.2 s.
 
     Solvers keep the interpreter lock during their set-up, so a thread would not do: the
-    child ignores SIGINT, the parent polls; on KeyboardInterrupt the child is killed and the
-    exception propagates (nothing is written after it). Without ``fork`` it runs in-process.
+    child ignores SIGINT (and dies with its parent, :func:`_die_with_parent`), the parent
+    polls; on KeyboardInterrupt, SIGTERM or SIGHUP (:class:`arccm.errors.Interrupted`) the
+    child is killed and the exception propagates (nothing is written after it). Without
+    ``fork`` it runs in-process.
     """
     if "fork" not in multiprocessing.get_all_start_methods():
         return solve()
     ctx = multiprocessing.get_context("fork")
     receive, send = ctx.Pipe(duplex=False)
+    parent = os.getpid()
 
     def child():
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        signal.signal(signal.SIGHUP, signal.SIG_DFL)
+        _die_with_parent(parent)
         try:
             send.send(("ok", solve()))
         except BaseException as exc:  # noqa: BLE001 - handed to the parent

@@ -13,7 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import ArccmError
+from ..errors import ArccmError, SynthesisFailed, printable
+from ..limits import check as check_limit
 from ..metric import ContractionMetric
 from ..spec import MODES, PARAMETERS_AS, SystemSpec, check_rates
 from .acceptance import judge
@@ -85,10 +86,10 @@ def formulation(spec: SystemSpec, mode=None, parameters_as=None, grid=None) -> F
         raise ArccmError(
             f"grid = {grid!r}: need an integer of at least 2 points per metric parameter"
         )
+    if parameters_as == "grid":
+        check_limit("grid_points", int(grid) ** len(spec.metric_parameters), "grid points")
     spec = spec.input_coordinates  # B acting on more than m rows: formulate in z = T x
-    form = FORMULATIONS[mode](spec, Parameters(spec, parameters_as, int(grid)))
-    form.check_size()
-    return form
+    return FORMULATIONS[mode](spec, Parameters(spec, parameters_as, int(grid)))
 
 
 def synthesize(
@@ -149,7 +150,7 @@ def synthesize(
         mu = 0.0  # no metric parameter: C3 is void
     form = formulation(spec, mode, parameters_as, grid)
     say(
-        f"arccm synthesize: {spec.name}: mode {form.mode}, metric parameters "
+        f"arccm synthesize: {printable(spec.name)}: mode {form.mode}, metric parameters "
         f"{form.metric_params or 'none'} {form.parameters.how}"
         + (f" ({len(form.parameters.points)} points)" if form.parameters.how == "grid" else "")
         + f", W degree {spec.metric.degree}/{spec.metric.parameter_degree}"
@@ -226,7 +227,7 @@ def synthesize(
     mu = float(mu if not isinstance(mu, list) else mu[1])
     program, res, verdict = attempt(float(lam), mu, final=True)
     if not verdict.accepted:
-        raise ArccmError(
+        raise SynthesisFailed(
             f"{spec.source}: synthesis at lam = {lam:g}, mu = {mu:g} ({form.mode} mode) is not "
             f"certified: {verdict.reason}; lower lam, raise mu, enlarge the degree or shrink the domain"
         )

@@ -86,6 +86,8 @@ class Formulation:
         self.spec = spec
         self.parameters = parameters
         self.U, self.R = spec.unactuated, spec.actuated
+        self.metric_params = spec.metric_parameters
+        self.check_size()  # before any monomial is enumerated
         m = spec.metric
         self.surrogates = []
         for term, st in surrogates.find([spec.f[i] for i in self.U], spec.states):
@@ -101,7 +103,6 @@ class Formulation:
             v for sur in self.surrogates for v in (sur.value_variable, sur.derivative_variable)
         ]
         self.vars = spec.states + list(spec.parameters) + list(extra_variables) + self.remainders
-        self.metric_params = spec.metric_parameters
         self.other_params = [t for t in spec.parameters if t not in self.metric_params]
         idx = {v: i for i, v in enumerate(self.vars)}
         w_states = (

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import ArccmError
+from ..errors import SynthesisFailed
 
 
 def search(feasible, lam, mu, steps: int, adaptation_rate, say, source: str):
@@ -27,17 +27,19 @@ def search(feasible, lam, mu, steps: int, adaptation_rate, say, source: str):
                 if best is None or rho > best[0]:
                     best = (rho, lv, float(mv))
         if best is None:
-            raise ArccmError(f"{source}: no feasible (lam, mu) in the given intervals")
+            raise SynthesisFailed(f"{source}: no feasible (lam, mu) in the given intervals")
         return best[1], best[2]
     if lam_search:
         lv = bisect(lambda v: feasible(v, mu), lam[0], lam[1], steps, True)
         if lv is None:
-            raise ArccmError(f"{source}: infeasible at lam = {lam[0]}; lower the interval or mu")
+            raise SynthesisFailed(
+                f"{source}: infeasible at lam = {lam[0]}; lower the interval or mu"
+            )
         return lv, mu
     if mu_search:
         mv = bisect(lambda v: feasible(lam, v), mu[0], mu[1], steps, False)
         if mv is None:
-            raise ArccmError(f"{source}: infeasible at mu = {mu[1]}; raise mu or lower lam")
+            raise SynthesisFailed(f"{source}: infeasible at mu = {mu[1]}; raise mu or lower lam")
         return lam, mv
     return lam, mu
 
