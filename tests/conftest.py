@@ -59,3 +59,49 @@ def packaged_metric():
     from arccm.simulate import packaged_metric_path
 
     return load_metric(packaged_metric_path())
+
+
+TOY_SPEC = """
+name = "toy"
+states = ["x1", "x2"]
+inputs = ["u"]
+[parameters]
+a = [0.0, 1.0]
+[dynamics]
+x1 = "-x1 + a*x2"
+x2 = "u"
+[domain]
+x1 = [-1.0, 1.0]
+x2 = [-1.0, 1.0]
+[metric]
+degree = 2
+[reference]
+x1 = 0.0
+x2 = "0.3*sin(t)"
+[simulation]
+theta_true = { a = 0.7 }
+x0_offset = [0.1, -0.1]
+t_final = 1.0
+rate = 200
+"""
+
+
+@pytest.fixture(scope="session")
+def toy_metric_file(tmp_path_factory):
+    """The 2-state aRCCM of fault pass 3 (x1' = -x1 + a x2, x2' = u), synthesised (~2 s)."""
+    import tomllib
+
+    from arccm import parse_spec, synthesize
+
+    spec = parse_spec(tomllib.loads(TOY_SPEC), "toy.toml")
+    metric, _ = synthesize(spec, progress=lambda s: None)
+    path = tmp_path_factory.mktemp("toy") / "toy.json"
+    metric.save(path)
+    return path
+
+
+@pytest.fixture
+def toy_metric(toy_metric_file):
+    from arccm import load_metric
+
+    return load_metric(toy_metric_file)

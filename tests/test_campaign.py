@@ -118,3 +118,172 @@ def test_keep_trajectories_writes_one_file_per_run(tmp_path):
         assert header.startswith("t,E,EB2,EB3,EB_online,x1,x1_d")
     assert (tmp_path / "campaign.png").stat().st_size > 0
     assert '"runs": 2' in (tmp_path / "summary.json").read_text()
+
+
+# ---- fault pass 3, group 5: campaign records never mix, tear or vanish ----------------------
+TOY = Settings(runs=3, seed=0, t_final=0.1, rate=100)
+
+
+def toy_campaign(metric, out, settings=TOY, **kw):
+    return run_campaign(metric, settings, out, serial=True, progress=quiet, **kw)
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [("seed", 7), ("noise", 0.01), ("x0_radius", 0.9), ("estimator", "frozen"), ("t_final", 0.2)],
+)
+def test_resume_with_other_settings_is_refused_naming_the_field(toy_metric, tmp_path, field, value):
+    """fault pass S-11: --resume with another seed merged two campaigns silently."""
+    toy_campaign(toy_metric, tmp_path)
+    other = Settings(**{**TOY.__dict__, "runs": 4, field: value})
+    with pytest.raises(ArccmError, match=f"--resume: {field} = "):
+        toy_campaign(toy_metric, tmp_path, other, resume=True)
+    with pytest.raises(ArccmError, match="--runs must be at least 3"):
+        toy_campaign(toy_metric, tmp_path, Settings(**{**TOY.__dict__, "runs": 2}), resume=True)
+
+
+def test_resume_with_another_metric_is_refused(toy_metric, packaged_metric, tmp_path):
+    toy_campaign(toy_metric, tmp_path)
+    with pytest.raises(ArccmError, match="another metric"):
+        toy_campaign(packaged_metric, tmp_path, resume=True)
+
+
+@pytest.mark.parametrize(
+    "cut",
+    [
+        lambda t: t[:-7],  # inside the numeric tail (was: taken as a whole record)
+        lambda t: t[: t.rindex("\n", 0, len(t) - 1) + 1] + "2,o",  # was: "failed" for good
+        lambda t: t[: t.rindex('"')],  # inside a quoted field (was: JSONDecodeError)
+        lambda t: t.replace("\n1,", "\nabc,", 1),  # a run id that is no number
+    ],
+)
+def test_a_torn_or_malformed_line_is_dropped_and_its_run_done_again(toy_metric, tmp_path, cut):
+    """fault pass S-12 (a full disk did this for real)."""
+    first = toy_campaign(toy_metric, tmp_path)
+    path = tmp_path / "runs.csv"
+    path.write_text(cut(path.read_text()))
+    again = toy_campaign(toy_metric, tmp_path, Settings(**{**TOY.__dict__, "runs": 5}), resume=True)
+    rows = list(csv.DictReader(open(path)))
+    assert sorted(int(r["run"]) for r in rows) == [0, 1, 2, 3, 4]  # none lost, none twice
+    assert all(r["status"] == "ok" for r in rows)
+    for a, b in zip(first, again, strict=False):
+        assert a["final_energy"] == pytest.approx(b["final_energy"], rel=1e-8)
+    toy_campaign(toy_metric, tmp_path, Settings(**{**TOY.__dict__, "runs": 5}), resume=True)
+    assert len(list(csv.DictReader(open(path)))) == 5  # a later resume is clean
+
+
+def test_an_empty_runs_csv_gets_its_header(toy_metric, tmp_path):
+    """fault pass S-13: rows without a header, then KeyError on every resume."""
+    (tmp_path / "runs.csv").write_text("")
+    toy_campaign(toy_metric, tmp_path, resume=True)
+    assert open(tmp_path / "runs.csv").readline().startswith("run,status,")
+    assert len(list(csv.DictReader(open(tmp_path / "runs.csv")))) == 3
+
+
+@pytest.mark.parametrize("content", [b"a,b\n1,2\n", b"\xff\xfe\x00binary"])
+def test_a_foreign_runs_csv_is_a_clear_error(toy_metric, tmp_path, content):
+    toy_campaign(toy_metric, tmp_path / "c")
+    (tmp_path / "c" / "runs.csv").write_bytes(content)
+    with pytest.raises(ArccmError, match="not an arccm campaign"):
+        toy_campaign(toy_metric, tmp_path / "c", resume=True)
+
+
+def test_two_campaigns_cannot_write_one_folder(toy_metric, tmp_path):
+    """fault pass S-15: two concurrent --resume ran every run twice."""
+    from arccm.campaign import _Lock
+
+    with _Lock(tmp_path), pytest.raises(ArccmError, match="another arccm campaign"):
+        toy_campaign(toy_metric, tmp_path, resume=True)
+    assert not (tmp_path / "runs.csv").exists()
+
+
+def kill_worker_once(metric, settings, i):
+    """The worker process dies the first time it runs an even run (a lost worker)."""
+    import os
+    from pathlib import Path
+
+    mark = Path(settings.trajectories) / f"killed_{i}"
+    if i % 2 == 0 and not mark.exists():
+        mark.parent.mkdir(exist_ok=True)
+        mark.write_text("x")
+        os._exit(1)
+    return run_one(metric, Settings(**{**settings.__dict__, "trajectories": None}), i)
+
+
+def test_a_lost_worker_is_retried_not_recorded_as_a_failed_run(toy_metric, tmp_path):
+    """fault pass S-14: a SIGKILLed worker turned 8 of 12 runs into permanent failures."""
+    import cloudpickle
+    import dask
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    settings = Settings(**{**TOY.__dict__, "runs": 4, "trajectories": str(tmp_path / "marks")})
+    lines = []
+    # Dask gives up on a task at once (KilledWorker) instead of rescheduling it itself, so
+    # the campaign's own retry is what saves the run
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        records = run_campaign(
+            toy_metric,
+            settings,
+            tmp_path / "c",
+            workers=2,
+            run_function=kill_worker_once,
+            progress=lines.append,
+        )
+    assert [r["status"] for r in records] == ["ok"] * 4
+    assert sum("trying again" in line for line in lines) >= 2  # runs 0 and 2 (and a neighbour)
+
+
+def test_options_are_checked_before_a_cluster_starts(toy_metric, tmp_path):
+    """fault pass U22: --t-final -1 started a cluster and failed every run."""
+    import time
+
+    for bad, needle in (
+        ({"t_final": -1.0}, "t_final"),
+        ({"rate": float("nan")}, "rate"),
+        ({"x0_radius": float("inf")}, "x0_radius"),
+    ):
+        t0 = time.perf_counter()
+        with pytest.raises(ArccmError, match=needle):
+            run_campaign(
+                toy_metric, Settings(**{**TOY.__dict__, **bad}), tmp_path, workers=2, progress=quiet
+            )
+        assert time.perf_counter() - t0 < 2 and not (tmp_path / "runs.csv").exists()
+    with pytest.raises(ArccmError, match="ARCCM_LIMIT_WORKERS"):
+        run_campaign(toy_metric, TOY, tmp_path, workers=1000, progress=quiet)
+
+
+def test_the_replay_line_is_shell_quoted(toy_metric):
+    import shlex
+
+    line = replay_command("my metric;touch PWNED.json", TOY, {"run": 1}, toy_metric.spec)
+    assert shlex.split(line)[2] == "my metric;touch PWNED.json"
+
+
+@pytest.mark.parametrize("address", ["not a url", "http://127.0.0.1:9"])
+def test_a_malformed_scheduler_address_is_a_clear_error(address, tmp_path, toy_metric_file):
+    res = run_cli(
+        "campaign", toy_metric_file, "--runs", "2", "--scheduler", address, "--out", tmp_path / "c"
+    )
+    assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
+    assert not (tmp_path / "c" / "campaign.json").exists()  # nothing left behind
+
+
+def test_a_scheduler_without_workers_is_a_clear_error(tmp_path, toy_metric_file, monkeypatch):
+    from dask.distributed import LocalCluster
+
+    import arccm.campaign
+
+    monkeypatch.setattr(arccm.campaign, "WAIT_FOR_WORKERS", 1.0)
+
+    with LocalCluster(n_workers=0, dashboard_address=None) as cluster:
+        res = run_cli(
+            "campaign",
+            toy_metric_file,
+            "--runs",
+            "2",
+            "--scheduler",
+            cluster.scheduler_address,
+            "--out",
+            tmp_path / "c",
+        )
+    assert res.returncode == 2 and "has no workers" in res.stderr and "Traceback" not in res.stderr

@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -188,8 +189,28 @@ def test_a_program_too_large_for_memory_is_refused_quickly(tmp_path):
     assert time.perf_counter() - t0 < 30 and not out.exists()
 
 
-# ---- 6. Ctrl-C ------------------------------------------------------------------------------
-def test_ctrl_c_stops_a_solve_promptly_and_keeps_the_old_file(tmp_path):
+# ---- 6. Ctrl-C and other signals ------------------------------------------------------------
+def _alive_in_session(sid: int) -> list[str]:
+    """Processes of session ``sid`` that are still running (zombies are dead)."""
+    alive = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[3]) == sid and fields[0] != "Z":  # fields: state, ppid, pgrp, session
+            alive.append(stat.parent.name)
+    return alive
+
+
+@pytest.mark.parametrize(
+    "sig, code",
+    [(signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGHUP, 129), (signal.SIGKILL, -9)],
+)
+def test_a_signal_stops_a_solve_promptly_leaves_no_solver_and_keeps_the_old_file(
+    tmp_path, sig, code
+):
+    """fault pass S-16: SIGTERM or SIGKILL left the forked solver running under PID 1."""
     out = tmp_path / "m.json"
     out.write_text("old")
     proc = subprocess.Popen(
@@ -198,17 +219,24 @@ def test_ctrl_c_stops_a_solve_promptly_and_keeps_the_old_file(tmp_path):
         text=True,
         cwd=ROOT,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        start_new_session=True,
     )
     t0 = time.perf_counter()
     line = ""
     while "arccm synthesize:" not in line and time.perf_counter() - t0 < 60:
         line = proc.stderr.readline()
     time.sleep(3.0)  # inside the solve (its formulation takes about 1 s)
-    proc.send_signal(signal.SIGINT)
+    assert len(_alive_in_session(proc.pid)) == 2  # arccm and its solver child
+    proc.send_signal(sig)
     t1 = time.perf_counter()
     rc = proc.wait(timeout=30)
-    assert rc == 130 and time.perf_counter() - t1 < 3.0
-    assert "interrupted" in proc.stderr.read()
+    assert rc == code and time.perf_counter() - t1 < 3.0
+    if code > 0:
+        assert ("interrupted" if code == 130 else "stopped by") in proc.stderr.read()
+    deadline = time.perf_counter() + 5
+    while _alive_in_session(proc.pid) and time.perf_counter() < deadline:
+        time.sleep(0.1)
+    assert _alive_in_session(proc.pid) == []
     assert out.read_text() == "old" and not list(tmp_path.glob(".m.json*"))
 
 
@@ -284,3 +312,53 @@ def _toy():
         "dynamics": {"x1": "-x1 + a*x2", "x2": "u"},
         "domain": {"x1": [-1.0, 1.0], "x2": [-1.0, 1.0]},
     }
+
+
+# ---- 9. fault pass 3, group 7: names and messages -------------------------------------------
+def test_no_declared_name_collides_with_an_internal_symbol():
+    """fault pass S-6: a parameter named a__dot was taken for the rate of a."""
+    import tomllib
+
+    from .conftest import TOY_SPEC
+
+    data = tomllib.loads(TOY_SPEC)
+    data["parameters"] = {"a": [0.0, 1.0], "a__dot": [0.0, 1.0]}
+    data["dynamics"]["x1"] = "-x1 + a*x2 + a__dot*x2"
+    data["reference"] = {"x1": "a", "x2": "1"}
+    data["simulation"] = {}
+    with pytest.raises(ArccmError, match="does not satisfy its row"):
+        parse_spec(data)
+
+
+def test_grid_with_continuous_parameters_is_refused(tmp_path):
+    from .conftest import TOY_SPEC
+
+    spec = tmp_path / "toy.toml"
+    spec.write_text(TOY_SPEC)
+    msg = one_line_error(run_cli("synthesize", spec, "-o", tmp_path / "m.json", "--grid", "5"))
+    assert "--parameters-as grid" in msg and not (tmp_path / "m.json").exists()
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--estimator", "set-membership", "--estimator-option", "noise_bound=-1"], "noise_bound"),
+        (["--estimator", "schedule", "--estimator-option", "gain=1"], "takes no options"),
+        (["--t-final", "1e-4"], "fewer than one control step"),
+        (["--t-final", "250000", "--rate", "200"], "ARCCM_LIMIT_SIMULATION_STEPS"),
+    ],
+)
+def test_simulate_refuses_what_cannot_run(toy_metric_file, tmp_path, args, needle):
+    res = run_cli("simulate", toy_metric_file, "--out", tmp_path / "o", *args)
+    assert needle in one_line_error(res) and not (tmp_path / "o").exists()
+
+
+def test_a_diverging_run_fails_with_exit_1_not_a_traceback(toy_metric_file, tmp_path):
+    """fault pass U19: a non-finite state raised ValueError from the controller."""
+    for args in (
+        ["--reference-initial", "x1=1e308", "--no-domain-check"],
+        ["--rate", "1e-300", "--t-final", "1e300"],
+    ):
+        res = run_cli("simulate", toy_metric_file, "--out", tmp_path / "o", "--no-figures", *args)
+        assert res.returncode == 1 and "Traceback" not in res.stderr, res.stderr
+        assert "the run failed" in res.stderr

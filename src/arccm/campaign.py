@@ -40,6 +40,7 @@ from .limits import exceeded, limit, read_bounded
 
 STATUSES = ("ok", "bound_exceeded", "failed", "lost")
 RETRIES = 3  # attempts of a run the infrastructure failed before it is recorded as lost
+WAIT_FOR_WORKERS = 10.0  # seconds an existing scheduler gets to show one worker
 COLUMNS = (
     "run",
     "status",
@@ -295,8 +296,7 @@ def _read_runs(path: Path, runs: int, say) -> dict[int, tuple[dict, str]]:
             say(
                 f"  runs.csv: {len(dropped)} torn or malformed line(s) dropped; those runs run again"
             )
-        body = "".join(line + "\n" for _, line in records.values())
-        write_atomic(path, lambda tmp: tmp.write_text(header + "\n" + body))
+        _rewrite(path, [line for _, line in records.values()])
     return records
 
 
@@ -383,6 +383,7 @@ def run_campaign(
     out.mkdir(parents=True, exist_ok=True)
     path, manifest_path = out / "runs.csv", out / "campaign.json"
     manifest = _manifest(metric, settings)
+    fresh = False
     with _Lock(out):
         if (path.exists() or manifest_path.exists()) and not resume:
             raise ArccmError(
@@ -397,30 +398,43 @@ def run_campaign(
             )
         else:
             write_json_atomic(manifest_path, manifest)
-        done = _read_runs(path, settings.runs, say)
-        beyond = sorted(i for i in done if i >= settings.runs)
-        if beyond:
-            raise ArccmError(
-                f"--resume: runs.csv already holds run {beyond[-1]}; --runs must be at least "
-                f"{beyond[-1] + 1}"
-            )
-        lost = [i for i, (r, _) in done.items() if r["status"] == "lost"]
-        if lost:
-            done = {i: v for i, v in done.items() if i not in lost}
-            header = ",".join(COLUMNS) + "\n"
-            body = "".join(line + "\n" for _, line in done.values())
-            write_atomic(path, lambda tmp: tmp.write_text(header + body))
-        todo = [i for i in range(settings.runs) if i not in done]
-        say(
-            f"arccm campaign: {settings.runs} runs, {len(done)} recorded, {len(todo)} to go"
-            + (f" ({len(lost)} lost before, run again)" if lost else "")
+            fresh = True
+        try:
+            records = _resume_and_run(fn, metric, settings, path, workers, scheduler, serial, say)
+        except BaseException:
+            if fresh and not path.exists():  # nothing ran (e.g. no scheduler): leave no trace
+                manifest_path.unlink()
+            raise
+    return records
+
+
+def _resume_and_run(fn, metric, settings, path, workers, scheduler, serial, say) -> list[dict]:
+    """Read what runs.csv holds (repairing it), run the rest; every record in run order."""
+    done = _read_runs(path, settings.runs, say)
+    beyond = sorted(i for i in done if i >= settings.runs)
+    if beyond:
+        raise ArccmError(
+            f"--resume: runs.csv already holds run {beyond[-1]}; --runs must be at least "
+            f"{beyond[-1] + 1}"
         )
-        records = _execute(fn, metric, settings, todo, path, workers, scheduler, serial, say)
-    all_records = {
-        **{i: r for i, (r, _) in done.items()},
-        **{r["run"]: r for r in records},
-    }
-    return [all_records[i] for i in sorted(all_records)]
+    lost = [i for i, (r, _) in done.items() if r["status"] == "lost"]
+    if lost:  # the infrastructure failed them: they run again
+        done = {i: v for i, v in done.items() if i not in lost}
+        _rewrite(path, [line for _, line in done.values()])
+    todo = [i for i in range(settings.runs) if i not in done]
+    say(
+        f"arccm campaign: {settings.runs} runs, {len(done)} recorded, {len(todo)} to go"
+        + (f" ({len(lost)} lost before, run again)" if lost else "")
+    )
+    records = _execute(fn, metric, settings, todo, path, workers, scheduler, serial, say)
+    every = {**{i: r for i, (r, _) in done.items()}, **{r["run"]: r for r in records}}
+    return [every[i] for i in sorted(every)]
+
+
+def _rewrite(path: Path, lines: list[str]) -> None:
+    """runs.csv with its header and exactly ``lines``, atomically."""
+    text = ",".join(COLUMNS) + "\n" + "".join(line + "\n" for line in lines)
+    write_atomic(path, lambda tmp: tmp.write_text(text))
 
 
 def _execute(fn, metric, settings, todo, path, workers, scheduler, serial, say) -> list[dict]:
@@ -507,7 +521,7 @@ def _client(workers, scheduler):
                 "address looks like tcp://host:8786"
             ) from None
         try:
-            client.wait_for_workers(1, timeout=10)
+            client.wait_for_workers(1, timeout=WAIT_FOR_WORKERS)
         except (OSError, TimeoutError) as exc:
             client.close()
             raise ArccmError(

@@ -66,7 +66,10 @@ def parse(text: str, names) -> sympy.Expr:
     except SyntaxError as exc:
         raise ExpressionError(f"is not a valid expression ({exc.msg})") from None
     except (RecursionError, MemoryError):
-        raise ExpressionError(_over("expression_depth", "more")) from None
+        raise ExpressionError(
+            "is too long or too deeply nested for Python's parser (a sum of more than about "
+            "3000 terms, or more than 200 nested operators); simplify it"
+        ) from None
     _check_shape(tree.body)
     symbols = {nm: sympy.Symbol(nm) for nm in names}
     expr = _build(tree.body, symbols)

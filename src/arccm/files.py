@@ -113,10 +113,15 @@ def _check_names(p: Path) -> None:
 
 
 def _existing(p: Path) -> Path:
-    probe = p if p.is_absolute() else Path.cwd() / p
-    while not probe.exists():
-        probe = probe.parent
-    return probe if probe.is_dir() else probe.parent
+    """The nearest folder at or above ``p`` that exists (without touching a name that may be
+    too long to ask about)."""
+    for probe in (p if p.is_absolute() else Path.cwd() / p).parents:
+        try:
+            if probe.is_dir():
+                return probe
+        except OSError:
+            continue
+    return Path("/")
 
 
 def check_output_file(path: str | Path) -> None:

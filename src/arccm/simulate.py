@@ -279,6 +279,12 @@ def simulate(
             f"nodes = {nodes!r}: need an integer in [degree + 1, {MAX_NODES}] = [{degree + 1}, {MAX_NODES}]"
         )
     check_metric(metric, uncertified=uncertified, checked=checked)
+    if uncertified and not checked and not (metric.certified and metric.spot_check.ok):
+        say(
+            "  warning: simulating an uncertified metric ("
+            + (metric.uncertified or "its spot check failed")
+            + "): the energy bounds are not certified"
+        )
     for name, v in (("x0", x0), ("x_offset", x_offset)):
         if v is not None:
             arr = np.asarray(v, dtype=float)
@@ -619,15 +625,19 @@ def _run(name, est, ref, ctx: _Context) -> Run:
         tk = t[k]
         th, thd = est.estimate()
         xd, ud = ref.output(tk, th, thd)
-        if not (np.isfinite(xm).all() and np.isfinite(xd).all() and np.isfinite(ud).all()):
-            X[k], XD[k] = x, xd  # the state or the reference diverged: the run stops here
+        t0 = time.perf_counter()
+        try:
+            if not (np.isfinite(xm).all() and np.isfinite(xd).all() and np.isfinite(ud).all()):
+                raise ValueError("non-finite state or reference")
+            with np.errstate(all="ignore"):
+                u, geo = ctrl(xm, xd, ud, th)
+        except (ValueError, np.linalg.LinAlgError):
+            X[k], XD[k] = x, xd  # the state, the reference or the geodesic diverged: stop
             for arr in (U, TH, THD, BOUND, E, EB3, EBO, RHO, ms, res):
                 arr[k] = np.nan
             its[k] = 0
             k -= 1
             break
-        t0 = time.perf_counter()
-        u, geo = ctrl(xm, xd, ud, th)
         ms[k] = 1e3 * (time.perf_counter() - t0)
         X[k], XD[k], U[k], TH[k], THD[k] = x, xd, u, th, thd
         BOUND[k] = online() if online is not None else est.a_priori_error

@@ -451,6 +451,7 @@ def _interruptible(solve):
         kind, value = receive.recv()
     except BaseException:
         worker.kill()
+        worker.join(5)  # reap it: no zombie is left behind
         raise
     finally:
         send.close()
