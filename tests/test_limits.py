@@ -61,7 +61,10 @@ def refused(text, needle):
         ("-" * 100_000 + "x1", "ARCCM_LIMIT_EXPRESSION_CHARS"),
         ("+".join(["sin(x1*x2*x1*x2*x1)"] * 2000), "ARCCM_LIMIT_EXPRESSION_NODES"),
         ("+".join(["x1"] * 30_000), "too long or too deeply nested"),
-        ("x1 + 10**10**10", "too large for a float"),  # computed as a Float, never exactly
+        ("x1 + 10**10**10", "no float can hold it"),  # never computed exactly
+        ("-x1 + a*x2 + 0*10**10**10", "no float can hold it"),  # refused before sympy sees it
+        ("0*9**9**9**9", "no float can hold it"),  # was: a hang in verify of a metric file
+        ("x1 + 2**2**2**2**2", "too large for a float"),
         ("x1 + pi**1000", "too large for a float"),
         ("-x1 + a*x2 + 1/0", "divides by zero"),
         ("u + 0/0", "divides by zero"),  # was: "B has dependent columns"
@@ -81,7 +84,6 @@ def test_large_or_undefined_expressions_are_refused_at_once(text, needle):
 @pytest.mark.parametrize(
     "text, value",
     [
-        ("-x1 + a*x2 + 0*10**10**10", "a*x2 - x1"),  # the huge constant vanishes: fine
         ("0*2**2**2**2**2 + x1", "x1"),
         ("0*10**100000 + x1", "x1"),
         ("+".join(["x1"] * 1000), "1000*x1"),  # a long chain is not deep nesting

@@ -185,8 +185,16 @@ def _power(base, exponent):
     if base == 0 and exponent.is_negative:
         raise ExpressionError("divides by zero (0 to a negative power)")
     if exponent.is_Number and abs(exponent) > limit("exponent"):
-        # 10**10**10 exactly would have 10^10 digits: a Float of that size instead (refused
-        # at the end unless it vanishes, as in 0*10**10**10)
+        # exactly, 2**2**2**2**2 has 19 729 digits and 10**10**10 ten billion: compute such a
+        # power as a Float (refused at the end unless it vanishes, as in 0*2**65536), and
+        # refuse one whose decimal exponent is beyond a million, which nothing can hold
+        size = abs(complex(sympy.N(base)))
+        digits = abs(float(exponent)) * abs(math.log10(size)) if size not in (0.0, 1.0) else 0.0
+        if not digits <= 1e6:
+            raise ExpressionError(
+                f"has the constant {base}**{sympy.N(exponent, 3)}, about 10**({digits:.3g}): no "
+                "float can hold it"
+            )
         return _constant(sympy.Float(base, 30) ** sympy.Float(exponent, 30), None)
     return _constant(base**exponent, None)
 
