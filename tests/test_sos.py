@@ -14,8 +14,9 @@ BPT_377 = sympy.Matrix([[x**2 - 2 * x + 2, x], [x, x**2]])
 BACKENDS = ["clarabel", "scs", "cvxpy"]
 
 
-def program(expr, variables=("x", "y"), **kw):
-    prog = SOSProgram(variables)
+def program(expr, variables=("x", "y"), symmetric=False, **kw):
+    """One SOS constraint; the textbook bases are those without symmetry splitting."""
+    prog = SOSProgram(variables, symmetric=symmetric)
     con = prog.add_sos(from_sympy(expr, variables), **kw)
     return prog, con
 
@@ -67,8 +68,37 @@ def test_putinar_blocks_for_an_interval():
     assert prog.build().n_zero == 3
 
 
+def test_sign_symmetry_splits_the_motzkin_basis_into_its_four_characters():
+    """x⁴y² + x²y⁴ − 3x²y² + 1 is even in x and in y: {1, xy, x²y, xy²} has four characters
+    (Gatermann & Parrilo), so its Gram matrix is diagonal by symmetry."""
+    _, con = program(MOTZKIN, symmetric=True)
+    assert sorted(b.size for b in con.blocks) == [1, 1, 1, 1]
+    _, con = program(1 - x**2, variables=("x",), domain={"x": (-1.0, 1.0)}, symmetric=True)
+    assert [b.size for b in con.blocks] == [1, 1, 1]  # σ₀ over {1} and {x}, σ₁ over {1}
+
+
+@pytest.mark.parametrize(
+    "expr",
+    [x**4 + y**4 - 4 * x * y + 1, sympy.expand((x**2 + y**2 + 1) * MOTZKIN) + x * y, PARRILO],
+)
+def test_splitting_by_symmetry_loses_nothing(expr):
+    """The best lower bound t of p − t is the same with and without the split."""
+    values, sizes = [], []
+    for symmetric in (False, True):
+        prog = SOSProgram(("x", "y"), symmetric=symmetric)
+        t = prog.new_scalar()
+        con = prog.add_sos(from_sympy(expr, ("x", "y")) - t)
+        prog.maximize(t)
+        res = prog.solve(tol_gap_abs=1e-9, tol_gap_rel=1e-9)
+        assert res.ok
+        values.append(res.scalar(t))
+        sizes.append(max(b.size for b in con.blocks))
+    assert values[1] == pytest.approx(values[0], abs=1e-6)
+    assert sizes[1] <= sizes[0]
+
+
 def test_rows_scale_with_constraints_sharing_variables():
-    prog = SOSProgram(("x",))
+    prog = SOSProgram(("x",), symmetric=False)
     t = prog.new_scalar()
     for k in range(1, 6):
         prog.add_sos(from_sympy(x**4 + k * x, ("x",)) - t)

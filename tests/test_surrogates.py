@@ -152,14 +152,19 @@ def test_dominated_remainders_are_sound_cheaper_and_no_better_than_vertices():
         "synthesis": {"lam": [0.2, 1.5], "bisection_steps": 6},
     }
     count = {}
-    for how in ("vertices", "dominated"):
-        spec["metric"]["remainders"] = how
-        s = parse_spec(spec, "three")
-        prog = formulation(s).program(0.5, 0.5, s.synthesis).sos
-        count[how] = sum(c.name.startswith("C1") for c in prog.constraints)
+    for symmetric in (False, True):
+        for how in ("vertices", "dominated"):
+            spec["metric"]["remainders"] = how
+            spec["synthesis"]["symmetry"] = symmetric
+            s = parse_spec(spec, "three")
+            prog = formulation(s).program(0.5, 0.5, s.synthesis).sos
+            count[how, symmetric] = sum(c.name.startswith("C1") for c in prog.constraints)
     # 6 remainders at 2^6 vertices, times the two vertices of x3; dominated: 2 main + 2 per
-    # remainder (x3 does not enter their coefficient matrices E_m)
-    assert count == {"vertices": 128, "dominated": 14}
+    # remainder (x3 does not enter their coefficient matrices E_m). The system is odd in
+    # (x1, x2, x3) and the remainders of the odd terms flip with it: one vertex per orbit (half),
+    # and one of S_m ± E_m for each flipped remainder
+    assert count[("vertices", False)] == 128 and count[("dominated", False)] == 14
+    assert count[("vertices", True)] == 64 and count[("dominated", True)] < 14
     dominated, _ = synthesize(s, progress=lambda m: None)
     assert verify(dominated, samples=5000).ok
     # the exact treatment reaches 0.972 on this system (measured; 40 s, not run here)

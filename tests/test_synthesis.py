@@ -335,14 +335,16 @@ def test_general_constant_b_two_inputs_acting_together(tmp_path):
 
 
 def test_condition_objective_reaches_the_closed_form_bound():
-    """ẋ1 = −x1 − x1³, ẋ2 = u at λ = 0.8: a constant W is feasible, so the smallest condition
-    bound is the margins' floor (w_lo + 2ε)/w_lo = 1.2 (w_lo = 0.01, ε = 1e-3)."""
+    """ẋ1 = −x1 − x1³, ẋ2 = u at λ = 0.8: a constant W = wI is feasible, so the smallest
+    certified condition bound is 1 — the imposed bounds are w_lo + ε and w_hi − ε (w_lo = 0.01,
+    ε = 1e-2·w_lo), and the certified ones absorb the margins: both are w."""
     data = json.loads(json.dumps(CUBIC))
     data["synthesis"] = {"lam": 0.8, "objective": "condition"}
     metric, result = synthesize(parse_spec(data), progress=quiet)
     assert result.solver["objective"] == "condition"
-    assert result.solver["condition_bound"] == pytest.approx(1.2, rel=1e-4)
-    assert metric.w_hi == pytest.approx(0.012, rel=1e-4)
+    assert result.solver["condition_bound"] == pytest.approx(1.0, abs=1e-4)
+    assert result.solver["imposed_bounds"]["w_hi"] == pytest.approx(0.0102, rel=1e-4)
+    assert metric.w_hi == pytest.approx(metric.w_lo, rel=1e-4)
     assert verify(metric, samples=2000).ok
     data["synthesis"]["objective"] = "gamma"
     with pytest.raises(ArccmError, match="needs parameters"):

@@ -91,31 +91,36 @@ class PolyMatrix:
         return cls(exps, sp.csr_array(coeffs.reshape(T * r * c, 1)), (r, c), variables)
 
     @classmethod
-    def decision(cls, exps, shape, variables, first: int, symmetric: bool = False):
+    def decision(cls, exps, shape, variables, first: int, symmetric: bool = False, mask=None):
         """P(v) = Σ_t v^{α_t} D_t with every free entry of every D_t a new decision variable.
 
-        Decision indices first, first+1, ... are used (column 1 + index). Returns
+        Decision indices first, first+1, ... are used (column 1 + index); ``mask`` (T, r, c)
+        booleans keeps the entries where it is True (the others are zero). Returns
         ``(poly, count)`` with the number of decision variables used.
         """
         exps = np.asarray(exps, dtype=np.int64)
         r, c = shape
         T = exps.shape[0]
+        keep = np.ones((T, r, c), dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
         if symmetric:
             if r != c:
                 raise ValueError("a symmetric decision matrix must be square")
-            iu, ju = np.triu_indices(r)
-            per = len(iu)
-            ent = np.empty((r, r), dtype=np.int64)
-            ent[iu, ju] = np.arange(per)
-            ent[ju, iu] = np.arange(per)
+            keep = keep & keep.transpose(0, 2, 1)
+            upper = np.triu(np.ones((r, r), dtype=bool))[None] & keep
+            t, i, j = np.nonzero(upper)
+            index = np.full((T, r, r), -1, dtype=np.int64)
+            index[t, i, j] = np.arange(t.size)
+            index[t, j, i] = np.arange(t.size)
         else:
-            per = r * c
-            ent = np.arange(per).reshape(r, c)
-        rows = (np.arange(T)[:, None] * r * c + np.arange(r * c)[None, :]).ravel()
-        cols = 1 + first + (np.arange(T)[:, None] * per + ent.ravel()[None, :]).ravel()
-        count = T * per
+            t, i, j = np.nonzero(keep)
+            index = np.full((T, r, c), -1, dtype=np.int64)
+            index[t, i, j] = np.arange(t.size)
+        count = int(t.size)
+        flat = index.reshape(-1)
+        rows = np.nonzero(flat >= 0)[0]
         coef = sp.csr_array(
-            (np.ones(rows.size), (rows, cols)), shape=(T * r * c, 1 + first + count)
+            (np.ones(rows.size), (rows, 1 + first + flat[rows])),
+            shape=(T * r * c, 1 + first + count),
         )
         return cls(exps, coef, shape, variables, canonical=True), count
 

@@ -28,6 +28,7 @@ MODES = ("rigorous", "paper")
 PARAMETERS_AS = ("continuous", "grid")
 OBJECTIVES = ("gamma", "condition")
 REMAINDERS = ("vertices", "dominated")
+UNCERTAINTY = ("auto", "vertices", "dominated")
 SOLVERS = ("clarabel", "scs")
 #: option -> the limit of arccm.limits that bounds it
 _LIMITED = {
@@ -53,11 +54,12 @@ class MetricOptions:
     # a non-polynomial term of one state in an unactuated row: a Chebyshev surrogate of this
     # degree, or of the smallest degree whose remainder bounds are below the tolerance
     surrogate_degree: int | None = None
-    surrogate_tolerance: float = 1e-4
-    # how C1 covers the remainders ρ: "vertices" (exact, 2^k constraints for k remainders) or
-    # "dominated" (C₀ + Σ ε^m s_m I ⪯ 0 with s_m I ⪰ ±E_m: one constraint plus two per
-    # remainder monomial)
-    remainders: str = "vertices"
+    # the smallest degree with remainder bounds at most this; None: 1e-2·λ (the remainder of
+    # the Jacobian then costs about 1 % of the rate 2λ, arccm.synthesis.base)
+    surrogate_tolerance: float | None = None
+    # how C1 covers the surrogates' remainders ρ when it should differ from
+    # [synthesis] uncertainty: "vertices" or "dominated" (None: as uncertainty)
+    remainders: str | None = None
 
 
 @dataclass
@@ -67,7 +69,9 @@ class SynthesisOptions:
     adaptation_rate: float | None = None  # r = max Σ|θ̂̇ᵢ| for the (λ, μ) search
     w_lo: float = 0.01
     w_hi: float = 1.0
-    margin: float = 1e-3  # ε in C1 ⪯ −εI etc.
+    # ε in C1 ⪯ −εI etc., relative: ε = margin·w_lo for the bounds, ·2λ·w_lo for C1,
+    # ·μ·w_lo for C3 (Formulation.margins)
+    margin: float = 1e-2
     gamma_min: float = 1e-3  # lower bound on γ (upper bound 1/γ_min on β = 1/γ)
     matched_damping: float = 1.0  # c in paper mode: C1's matched block is −c I (docs/math.md)
     max_damping: float = 30.0  # rigorous mode: c is a decision variable in [0, max_damping]
@@ -81,9 +85,14 @@ class SynthesisOptions:
     # w_lo fixed, the tube-size objective of the CCM literature (default without)
     objective: str | None = None
     solver: str = "clarabel"
-    # degree in x of the Putinar multipliers σ_k: 2 loses nothing measurable on the example
-    # (same γ as the full degree on a 5×5 grid) and makes C1's Gram blocks 12 instead of 20
-    multiplier_degree: int | None = 2
+    # degree of the Putinar multipliers σ_k: "auto" (per row, from the degree d of the
+    # polynomial certified: σ_k of degree 2·max(1, ⌊d/4⌋), at most the full d − 2), "full"
+    # (d − 2) or a number
+    multiplier_degree: int | str | None = "auto"
+    # how C1 covers the variables it is multi-affine in (arccm.synthesis.uncertainty)
+    uncertainty: str = "auto"
+    # exploit sign symmetries of the data (lossless: invariant W, split Gram blocks, orbits)
+    symmetry: bool = True
 
 
 @dataclass
@@ -362,9 +371,10 @@ def _options(cls, raw, source, fld):
                     "estimation_error must be a table name = bound > 0, e.g. { theta3 = 0.3 }",
                 )
             values[k] = {t: float(e) for t, e in v.items()}
-        elif k in ("mode", "solver", "parameters_as", "objective", "remainders"):
+        elif k in ("mode", "solver", "parameters_as", "objective", "remainders", "uncertainty"):
             allowed = {
                 "remainders": REMAINDERS,
+                "uncertainty": UNCERTAINTY,
                 "mode": MODES,
                 "solver": SOLVERS,
                 "parameters_as": PARAMETERS_AS,
@@ -373,15 +383,19 @@ def _options(cls, raw, source, fld):
             if v not in allowed:
                 raise SpecError(source, fld, f"{k} = {v!r} is not one of {list(allowed)}")
             values[k] = v
-        elif k == "multiplier_degree" and v == "full":
-            values[k] = None  # the largest degree that keeps the certificate's degree
+        elif isinstance(default, bool):
+            if not isinstance(v, bool):
+                raise SpecError(source, fld, f"{k} must be true or false")
+            values[k] = v
+        elif k == "multiplier_degree" and v in ("full", "auto"):
+            values[k] = None if v == "full" else "auto"  # None: the largest degree
         elif (
             isinstance(default, int)
             and not isinstance(default, bool)
             or k in ("multiplier_degree", "surrogate_degree")
         ):
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
-                extra = ' (or "full")' if k == "multiplier_degree" else ""
+                extra = ' (or "auto" or "full")' if k == "multiplier_degree" else ""
                 raise SpecError(source, fld, f"{k} must be a non-negative integer{extra}")
             values[k] = v
             top = _LIMITED.get((fld, k))
@@ -551,7 +565,7 @@ def _check_options(spec: SystemSpec) -> None:
         )
     if not 0 < syn.w_lo < syn.w_hi:
         raise SpecError(spec.source, "synthesis", "need 0 < w_lo < w_hi")
-    if not spec.metric.surrogate_tolerance > 0:
+    if spec.metric.surrogate_tolerance is not None and not spec.metric.surrogate_tolerance > 0:
         raise SpecError(spec.source, "metric", "surrogate_tolerance must be > 0")
     for name in ("gamma_min", "margin"):
         if not getattr(syn, name) > 0:

@@ -131,6 +131,10 @@ def build(term, state: str, interval, degree=None, tolerance=1e-4) -> Surrogate:
     scale = 2 / (b - a)
     for d in degrees:
         c = C.chebinterpolate(lambda t: g(0.5 * (b - a) * t + 0.5 * (a + b)), d)
+        # coefficients at rounding level (the even ones of an odd function) are exactly zero,
+        # so the surrogate keeps g's parity and the sign symmetries of the system; the bounds
+        # below are those of this cleaned polynomial
+        c[np.abs(c) <= 1e-13 * np.abs(c).sum()] = 0.0
         t = (2 * s - a - b) / (b - a)
         r = np.abs(g(s) - C.chebval(t, c)).max()
         dr = np.abs(dg(s) - C.chebval(t, C.chebder(c)) * scale).max()

@@ -24,6 +24,7 @@ import scipy.sparse as sp
 from ..errors import ArccmError
 from ..poly import PolyMatrix
 from . import basis as gb
+from . import symmetry
 from .conic import ConicProblem, SolverError, SolverOutput, smat, svec_indices, svec_size
 
 BACKENDS = ("clarabel", "scs", "cvxpy")
@@ -159,8 +160,9 @@ class SOSResult:
 class SOSProgram:
     """A sum-of-squares program in the indeterminates ``variables``."""
 
-    def __init__(self, variables):
+    def __init__(self, variables, symmetric: bool = True):
         self.variables = tuple(variables)
+        self.symmetric = symmetric  # split Gram blocks by sign symmetry (lossless)
         self.ndec = 0
         self.constraints: list[SOSConstraint] = []
         self.equalities: list[tuple[str, sp.csr_array]] = []
@@ -169,9 +171,12 @@ class SOSProgram:
         self._templates: dict[bytes, _Template] = {}
 
     # ---- decision variables ----------------------------------------------------------
-    def new_poly(self, monomials, shape=(1, 1), symmetric: bool = False) -> PolyMatrix:
-        """A free polynomial matrix Σ_t v^{α_t} D_t (new decision variables)."""
-        poly, count = PolyMatrix.decision(monomials, shape, self.variables, self.ndec, symmetric)
+    def new_poly(self, monomials, shape=(1, 1), symmetric: bool = False, mask=None) -> PolyMatrix:
+        """A free polynomial matrix Σ_t v^{α_t} D_t (new decision variables; ``mask`` (T, r, c)
+        keeps only some entries)."""
+        poly, count = PolyMatrix.decision(
+            monomials, shape, self.variables, self.ndec, symmetric, mask
+        )
         self.ndec += count
         return poly
 
@@ -208,8 +213,9 @@ class SOSProgram:
     ) -> SOSConstraint:
         """P(v) − margin·I ⪰ 0 for all v in ``domain`` (a box; None: everywhere).
 
-        ``multiplier_degree`` fixes the degree of the Putinar multipliers σ_k in v
-        (default: the largest that keeps the certificate's degree, per row of P).
+        ``multiplier_degree`` fixes the degree of the Putinar multipliers σ_k in v: a number,
+        None (the largest that keeps the certificate's degree, per row of P) or "auto" (per
+        row of degree d: 2·max(1, ⌊d/4⌋), at most that).
         ``auxiliary`` marks a bound on decision values that is not part of a certificate.
         """
         if P.shape[0] != P.shape[1]:
@@ -243,12 +249,14 @@ class SOSProgram:
             [
                 joint_exps.tobytes(),
                 np.array(box).tobytes(),
-                bytes(f"{k},{n},{multiplier_degree}", "ascii"),
+                bytes(f"{k},{n},{multiplier_degree},{self.symmetric}", "ascii"),
             ]
         )
         template = self._templates.get(key)
         if template is None:
-            template = _template(joint_exps, k, n, active, box, self.variables, multiplier_degree)
+            template = _template(
+                joint_exps, k, n, active, box, self.variables, multiplier_degree, self.symmetric
+            )
             self._templates[key] = template
         rows = np.array([template.index[tuple(e)] for e in joint_exps], dtype=np.int64)
         sel = sp.csr_array(
@@ -356,6 +364,37 @@ class SOSProgram:
         sizes = [b.size for con in self.constraints for b in con.blocks]
         return ConicProblem(A, np.concatenate(b_parts), c, n_zero, sizes, offset)
 
+    def best_margin(self, solver: str = "clarabel", cap: float = 1.0, **options) -> float | None:
+        """Phase one: the largest t ≤ ``cap`` with every certificate constraint holding as
+        P − margin·I ⪰ t I (the objective ignored). t < 0 means the program is infeasible
+        (at these degrees); t ≥ 0 that it is feasible, so a failed solve of it was numerical.
+        None if this solve fails too. A strictly feasible problem for any t, so an
+        interior-point method handles it well."""
+        problem = self.build()
+        A = sp.csc_array(problem.A)
+        rows, r0 = [], 0
+        for con in self.constraints:
+            if not con.auxiliary:
+                y, v = con.monomials[:, : con.size], con.monomials[:, con.size :]
+                diagonal = (y.max(axis=1) == 2) & ~v.any(axis=1)
+                rows.append(r0 + np.nonzero(diagonal)[0])
+            r0 += con.n_rows
+        rows = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
+        m, n = A.shape
+        col = sp.csc_array(
+            (np.ones(rows.size), (rows, np.zeros(rows.size, dtype=np.int64))), shape=(m, 1)
+        )
+        cap_row = sp.csc_array(np.concatenate([np.zeros(n), [1.0]])[None, :])
+        A1 = sp.vstack([sp.hstack([A, col]), cap_row]).tocsc()
+        c = np.zeros(n + 1)
+        c[-1] = -1.0
+        phase = ConicProblem(
+            A1, np.concatenate([problem.b, [cap]]), c, problem.n_zero, problem.psd_sizes + [1]
+        )
+        backend = _backend(solver if solver != "cvxpy" else "clarabel")
+        out = _interruptible(lambda: backend.solve(phase, **options))
+        return float(out.x[-1]) if out.x is not None else None
+
     def solve(self, solver: str = "clarabel", verbose: bool = False, **options) -> SOSResult:
         """Build and solve. The result's status is never 'optimal' unless the solver said so."""
         if solver not in BACKENDS:
@@ -377,14 +416,19 @@ class SOSProgram:
         else:
             problem = self.build()
             build_time = time.perf_counter() - t0
-            if solver == "clarabel":
-                from . import clarabel_backend as backend
-            else:
-                from . import scs_backend as backend
+            backend = _backend(solver)
             output = _interruptible(lambda: backend.solve(problem, verbose=verbose, **options))
         if output.x is not None and self._sense < 0:
             output.objective = -output.objective
         return SOSResult(self, output, build_time)
+
+
+def _backend(solver: str):
+    if solver == "clarabel":
+        from . import clarabel_backend as backend
+    else:
+        from . import scs_backend as backend
+    return backend
 
 
 def _available_memory() -> float:
@@ -496,33 +540,43 @@ def _joint(P: PolyMatrix):
     return exps[keep], coef[np.nonzero(keep)[0]]
 
 
-def _template(joint_exps, k, n, active, box, variables, multiplier_degree) -> _Template:
-    """Choose the Gram bases and the matching matrix G for a support."""
+def _template(joint_exps, k, n, active, box, variables, multiplier_degree, symmetric=True):
+    """Choose the Gram bases and the matching matrix G for a support: degree bounds, the
+    Newton polytope, diagonal consistency, and one block per sign-symmetry class
+    (:mod:`arccm.sos.symmetry`) when ``symmetric``."""
     row_deg = np.full(k, -1)
     for e in joint_exps:
         d = int(e[k:].sum())
         for i in np.nonzero(e[:k])[0]:
             row_deg[i] = max(row_deg[i], d)
     half = np.where(row_deg >= 0, (row_deg + 1) // 2, -1)
-    if multiplier_degree is None:
+    if multiplier_degree is None:  # "full": the largest that keeps the certificate's degree
         mult_deg = half - 1
+    elif multiplier_degree == "auto":  # about half of that: σ_k of degree 2·max(1, ⌊d/4⌋)
+        mult_deg = np.where(row_deg >= 0, np.minimum(half - 1, np.maximum(1, row_deg // 4)), -1)
     else:
         mult_deg = np.where(row_deg >= 0, multiplier_degree // 2, -1)
+    generators = (
+        symmetry.nullspace_gf2(joint_exps, k + n)
+        if symmetric
+        else np.zeros((0, k + n), dtype=np.uint8)
+    )
     blocks: list[tuple[np.ndarray, str | None]] = []
     support = [joint_exps]
     for v in box:
         zb = gb.candidates(k, n, mult_deg, active)
         if zb.shape[0] == 0:
             continue
-        blocks.append((zb, variables[v]))
-        sums = gb.pair_sums(zb)
-        g2 = sums.copy()
-        g2[:, k + v] += 2
-        support += [sums, g2]
+        for part in symmetry.split(zb, generators):
+            blocks.append((part, variables[v]))
+            sums = gb.pair_sums(part)
+            g2 = sums.copy()
+            g2[:, k + v] += 2
+            support += [sums, g2]
     support = np.vstack(support)
     z0 = gb.newton_filter(gb.candidates(k, n, half, active), support)
-    z0 = gb.diagonal_consistency(z0, support)
-    blocks.insert(0, (z0, None))
+    parts = [gb.diagonal_consistency(z, support) for z in symmetry.split(z0, generators)]
+    blocks[:0] = [(z, None) for z in parts if z.shape[0]]
     mons, cols, wts = [], [], []
     offset = 0
     for z, mult in blocks:

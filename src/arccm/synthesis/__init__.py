@@ -17,7 +17,7 @@ from ..errors import ArccmError, SynthesisFailed, printable
 from ..limits import check as check_limit
 from ..metric import ContractionMetric
 from ..spec import MODES, PARAMETERS_AS, SystemSpec, check_rates
-from .acceptance import judge
+from .acceptance import certified_bounds, judge
 from .base import Formulation, Parameters, Program
 from .paper import PaperFormulation
 from .rigorous import RigorousFormulation
@@ -69,8 +69,11 @@ _SOLVER_DEFAULTS = {"clarabel": {"tol_gap_abs": 1e-6, "tol_gap_rel": 1e-6, "tol_
 _TIGHTER = {"clarabel": {"tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "tol_feas": 1e-7}}
 
 
-def formulation(spec: SystemSpec, mode=None, parameters_as=None, grid=None) -> Formulation:
-    """The formulation object for ``spec`` (arguments override the spec)."""
+def formulation(
+    spec: SystemSpec, mode=None, parameters_as=None, grid=None, lam=None
+) -> Formulation:
+    """The formulation object for ``spec`` (arguments override the spec; ``lam``, a number or
+    the search interval, sets the default surrogate tolerance)."""
     mode = mode or spec.synthesis.mode
     parameters_as = parameters_as or spec.metric.parameters_as
     if mode not in MODES:
@@ -89,7 +92,7 @@ def formulation(spec: SystemSpec, mode=None, parameters_as=None, grid=None) -> F
     if parameters_as == "grid":
         check_limit("grid_points", int(grid) ** len(spec.metric_parameters), "grid points")
     spec = spec.input_coordinates  # B acting on more than m rows: formulate in z = T x
-    return FORMULATIONS[mode](spec, Parameters(spec, parameters_as, int(grid)))
+    return FORMULATIONS[mode](spec, Parameters(spec, parameters_as, int(grid)), lam=lam)
 
 
 def synthesize(
@@ -148,7 +151,7 @@ def synthesize(
         raise ArccmError(f"solver {solver!r} is not one of ['clarabel', 'scs', 'cvxpy']")
     if not spec.metric_parameters:
         mu = 0.0  # no metric parameter: C3 is void
-    form = formulation(spec, mode, parameters_as, grid)
+    form = formulation(spec, mode, parameters_as, grid, lam)
     say(
         f"arccm synthesize: {printable(spec.name)}: mode {form.mode}, metric parameters "
         f"{form.metric_params or 'none'} {form.parameters.how}"
@@ -192,6 +195,8 @@ def synthesize(
             res = program.sos.solve(solver, verbose=verbose, **{**settings, **_TIGHTER[solver]})
             res.output.solve_time += first
             verdict = judge(program, res)
+        if final and res.output.x is None and not res.status.startswith("infeasible"):
+            verdict.reason += _diagnosis(program.sos.best_margin(solver, **settings))
         steps.append(
             {
                 "lam": lv,
@@ -244,7 +249,11 @@ def synthesize(
         else:
             say(f"  kept the first solve: {second[2].reason}")
     gamma = 1.0 / verdict.beta if verdict.beta is not None else 0.0
-    result = _result(spec, form, program, res, verdict, lam, mu, gamma, steps, solver, t_start)
+    T = spec.input_coordinates.transformed_by
+    w_lo, w_hi = certified_bounds(verdict, program, opts.w_lo, None if T is None else T.T)
+    result = _result(
+        spec, form, program, res, verdict, lam, mu, gamma, steps, solver, t_start, (w_lo, w_hi)
+    )
     say(
         f"  SOS certificates: {verdict.certified}/{len(verdict.certificates)} checked, each "
         f"within its margin (worst deficit {result.sos_certificate['worst_deficit']:.2e}); "
@@ -263,8 +272,8 @@ def synthesize(
         lam=lam,
         mu=mu,
         gamma=gamma,
-        w_lo=opts.w_lo,
-        w_hi=verdict.w_hi,
+        w_lo=w_lo,
+        w_hi=w_hi,
         mode=form.mode,
         matched_damping=verdict.damping,
         record={
@@ -281,7 +290,24 @@ def synthesize(
     return metric, result
 
 
-def _result(spec, form, program: Program, res, verdict, lam, mu, gamma, steps, solver, t_start):
+def _diagnosis(margin) -> str:
+    """What a phase-one solve says about a failed one (SOSProgram.best_margin)."""
+    if margin is None:
+        return "; a phase-one solve failed too"
+    if margin < 0:
+        return (
+            f"; a phase-one solve finds the program infeasible at these degrees (best margin "
+            f"{margin:.2e} < 0)"
+        )
+    return (
+        f"; a phase-one solve finds the program feasible (margin {margin:.2e}): the failure is "
+        "numerical — try --solver scs, or another surrogate or multiplier degree"
+    )
+
+
+def _result(
+    spec, form, program: Program, res, verdict, lam, mu, gamma, steps, solver, t_start, bounds
+):
     certs = verdict.certificates
     deficits = np.array([c["deficit"] for c in certs])
     prog = program.sos
@@ -299,12 +325,15 @@ def _result(spec, form, program: Program, res, verdict, lam, mu, gamma, steps, s
             "iterations": res.output.iterations,
             "objective": program.objective,
             "objective_beta": verdict.beta,
-            "condition_bound": verdict.w_hi / spec.synthesis.w_lo,
+            "condition_bound": bounds[1] / bounds[0],
+            "certified_bounds": {"w_lo": bounds[0], "w_hi": bounds[1]},
+            "imposed_bounds": {"w_lo": spec.synthesis.w_lo, "w_hi": verdict.w_hi},
         },
         sos_certificate={
             "constraints": len(certs),
             "certified": verdict.certified,
             "margin": spec.synthesis.margin,
+            "margins": program.margins,
             "worst_deficit": float(deficits.max()) if deficits.size else 0.0,
             "min_gram_eig": float(min((c["min_gram_eig"] for c in certs), default=0.0)),
             "max_residual": float(max((c["max_residual"] for c in certs), default=0.0)),

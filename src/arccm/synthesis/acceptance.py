@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from .base import Program
 
 #: β at or below this is "γ unbounded": the unmatched uncertainty is not absorbed
@@ -60,3 +62,16 @@ def judge(program: Program, result) -> Verdict:
 
 def _value(result, v) -> float:
     return float(v) if isinstance(v, float) else result.scalar(v)
+
+
+def certified_bounds(verdict: Verdict, program: Program, w_lo: float, T=None):
+    """(w_lo, w_hi) that the certificates prove: W − w_lo I ⪰ ε I holds up to each
+    constraint's deficit d, so W ⪰ (w_lo + (ε − d)/‖T‖²) I, and likewise for w_hi (T: the
+    change of coordinates the bounds were imposed in, docs/math.md §1; identity otherwise)."""
+    eps = program.margins["bounds"]
+    k = 1.0 if T is None else 1.0 / float(np.linalg.norm(T, 2)) ** 2
+
+    def worst(prefix):
+        return max(c["deficit"] for c in verdict.certificates if c["name"].startswith(prefix))
+
+    return w_lo + k * (eps - worst("W>=w_lo")), verdict.w_hi - k * (eps - worst("W<=w_hi"))

@@ -17,6 +17,7 @@ Subclasses say what C1 is (:meth:`Formulation.c1_conditions`).
 
 from __future__ import annotations
 
+import functools
 import itertools
 from dataclasses import dataclass
 
@@ -28,6 +29,7 @@ from ..errors import ArccmError
 from ..poly import PolyMatrix, from_sympy, monomials
 from ..sos import SOSProgram
 from ..spec import SystemSpec
+from . import symmetry, uncertainty
 
 
 @dataclass
@@ -40,6 +42,7 @@ class Program:
     damping: PolyMatrix | float  # c (a decision variable in rigorous mode)
     w_hi: PolyMatrix | float  # upper bound of W (a decision variable for "condition")
     objective: str  # "gamma" (max β) or "condition" (min w_hi, w_lo fixed)
+    margins: dict  # ε of each kind of constraint ("bounds", "C1", "C3")
 
 
 class Parameters:
@@ -82,19 +85,22 @@ class Formulation:
 
     mode = ""
 
-    def __init__(self, spec: SystemSpec, parameters: Parameters, extra_variables=()):
+    def __init__(self, spec: SystemSpec, parameters: Parameters, extra_variables=(), lam=None):
         self.spec = spec
         self.parameters = parameters
         self.U, self.R = spec.unactuated, spec.actuated
         self.metric_params = spec.metric_parameters
         self.check_size()  # before any monomial is enumerated
         m = spec.metric
+        lam = spec.synthesis.lam if lam is None else lam
+        #: the surrogates' tolerance: given, or 1 % of the largest λ asked for
+        self.surrogate_tolerance = m.surrogate_tolerance or 1e-2 * float(np.max(lam))
         self.surrogates = []
         for term, st in surrogates.find([spec.f[i] for i in self.U], spec.states):
             try:
                 self.surrogates.append(
                     surrogates.build(
-                        term, st, spec.domain[st], m.surrogate_degree, m.surrogate_tolerance
+                        term, st, spec.domain[st], m.surrogate_degree, self.surrogate_tolerance
                     )
                 )
             except ValueError as exc:
@@ -125,11 +131,53 @@ class Formulation:
         DU = spec.D.extract(self.U, list(range(spec.p))) if spec.p else None
         self.DDt = self.poly(DU * DU.T) if DU is not None and any(DU) else None
         self.box_U = {spec.states[i]: spec.domain[spec.states[i]] for i in self.U}
+        self.uncertainty = spec.synthesis.uncertainty
+        self.treatments: dict[str, str] = {}  # condition -> how its affine variables were covered
         #: boxes of every variable that may be put at vertices or become an indeterminate
         self.boxes = {**spec.domain, **spec.parameters}
         for sur in self.surrogates:
             self.boxes[sur.value_variable] = (-sur.bound, sur.bound)
             self.boxes[sur.derivative_variable] = (-sur.derivative_bound, sur.derivative_bound)
+
+    @functools.cached_property
+    def generators(self) -> np.ndarray:
+        """Generators of the sign group of the data (:mod:`.symmetry`): a variable may flip
+        only if its box is symmetric about 0 (and, on a grid, no metric parameter)."""
+        if not self.spec.synthesis.symmetry:
+            return np.zeros((0, len(self.vars)), dtype=np.uint8)
+        fixed = [
+            v
+            for v in self.vars
+            if v not in self.boxes
+            or abs(sum(self.boxes[v])) > 1e-12 * max(1.0, *map(abs, self.boxes[v]))
+            or (self.parameters.how == "grid" and v in self.metric_params)
+        ]
+        vectors, matrices = self.symmetry_data()
+        T = self.spec.transformed_by.T if self.spec.transformed_by is not None else None
+        shape = None if T is None else T @ T.T
+        return symmetry.group(self.vars, self.spec.states, vectors, matrices, fixed, shape)
+
+    def symmetry_data(self):
+        """([(state index, drift row)], [(matrix, row states, column states)]) whose
+        equivariance defines the sign group."""
+        n, U = self.spec.n, self.U
+        vectors = list(zip(U, self.F_U, strict=True))
+        matrices = [(self.A_U, U, list(range(n)))]
+        if self.DDt is not None:
+            matrices.append((self.DDt, U, U))
+        return vectors, matrices
+
+    def unit(self, poly: PolyMatrix) -> PolyMatrix:
+        """A decision polynomial written in the unit-box variables s = (v − c)/r of the
+        variables with a box, as a polynomial in v: P(v) = P̃((v − c)/r). The solver then sees
+        decision variables of one scale whatever the boxes (conditioning)."""
+        centre, radius = np.zeros(len(self.vars)), np.ones(len(self.vars))
+        for i, v in enumerate(self.vars):
+            if v in self.boxes and poly.exps[:, i].max(initial=0):
+                lo, hi = self.boxes[v]
+                c, r = 0.5 * (lo + hi), 0.5 * (hi - lo)
+                centre[i], radius[i] = -c / r, 1.0 / r
+        return poly.scale_variables(centre, radius)
 
     def drift_and_jacobian(self, FU: sympy.Matrix):
         """Polynomials of the unactuated rows F_U and of their Jacobian A_U, with every
@@ -179,8 +227,9 @@ class Formulation:
         return Q
 
     # ---- the interface ------------------------------------------------------------------
-    def c1_conditions(self, W, point, lam, beta, damping) -> list[tuple[str, PolyMatrix]]:
-        """(name, C) pairs with C(v) ⪯ 0 to certify at θ = ``point`` (empty: continuous)."""
+    def c1_conditions(self, W, point, lam, beta, damping) -> list[tuple[str, PolyMatrix, list]]:
+        """(name, C, rows) with C(v) ⪯ 0 to certify at θ = ``point`` (empty: continuous);
+        ``rows`` are the states of C's rows."""
         raise NotImplementedError
 
     def new_damping(self, prog: SOSProgram, opts):
@@ -226,14 +275,22 @@ class Formulation:
         and the matched damping c is minimised instead.
         """
         spec = self.spec
-        prog = SOSProgram(self.vars)
-        W = prog.new_poly(self.W_monomials, (spec.n, spec.n), symmetric=True)
+        prog = SOSProgram(self.vars, symmetric=spec.synthesis.symmetry)
+        everything = list(range(spec.n))
+        invariant = symmetry.mask(
+            self.W_monomials, self.generators, everything, everything, self.vars, spec.states
+        )
+        W = self.unit(
+            prog.new_poly(self.W_monomials, (spec.n, spec.n), symmetric=True, mask=invariant)
+        )
         objective = self.objective_name(opts)
         # β = 1/γ whenever there are parameters: the D δθ term of EB1 needs it in every row
         # (Y cancels its actuated rows with the same β); None only for a plain CCM
         beta = prog.new_scalar() if self.spec.p else None
         damping = self.new_damping(prog, opts)
-        eps, md = opts.margin, opts.multiplier_degree
+        md = opts.multiplier_degree
+        margins = self.margins(opts, lam, mu)
+        eps = margins["C1"]
         # w_lo I ⪯ W ⪯ w_hi I, in x: in z = T x that is w_lo T Tᵀ ⪯ W_z ⪯ w_hi T Tᵀ
         T = spec.transformed_by.T if spec.transformed_by is not None else np.eye(spec.n)
         shape = T @ T.T
@@ -250,17 +307,19 @@ class Formulation:
         for g, point in enumerate(points):
             at = f"@{g}" if len(points) > 1 else ""
             Wg = W.subs(point)
-            for name, C in self.c1_conditions(Wg, point, lam, beta, damping):
-                self.impose_negative(prog, C, box, f"{name}{at}", eps, md)
-            prog.add_sos(Wg - lo, domain=box, margin=eps, name=f"W>=w_lo{at}", multiplier_degree=md)
-            prog.add_sos(hi - Wg, domain=box, margin=eps, name=f"W<=w_hi{at}", multiplier_degree=md)
+            for name, C, rows in self.c1_conditions(Wg, point, lam, beta, damping):
+                how = uncertainty.impose_negative(self, prog, C, rows, box, f"{name}{at}", eps, md)
+                self.treatments[name] = how
+            eb = margins["bounds"]
+            prog.add_sos(Wg - lo, domain=box, margin=eb, name=f"W>=w_lo{at}", multiplier_degree=md)
+            prog.add_sos(hi - Wg, domain=box, margin=eb, name=f"W<=w_hi{at}", multiplier_degree=md)
             for t, dWt in zip(self.metric_params, dW, strict=True):
                 dg = dWt.subs(point)
                 for sign, label in ((-1.0, "+"), (1.0, "-")):
                     prog.add_sos(
                         mu * Wg + sign * dg,
                         domain=box,
-                        margin=eps,
+                        margin=margins["C3"],
                         name=f"C3{label}{t}{at}",
                         multiplier_degree=md,
                     )
@@ -273,9 +332,16 @@ class Formulation:
                 name="beta<=1/gamma_min",
                 auxiliary=True,
             )
-        program = Program(prog, W, beta, damping, w_hi, objective)
+        program = Program(prog, W, beta, damping, w_hi, objective, margins)
         self.set_objective(program, bound)
         return program
+
+    def margins(self, opts, lam: float, mu: float) -> dict[str, float]:
+        """ε of each kind of constraint (P ⪰ εI), relative to the scale it protects: the
+        bounds w_lo, C1 (and its dominance constraints) 2λ·w_lo, C3 μ·w_lo — so the margin
+        costs a fraction ``margin`` of the rate at W's smallest eigenvalue, whatever w_lo."""
+        rel, w = opts.margin, opts.w_lo
+        return {"bounds": rel * w, "C1": rel * 2 * lam * w, "C3": rel * max(mu, 1e-3) * w}
 
     def set_objective(self, program: Program, bound=None) -> None:
         """Maximise β = 1/γ ("gamma") or minimise w_hi ("condition"); with ``bound``, keep
@@ -289,86 +355,3 @@ class Formulation:
         keep = primary - limit if program.objective == "gamma" else limit - primary
         prog.add_sos(keep, name="objective within bound", auxiliary=True)
         prog.minimize(program.damping)
-
-    def impose_negative(self, prog: SOSProgram, C: PolyMatrix, box: dict, name, eps, md):
-        """C(v) ⪯ −εI for all v: ``box`` as SOS indeterminates, the variables C is
-        multi-affine in at their vertices, and the surrogates' remainders ρ either at their
-        vertices too ("vertices", exact) or dominated ("dominated", one constraint plus two
-        per remainder monomial instead of 2^k): with C = C₀ + Σ_m ρ^m E_m,
-
-            C ⪯ C₀ + Σ_m ε^m s_m I ⪯ −εI,   s_m I ± E_m ⪰ εI,   |ρ^m| ≤ ε^m,
-
-        s_m a free scalar polynomial in the box variables E_m uses (ρ^m E_m ⪯ |ρ^m| s_m I
-        because s_m I ⪰ ±E_m; a full matrix S_m would be tighter but couples every vertex
-        through a dense block of decision variables, docs/math.md §5).
-        """
-        used = [v for v in self.remainders if C.exps[:, self.vars.index(v)].max(initial=0) > 0]
-        if not used or self.spec.metric.remainders == "vertices":
-            for vertex, domain in self.vertices_and_domain(C, box):
-                prog.add_sos(
-                    -C.subs(vertex),
-                    domain=domain,
-                    margin=eps,
-                    name=name + _vertex_label(vertex),
-                    multiplier_degree=md,
-                )
-            return
-        parts = C.split(used)
-        zero = (0,) * len(used)
-        total = (
-            parts.pop(zero) if zero in parts else PolyMatrix.constant(np.zeros(C.shape), self.vars)
-        )
-        for key, E in parts.items():
-            size = float(np.prod([self.boxes[v][1] ** k for v, k in zip(used, key, strict=True)]))
-            S = prog.new_poly(self._dominator_monomials(E, box)) * PolyMatrix.constant(
-                np.eye(C.shape[0]), self.vars
-            )
-            total = total + size * S
-            label = "*".join(
-                f"{v}^{k}" if k > 1 else v for v, k in zip(used, key, strict=True) if k
-            )
-            for sign, s in ((-1.0, "-"), (1.0, "+")):
-                P = S + sign * E
-                for vertex, domain in self.vertices_and_domain(P, box):
-                    prog.add_sos(
-                        P.subs(vertex),
-                        domain=domain,
-                        margin=eps,
-                        name=f"{name}:S[{label}]{s}E" + _vertex_label(vertex),
-                        multiplier_degree=md,
-                    )
-        for vertex, domain in self.vertices_and_domain(total, box):
-            prog.add_sos(
-                -total.subs(vertex),
-                domain=domain,
-                margin=eps,
-                name=name + "(remainders dominated)" + _vertex_label(vertex),
-                multiplier_degree=md,
-            )
-
-    def _dominator_monomials(self, E: PolyMatrix, box: dict) -> np.ndarray:
-        """s_m's monomials: all, up to the even degree at or above E's, in the box variables E
-        uses."""
-        idx = [i for i, v in enumerate(self.vars) if v in box and E.exps[:, i].max(initial=0)]
-        degree = int(E.exps[:, idx].sum(axis=1).max(initial=0)) if idx else 0
-        return monomials(len(self.vars), degree + degree % 2, only=idx)
-
-    def vertices_and_domain(self, C: PolyMatrix, box: dict):
-        """[(vertex, domain)]: the variables C is multi-affine in (other than the SOS box's
-        own) at the vertices of their intervals; the rest of the used ones get their box."""
-        used = [v for i, v in enumerate(self.vars) if C.exps[:, i].max(initial=0) >= 1]
-        affine = [v for v in used if v not in box and C.exps[:, self.vars.index(v)].max() == 1]
-        domain = dict(box)
-        for v in used:
-            if v not in box and v not in affine:
-                domain[v] = self.boxes[v]
-        return [
-            (dict(zip(affine, c, strict=True)), domain)
-            for c in itertools.product(*(self.boxes[v] for v in affine))
-        ]
-
-
-def _vertex_label(vertex: dict) -> str:
-    if not vertex:
-        return ""
-    return "[" + ",".join(f"{k}={v:g}" for k, v in vertex.items()) + "]"

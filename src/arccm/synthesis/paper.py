@@ -18,7 +18,7 @@ class PaperFormulation(Formulation):
     mode = "paper"
 
     def c1_conditions(self, W, point, lam, beta, damping):
-        return [("C1", self.unmatched_block(W, self.A_U, self.F_U, point, lam, beta))]
+        return [("C1", self.unmatched_block(W, self.A_U, self.F_U, point, lam, beta), self.U)]
 
     def describe_basis(self) -> str:
         return (

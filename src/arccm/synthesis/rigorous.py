@@ -32,9 +32,11 @@ from .base import Formulation, Parameters
 class RigorousFormulation(Formulation):
     mode = "rigorous"
 
-    def __init__(self, spec, parameters: Parameters):
+    def __init__(self, spec, parameters: Parameters, lam=None):
         self.sweep = _sweep(spec)
-        super().__init__(spec, parameters, extra_variables=[s["variable"] for s in self.sweep])
+        super().__init__(
+            spec, parameters, extra_variables=[s["variable"] for s in self.sweep], lam=lam
+        )
         for s in self.sweep:
             self.boxes[s["variable"]] = tuple(s["box"])
         x, th = spec.symbols
@@ -71,7 +73,7 @@ class RigorousFormulation(Formulation):
         U, R = self.U, self.R
         T = self.unmatched_block(W, self.Av_U, self.Fv_U, point, lam, beta)
         if not self.sweep:
-            return [("C1-R", T)]
+            return [("C1-R", T, U)]
         dA = self.dA.subs(point)
         WR = W[R, :]
         Delta = dA[R, :] @ W + WR @ dA.T
@@ -79,7 +81,17 @@ class RigorousFormulation(Formulation):
             Delta = Delta - self.Dd_U[k].subs(point) * W.diff(self.vars[j])[R, :]
         cI = damping * PolyMatrix.constant(np.eye(len(R)), self.vars)
         C = PolyMatrix.block([[T, Delta[:, U].T], [Delta[:, U], Delta[:, R] - cI]])
-        return [("C1-R", C)]
+        return [("C1-R", C, U + R)]
+
+    def symmetry_data(self):
+        """The drift and Jacobian at ϑ (unactuated rows) and the mismatch D δ with its
+        Jacobian (every row): what C1-R is built from."""
+        n, U = self.spec.n, self.U
+        vectors = list(zip(U, self.Fv_U, strict=True)) + list(zip(U, self.Dd_U, strict=True))
+        matrices = [(self.Av_U, U, list(range(n))), (self.dA, list(range(n)), list(range(n)))]
+        if self.DDt is not None:
+            matrices.append((self.DDt, U, U))
+        return vectors, matrices
 
     def describe_basis(self) -> str:
         return (

@@ -1,0 +1,171 @@
+"""C(v) ⪯ −εI for every value of the variables C is multi-affine in: vertices or domination.
+
+C1 and C1-R are multi-affine in a set of bounded variables that are not SOS indeterminates —
+the actuated states, the swept parameters ϑ and δ, non-metric parameters, the surrogates'
+remainders. With each such v = c + r·t, t ∈ [−1, 1], write C = E₀ + Σ_m t^m E_m over the
+monomials m of t. Two treatments, each a sound certificate (docs/math.md §5):
+
+* ``vertices`` — C at every vertex of the box (exact: λ_max is convex in each t), one vertex per
+  orbit of the sign group (:mod:`.symmetry`); 2^k constraints for k variables, halved by each
+  independent sign symmetry.
+* ``dominated`` — decision matrices S_m ⪰ ±E_m (S_m a symmetric polynomial matrix on the rows
+  E_m touches) and E₀ + Σ_m S_m ⪯ −εI: since |t^m| ≤ 1, t^m E_m ⪯ S_m, so C ⪯ E₀ + Σ S_m. One
+  constraint plus at most two per monomial (one when a symmetry maps S_m + E_m onto S_m − E_m):
+  the matrix-cube relaxation (Ben-Tal & Nemirovski 2002), exact for one variable and for a
+  semidefinite E_m, conservative otherwise.
+
+``auto`` dominates the surrogates' remainders (small by construction) and keeps the states and
+parameters at their vertices while they take at most AUTO_VERTICES orbits, dominating them
+beyond. ``[metric] remainders`` (when given) decides for the remainders alone.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+
+from ..poly import PolyMatrix, monomials
+from . import symmetry
+
+TREATMENTS = ("auto", "vertices", "dominated")
+
+
+def impose_negative(form, prog, C: PolyMatrix, rows, box: dict, name: str, eps, md) -> str:
+    """Impose C(v) ⪯ −εI (``rows``: the states of C's rows); returns the treatment used."""
+    affine, domain = _split_variables(form, C, box)
+    stab = symmetry.stabilizer(C, form.generators, form.vars, form.spec.states, rows)
+    dominated = _dominated(form, affine, C, stab)
+    at_vertices = [v for v in affine if v not in dominated]
+
+    def each_vertex(P, group, label, rows_P=rows, negate=False):
+        """P (or −P) ⪰ εI at one vertex of each orbit of ``at_vertices`` that P uses."""
+        used = [v for v in at_vertices if P.exps[:, form.vars.index(v)].max(initial=0)]
+        own = symmetry.stabilizer(P, group, form.vars, form.spec.states, rows_P)
+        for vertex in _vertices(form, used, own):
+            Pv = P.subs(vertex) if vertex else P
+            prog.add_sos(
+                -Pv if negate else Pv,
+                domain=domain,
+                margin=eps,
+                name=label + _label(vertex),
+                multiplier_degree=md,
+            )
+
+    if not dominated:
+        each_vertex(C, stab, name, negate=True)
+        return "vertices"
+    centre = np.zeros(len(form.vars))
+    radius = np.ones(len(form.vars))
+    for v in dominated:
+        lo, hi = form.boxes[v]
+        i = form.vars.index(v)
+        centre[i], radius[i] = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    parts = C.scale_variables(centre, radius).split(dominated)  # C = Σ_m t^m E_m
+    zero = (0,) * len(dominated)
+    total = parts.pop(zero) if zero in parts else PolyMatrix.constant(np.zeros(C.shape), form.vars)
+    state_of = np.array(rows)
+    for key, E in parts.items():
+        # S_m ⪰ ±E_m at every vertex of the rest; S_m shared by them, invariant
+        J = _support_rows(E)
+        mons = _dominator_monomials(form, E, box)
+        rows_J = list(state_of[J])
+        mask = symmetry.mask(mons, stab, rows_J, rows_J, form.vars, form.spec.states)
+        S = form.unit(prog.new_poly(mons, (len(J), len(J)), symmetric=True, mask=mask))
+        total = total + _embed(S, J, C.shape[0], form.vars)
+        label = "*".join(
+            f"{v}^{k}" if k > 1 else v for v, k in zip(dominated, key, strict=True) if k
+        )
+        # a symmetry of C that flips t^m maps S + E onto S − E: one of the pair suffices
+        flipped = _flips(key, dominated, stab, form.vars)
+        for sign, tag in ((1.0, "+"), (-1.0, "-"))[: 1 if flipped else 2]:
+            each_vertex(S + sign * E[J, J], stab, f"{name}:S[{label}]{tag}E", rows_J)
+    each_vertex(total, stab, name + "(dominated)", negate=True)
+    return "dominated" if not at_vertices else f"vertices of {at_vertices}, the rest dominated"
+
+
+def _split_variables(form, C: PolyMatrix, box: dict):
+    """(affine, domain): the variables C is multi-affine in outside the SOS box ``box``, and
+    the box of C's SOS indeterminates (``box`` plus any other variable C uses non-affinely)."""
+    used = [v for i, v in enumerate(form.vars) if C.exps[:, i].max(initial=0) >= 1]
+    affine = [v for v in used if v not in box and C.exps[:, form.vars.index(v)].max() == 1]
+    domain = dict(box)
+    for v in used:
+        if v not in box and v not in affine:
+            domain[v] = form.boxes[v]
+    return affine, domain
+
+
+def _vertices(form, affine, stab) -> list[dict]:
+    """The vertices of the affine variables' box, one per orbit of the sign group."""
+    vertices = [
+        dict(zip(affine, c, strict=True))
+        for c in itertools.product(*(form.boxes[v] for v in affine))
+    ]
+    return symmetry.orbit_representatives(vertices, stab, form.vars)
+
+
+#: under "auto", the states and parameters stay at their vertices up to this many orbits
+AUTO_VERTICES = 4
+
+
+def _dominated(form, affine, C: PolyMatrix, stab) -> list[str]:
+    """The affine variables to dominate: ``[synthesis] uncertainty`` (``[metric] remainders``
+    for the remainders, when given). Under ``auto``: the surrogates' remainders are dominated
+    (their E_m are of the size of the remainder bounds, so domination costs almost nothing);
+    the states and parameters stay at their vertices (exact) while those take at most
+    AUTO_VERTICES orbits, and are dominated beyond (so the count grows linearly, not as 2^k)."""
+    rem = form.spec.metric.remainders
+    forced = {v: rem for v in affine if v in form.remainders and rem is not None}
+    how = form.uncertainty
+    if how != "auto":
+        return [v for v in affine if forced.get(v, how) == "dominated"]
+    small = [
+        v for v in affine if v in form.remainders and forced.get(v, "dominated") == "dominated"
+    ]
+    large = [v for v in affine if v not in form.remainders]
+    if len(_vertices(form, large, stab)) > AUTO_VERTICES:
+        return small + large
+    return small
+
+
+def _support_rows(E: PolyMatrix) -> np.ndarray:
+    """The rows (= columns) in which E has a nonzero entry."""
+    r, c = E.shape
+    coef = E.coef.tocsr()
+    coef.eliminate_zeros()
+    idx = np.nonzero(np.diff(coef.indptr))[0] % (r * c)
+    return np.unique(np.concatenate([idx // c, idx % c]))
+
+
+def _dominator_monomials(form, E: PolyMatrix, box: dict) -> np.ndarray:
+    """S_m's monomials, in the box variables E_m uses: each variable's degree and the total
+    degree at most E_m's (S_m ± E_m ⪰ 0 is needed on the box only, so odd degrees are fine,
+    and S_m adds no monomial to the main condition that C itself does not have)."""
+    idx = [i for i, v in enumerate(form.vars) if v in box and E.exps[:, i].max(initial=0)]
+    if not idx:
+        return np.zeros((1, len(form.vars)), dtype=np.int64)
+    mons = monomials(len(form.vars), int(E.exps[:, idx].sum(axis=1).max()), only=idx)
+    return mons[np.all(mons[:, idx] <= E.exps[:, idx].max(axis=0), axis=1)]
+
+
+def _embed(S: PolyMatrix, J, n: int, variables) -> PolyMatrix:
+    """The n × n matrix with S in rows and columns J, zero elsewhere."""
+    P = np.zeros((n, len(J)))
+    P[J, np.arange(len(J))] = 1.0
+    Pm = PolyMatrix.constant(P, variables)
+    return Pm @ S @ Pm.T
+
+
+def _flips(key, dominated, stab, variables) -> bool:
+    """Whether some symmetry of C changes the sign of the monomial t^key."""
+    if stab.shape[0] == 0:
+        return False
+    cols = [variables.index(v) for v, k in zip(dominated, key, strict=True) if k % 2]
+    return bool(np.any(stab[:, cols].sum(axis=1) % 2))
+
+
+def _label(vertex: dict) -> str:
+    if not vertex:
+        return ""
+    return "[" + ",".join(f"{k}={v:g}" for k, v in vertex.items()) + "]"
