@@ -71,7 +71,7 @@ class SynthesisOptions:
     w_hi: float = 1.0
     # ε in C1 ⪯ −εI etc., relative: ε = margin·w_lo for the bounds, ·2λ·w_lo for C1,
     # ·μ·w_lo for C3 (Formulation.margins)
-    margin: float = 1e-2
+    margin: float = 3e-2
     gamma_min: float = 1e-3  # lower bound on γ (upper bound 1/γ_min on β = 1/γ)
     matched_damping: float = 1.0  # c in paper mode: C1's matched block is −c I (docs/math.md)
     max_damping: float = 30.0  # rigorous mode: c is a decision variable in [0, max_damping]

@@ -62,11 +62,18 @@ class SynthesisResult:
         )
 
 
-# Clarabel's 1e-8 defaults stall near the end on large grids ("AlmostSolved" after 22
-# iterations on the 21×21 example); 1e-6 ends "Solved" in 18. What a result rests on is the
-# certificate check (deficit <= margin = 1e-3), which 1e-6 passes with deficits of 1e-13.
-_SOLVER_DEFAULTS = {"clarabel": {"tol_gap_abs": 1e-6, "tol_gap_rel": 1e-6, "tol_feas": 1e-6}}
-_TIGHTER = {"clarabel": {"tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "tol_feas": 1e-7}}
+# Solver tolerances: the margins are relative (a few % of the scale they protect, e.g. 3e-4 at
+# w_lo = 0.01), and the certificate check needs deficits below them. Clarabel at 1e-7 gives
+# deficits of about 5e-5 on the example (1e-6: 1e-3, rejected; 1e-8: 4e-7 but 70 % more
+# iterations); a solve that misses by at most 100x is repeated at 1e-8, then at 1e-9.
+_SOLVER_DEFAULTS = {"clarabel": {"tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "tol_feas": 1e-7}}
+_TIGHTER = {
+    "clarabel": [
+        {"tol_gap_abs": 1e-8, "tol_gap_rel": 1e-8, "tol_feas": 1e-8},
+        {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9},
+    ]
+}
+NEAR_MISS = 100.0  # deficits within this factor of the margins: solve again, tighter
 
 
 def formulation(
@@ -184,16 +191,17 @@ def synthesize(
             )
             raise ArccmError(f"{spec.source}: {exc}{hint}") from None
         verdict = judge(program, res)
-        fails = [c for c in verdict.certificates if not c["certified"]]
-        near = bool(fails) and all(
-            not c["unboxed"] and c["deficit"] <= 10 * c["margin"] for c in fails
-        )
-        if near and solver in _TIGHTER:
-            # within 10x of the margins at this tolerance: one more solve, 10x tighter
-            say(f"  {verdict.reason}; solving again with 10x tighter tolerances")
-            first = res.output.solve_time
-            res = program.sos.solve(solver, verbose=verbose, **{**settings, **_TIGHTER[solver]})
-            res.output.solve_time += first
+        for tighter in _TIGHTER.get(solver, []):
+            fails = [c for c in verdict.certificates if not c["certified"]]
+            if not fails or not all(
+                not c["unboxed"] and c["deficit"] <= NEAR_MISS * c["margin"] for c in fails
+            ):
+                break
+            # a near miss at this tolerance: solve again, 10x tighter
+            say(f"  {verdict.reason}; solving again at tolerance {tighter['tol_feas']:g}")
+            spent = res.output.solve_time
+            res = program.sos.solve(solver, verbose=verbose, **{**settings, **tighter})
+            res.output.solve_time += spent
             verdict = judge(program, res)
         if final and res.output.x is None and not res.status.startswith("infeasible"):
             verdict.reason += _diagnosis(program.sos.best_margin(solver, **settings))
