@@ -225,7 +225,9 @@ def test_a_signal_stops_a_solve_promptly_leaves_no_solver_and_keeps_the_old_file
     line = ""
     while "arccm synthesize:" not in line and time.perf_counter() - t0 < 60:
         line = proc.stderr.readline()
-    time.sleep(3.0)  # inside the solve (its formulation takes about 1 s)
+    while len(_alive_in_session(proc.pid)) < 2 and time.perf_counter() - t0 < 60:
+        time.sleep(0.2)  # until the solver child runs (the formulation takes a few seconds)
+    time.sleep(0.5)
     assert len(_alive_in_session(proc.pid)) == 2  # arccm and its solver child
     proc.send_signal(sig)
     t1 = time.perf_counter()

@@ -277,9 +277,11 @@ def test_mu_bisection_finds_the_smallest_feasible_mu():
         toy_spec(lam=0.3, mu=[1e-4, 3.0], bisection_steps=3), progress=quiet
     )
     tried = [(s["mu"], s["accepted"]) for s in result.search[:-1]]
-    assert tried[0] == (1e-4, False) and tried[1] == (3.0, True)  # hard end fails, easy end works
-    infeasible = [m for m, ok in tried if not ok]
-    assert metric.mu > max(infeasible)  # the answer is above every μ that failed
+    assert tried[0][0] == 1e-4  # the hard end first: with the margins relative to μ·w_lo, a
+    # W independent of θ makes even μ = 1e-4 feasible here, and then it is the answer
+    accepted = [m for m, ok in tried if ok] + [metric.mu]
+    assert metric.mu == min(accepted)
+    assert all(m < metric.mu for m, ok in tried if not ok)  # below every μ that failed
     report = verify(metric, samples=5000)
     assert report.realised_mu <= metric.mu + 1e-9
 
@@ -337,13 +339,13 @@ def test_general_constant_b_two_inputs_acting_together(tmp_path):
 def test_condition_objective_reaches_the_closed_form_bound():
     """ẋ1 = −x1 − x1³, ẋ2 = u at λ = 0.8: a constant W = wI is feasible, so the smallest
     certified condition bound is 1 — the imposed bounds are w_lo + ε and w_hi − ε (w_lo = 0.01,
-    ε = 1e-2·w_lo), and the certified ones absorb the margins: both are w."""
+    ε = 3e-2·w_lo), and the certified ones absorb the margins: both are w."""
     data = json.loads(json.dumps(CUBIC))
     data["synthesis"] = {"lam": 0.8, "objective": "condition"}
     metric, result = synthesize(parse_spec(data), progress=quiet)
     assert result.solver["objective"] == "condition"
     assert result.solver["condition_bound"] == pytest.approx(1.0, abs=1e-4)
-    assert result.solver["imposed_bounds"]["w_hi"] == pytest.approx(0.0102, rel=1e-4)
+    assert result.solver["imposed_bounds"]["w_hi"] == pytest.approx(0.0106, rel=1e-4)
     assert metric.w_hi == pytest.approx(metric.w_lo, rel=1e-4)
     assert verify(metric, samples=2000).ok
     data["synthesis"]["objective"] = "gamma"

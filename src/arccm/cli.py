@@ -15,6 +15,7 @@ from pathlib import Path
 
 from . import __version__
 from .errors import ArccmError, Interrupted, SynthesisFailed, printable
+from .limits import exceeded, limit
 
 
 def _interval_or_number(text: str):
@@ -59,6 +60,10 @@ def cmd_synthesize(args) -> int:
     from .synthesis import synthesize
     from .verify import verify
 
+    if args.lam_sweep is not None:
+        return _sweep(args)
+    if args.workers is not None or args.scheduler is not None:
+        raise ArccmError("--workers and --scheduler run a --lam-sweep; add --lam-sweep LOW:HIGH:N")
     check_output_file(args.output)
     spec = load_spec(args.spec)
     parameters_as = args.parameters_as or spec.metric.parameters_as
@@ -94,6 +99,52 @@ def cmd_synthesize(args) -> int:
         f"synthesis {result.timings['total_s']:.1f} s; wrote {args.output}"
     )
     return 0 if report.ok else 1
+
+
+def _sweep(args) -> int:
+    from .files import check_output_dir
+    from .spec import load_spec, parse_spec
+    from .sweep import best, parse_sweep, run_sweep
+
+    if args.lam is not None:
+        raise ArccmError("give --lam or --lam-sweep, not both")
+    lams = parse_sweep(args.lam_sweep)
+    out = Path("sweep" if args.output == "metric.json" else args.output)
+    check_output_dir(out)
+    if args.workers is not None and args.workers > limit("workers"):
+        raise ArccmError(exceeded("workers", args.workers, "--workers"))
+    spec = load_spec(args.spec)
+    for key in ("mode", "parameters_as", "solver", "mu", "adaptation_rate"):
+        value = getattr(args, key)
+        if value is not None:  # the overrides go into the spec each task reads
+            table = "metric" if key == "parameters_as" else "synthesis"
+            spec.raw.setdefault(table, {})[key] = value
+    spec = parse_spec(spec.raw, spec.source)
+    rows = run_sweep(
+        spec,
+        lams,
+        out,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        samples=args.samples,
+        seed=args.seed,
+        progress=None if not args.quiet else (lambda s: None),
+    )
+    print(f"{'lam':>8} {'status':>14} {'gamma':>10} {'cond':>10} {'tube':>10} {'c':>8} {'s':>7}")
+    for r in rows:
+        print(
+            f"{r['lam']:>8.4g} {r['status']:>14} {r.get('gamma', float('nan')):>10.5g} "
+            f"{r.get('condition_bound', float('nan')):>10.5g} {r.get('tube', float('nan')):>10.4g} "
+            f"{r.get('matched_damping', float('nan')):>8.4g} {r['seconds']:>7.1f}"
+        )
+    choice = best(rows)
+    if choice is None:
+        print(f"arccm: no lam of the sweep was certified; wrote {out}/sweep.csv", file=sys.stderr)
+        return 1
+    print(
+        f"best: lam = {choice['lam']:.6g} ({out / choice['metric']}); wrote {out}/: sweep.csv, sweep.png"
+    )
+    return 0
 
 
 def _save(metric, path) -> None:
@@ -365,6 +416,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the final check")
     s.add_argument("--solver-log", action="store_true", help="print the solver's iteration log")
+    s.add_argument(
+        "--lam-sweep",
+        metavar="LOW:HIGH:N",
+        help="solve N values of lam on Dask; -o is then a folder (default: sweep)",
+    )
+    sweep_where = s.add_mutually_exclusive_group()
+    sweep_where.add_argument(
+        "--workers", type=_positive_int, help="--lam-sweep: local Dask workers (default: cores)"
+    )
+    sweep_where.add_argument(
+        "--scheduler", help="--lam-sweep: address of an existing Dask scheduler, tcp://host:port"
+    )
     s.add_argument("-q", "--quiet", action="store_true", help="only the final line")
     s.set_defaults(func=cmd_synthesize)
 

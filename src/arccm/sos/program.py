@@ -69,6 +69,9 @@ class SOSConstraint:
     margin: float = 0.0  # P ⪰ margin·I is what was asked; the certificate is checked against it
     unboxed: tuple[str, ...] = ()  # variables P depends on that have no box
     auxiliary: bool = False  # a bound on decision values only (e.g. β ≥ 0), not a certificate
+    # constraints that certify one condition together ((group, part)): see Verdict in
+    # arccm.synthesis.acceptance; None for a constraint that stands alone
+    group: tuple[str, str] | None = None
 
     @property
     def n_rows(self) -> int:
@@ -210,6 +213,7 @@ class SOSProgram:
         name: str = "",
         multiplier_degree: int | None = None,
         auxiliary: bool = False,
+        group: tuple[str, str] | None = None,
     ) -> SOSConstraint:
         """P(v) − margin·I ⪰ 0 for all v in ``domain`` (a box; None: everywhere).
 
@@ -277,6 +281,7 @@ class SOSProgram:
             margin=float(margin),
             unboxed=unboxed,
             auxiliary=auxiliary,
+            group=group,
         )
         self.constraints.append(con)
         return con
@@ -464,9 +469,12 @@ def _interruptible(solve):
     child ignores SIGINT (and dies with its parent, :func:`_die_with_parent`), the parent
     polls; on KeyboardInterrupt, SIGTERM or SIGHUP (:class:`arccm.errors.Interrupted`) the
     child is killed and the exception propagates (nothing is written after it). Without
-    ``fork`` it runs in-process.
+    ``fork``, or in a daemonic process (a Dask worker, which may not have children), it runs
+    in-process.
     """
-    if "fork" not in multiprocessing.get_all_start_methods():
+    if "fork" not in multiprocessing.get_all_start_methods() or (
+        multiprocessing.current_process().daemon
+    ):
         return solve()
     ctx = multiprocessing.get_context("fork")
     receive, send = ctx.Pipe(duplex=False)

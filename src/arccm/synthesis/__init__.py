@@ -197,12 +197,15 @@ def synthesize(
                 not c["unboxed"] and c["deficit"] <= NEAR_MISS * c["margin"] for c in fails
             ):
                 break
-            # a near miss at this tolerance: solve again, 10x tighter
+            # a near miss at this tolerance: solve again, 10x tighter (while that helps)
             say(f"  {verdict.reason}; solving again at tolerance {tighter['tol_feas']:g}")
-            spent = res.output.solve_time
+            spent, worst = res.output.solve_time, max(c["deficit"] for c in fails)
             res = program.sos.solve(solver, verbose=verbose, **{**settings, **tighter})
             res.output.solve_time += spent
             verdict = judge(program, res)
+            still = [c["deficit"] for c in verdict.certificates if not c["certified"]]
+            if still and max(still) > 0.5 * worst:
+                break  # the tighter solve did not get closer: no third one
         if final and res.output.x is None and not res.status.startswith("infeasible"):
             verdict.reason += _diagnosis(program.sos.best_margin(solver, **settings))
         steps.append(

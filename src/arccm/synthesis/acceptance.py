@@ -31,11 +31,36 @@ class Verdict:
         return sum(c["certified"] for c in self.certificates)
 
 
+def group_slack(certs: list[dict]) -> dict[str, float]:
+    """The slack of each dominated condition, from its constraints' own (docs/math.md §5).
+
+    With S_m ± E_m ⪰ s_m I and −(E₀ + Σ_m S_m) ⪰ s₀ I (each s = ε − deficit, from its
+    certificate; s_m the smaller of the pair, or the one imposed when a symmetry maps them onto
+    each other), S'_m = S_m − s_m I satisfies S'_m ± E_m ⪰ 0, so t^m E_m ⪯ S'_m and
+    C ⪯ E₀ + Σ S'_m ⪯ −(s₀ + Σ_m s_m) I: the condition holds when that sum is ≥ 0, even if
+    one constraint alone misses its margin."""
+    parts: dict[str, dict[str, float]] = {}
+    for c in certs:
+        if c.get("group") is None:
+            continue
+        group, part = c["group"]
+        slack = c["margin"] - c["deficit"]
+        table = parts.setdefault(group, {})
+        table[part] = min(table.get(part, slack), slack)
+    return {g: sum(table.values()) for g, table in parts.items()}
+
+
 def judge(program: Program, result) -> Verdict:
     """Check a solve of ``program``: certificates of every non-auxiliary constraint, β > 0."""
     if result.output.x is None:
         return Verdict(False, f"solver status '{result.status}' ({result.output.raw_status})")
-    certs = [result.certificate(c) for c in program.sos.constraints if not c.auxiliary]
+    constraints = [c for c in program.sos.constraints if not c.auxiliary]
+    certs = [result.certificate(c) | {"group": c.group} for c in constraints]
+    slack = group_slack(certs)
+    for c in certs:
+        if c["group"] is not None and not c["unboxed"]:
+            c["group_slack"] = slack[c["group"][0]]
+            c["certified"] = slack[c["group"][0]] >= 0
     beta = result.scalar(program.beta) if program.beta is not None else None
     damping = _value(result, program.damping)
     w_hi = _value(result, program.w_hi)

@@ -132,7 +132,7 @@ class Formulation:
         self.DDt = self.poly(DU * DU.T) if DU is not None and any(DU) else None
         self.box_U = {spec.states[i]: spec.domain[spec.states[i]] for i in self.U}
         self.uncertainty = spec.synthesis.uncertainty
-        self.treatments: dict[str, str] = {}  # condition -> how its affine variables were covered
+        self.treatments: dict[str, dict] = {}  # condition -> how its affine variables are covered
         #: boxes of every variable that may be put at vertices or become an indeterminate
         self.boxes = {**spec.domain, **spec.parameters}
         for sur in self.surrogates:
@@ -246,9 +246,18 @@ class Formulation:
         raise NotImplementedError
 
     def record(self) -> dict:
-        rec = {"grid": self.parameters.record()}
+        opts = self.spec.synthesis
+        rec = {
+            "grid": self.parameters.record(),
+            "uncertainty": dict(self.treatments),
+            "symmetry": [
+                [v for v, g in zip(self.vars, gen, strict=True) if g] for gen in self.generators
+            ],
+            "multiplier_degree": {None: "full"}.get(opts.multiplier_degree, opts.multiplier_degree),
+        }
         if self.surrogates:
             rec["surrogates"] = [s.record() for s in self.surrogates]
+            rec["surrogate_tolerance"] = self.surrogate_tolerance
         return rec
 
     # ---- the program --------------------------------------------------------------------
@@ -308,8 +317,7 @@ class Formulation:
             at = f"@{g}" if len(points) > 1 else ""
             Wg = W.subs(point)
             for name, C, rows in self.c1_conditions(Wg, point, lam, beta, damping):
-                how = uncertainty.impose_negative(self, prog, C, rows, box, f"{name}{at}", eps, md)
-                self.treatments[name] = how
+                uncertainty.impose_negative(self, prog, C, rows, box, f"{name}{at}", eps, md)
             eb = margins["bounds"]
             prog.add_sos(Wg - lo, domain=box, margin=eb, name=f"W>=w_lo{at}", multiplier_degree=md)
             prog.add_sos(hi - Wg, domain=box, margin=eb, name=f"W<=w_hi{at}", multiplier_degree=md)

@@ -35,11 +35,18 @@ def impose_negative(form, prog, C: PolyMatrix, rows, box: dict, name: str, eps, 
     """Impose C(v) ⪯ −εI (``rows``: the states of C's rows); returns the treatment used."""
     affine, domain = _split_variables(form, C, box)
     stab = symmetry.stabilizer(C, form.generators, form.vars, form.spec.states, rows)
-    dominated = _dominated(form, affine, C, stab)
+    dominated, why = _dominated(form, affine, C, stab)
     at_vertices = [v for v in affine if v not in dominated]
+    if not dominated:
+        how = "vertices"
+    else:
+        how = "dominated" if not at_vertices else f"vertices of {at_vertices}, the rest dominated"
+    form.treatments[name] = {"treatment": how, "why": why}
 
-    def each_vertex(P, group, label, rows_P=rows, negate=False):
-        """P (or −P) ⪰ εI at one vertex of each orbit of ``at_vertices`` that P uses."""
+    def each_vertex(P, group, label, rows_P=rows, negate=False, part=None):
+        """P (or −P) ⪰ εI at one vertex of each orbit of ``at_vertices`` that P uses; with
+        no vertex variable, the constraints of one dominated condition form a group whose
+        slacks add up (arccm.synthesis.acceptance.group_slack)."""
         used = [v for v in at_vertices if P.exps[:, form.vars.index(v)].max(initial=0)]
         own = symmetry.stabilizer(P, group, form.vars, form.spec.states, rows_P)
         for vertex in _vertices(form, used, own):
@@ -50,11 +57,12 @@ def impose_negative(form, prog, C: PolyMatrix, rows, box: dict, name: str, eps, 
                 margin=eps,
                 name=label + _label(vertex),
                 multiplier_degree=md,
+                group=(name, part) if part is not None and not at_vertices else None,
             )
 
     if not dominated:
         each_vertex(C, stab, name, negate=True)
-        return "vertices"
+        return how
     centre = np.zeros(len(form.vars))
     radius = np.ones(len(form.vars))
     for v in dominated:
@@ -79,9 +87,9 @@ def impose_negative(form, prog, C: PolyMatrix, rows, box: dict, name: str, eps, 
         # a symmetry of C that flips t^m maps S + E onto S − E: one of the pair suffices
         flipped = _flips(key, dominated, stab, form.vars)
         for sign, tag in ((1.0, "+"), (-1.0, "-"))[: 1 if flipped else 2]:
-            each_vertex(S + sign * E[J, J], stab, f"{name}:S[{label}]{tag}E", rows_J)
-    each_vertex(total, stab, name + "(dominated)", negate=True)
-    return "dominated" if not at_vertices else f"vertices of {at_vertices}, the rest dominated"
+            each_vertex(S + sign * E[J, J], stab, f"{name}:S[{label}]{tag}E", rows_J, part=label)
+    each_vertex(total, stab, name + "(dominated)", negate=True, part="")
+    return how
 
 
 def _split_variables(form, C: PolyMatrix, box: dict):
@@ -109,24 +117,34 @@ def _vertices(form, affine, stab) -> list[dict]:
 AUTO_VERTICES = 4
 
 
-def _dominated(form, affine, C: PolyMatrix, stab) -> list[str]:
-    """The affine variables to dominate: ``[synthesis] uncertainty`` (``[metric] remainders``
-    for the remainders, when given). Under ``auto``: the surrogates' remainders are dominated
-    (their E_m are of the size of the remainder bounds, so domination costs almost nothing);
-    the states and parameters stay at their vertices (exact) while those take at most
-    AUTO_VERTICES orbits, and are dominated beyond (so the count grows linearly, not as 2^k)."""
+def _dominated(form, affine, C: PolyMatrix, stab) -> tuple[list[str], str]:
+    """(the affine variables to dominate, why): ``[synthesis] uncertainty``
+    (``[metric] remainders`` for the remainders, when given). Under ``auto``: the surrogates'
+    remainders are dominated (their E_m are of the size of the remainder bounds, so domination
+    costs almost nothing); the states and parameters stay at their vertices (exact) while
+    those take at most AUTO_VERTICES orbits, and are dominated beyond (so the count grows
+    linearly, not as 2^k)."""
     rem = form.spec.metric.remainders
     forced = {v: rem for v in affine if v in form.remainders and rem is not None}
     how = form.uncertainty
     if how != "auto":
-        return [v for v in affine if forced.get(v, how) == "dominated"]
+        chosen = [v for v in affine if forced.get(v, how) == "dominated"]
+        return chosen, f"uncertainty = {how!r}"
     small = [
         v for v in affine if v in form.remainders and forced.get(v, "dominated") == "dominated"
     ]
     large = [v for v in affine if v not in form.remainders]
-    if len(_vertices(form, large, stab)) > AUTO_VERTICES:
-        return small + large
-    return small
+    orbits = len(_vertices(form, large, stab))
+    if orbits > AUTO_VERTICES:
+        return small + large, (
+            f"auto: the {len(large)} states and parameters C is affine in take {orbits} vertex "
+            f"orbits > {AUTO_VERTICES}, so they are dominated"
+        )
+    return small, (
+        f"auto: the {len(large)} states and parameters C is affine in take {orbits} vertex "
+        f"orbits <= {AUTO_VERTICES}, so they stay at their vertices (exact)"
+        + (f"; the {len(small)} remainders are dominated" if small else "")
+    )
 
 
 def _support_rows(E: PolyMatrix) -> np.ndarray:

@@ -1,0 +1,233 @@
+"""A λ sweep: one synthesis per λ of a grid, on Dask, and the trade-off it traces.
+
+``arccm synthesize SPEC --lam-sweep LOW:HIGH:N -o DIR`` solves the N programs (λ = LOW … HIGH,
+evenly spaced) on the campaign's Dask backend (a local cluster of ``--workers K``, or an
+existing ``--scheduler``; one worker runs them in this process), each with its own closing
+check, and writes into DIR every certified metric (``metric_lam_<λ>.json``), ``sweep.csv``
+(one row per λ) and ``sweep.png`` (the certified γ or condition bound against λ, and the
+tube size of the CCM literature, √(w_hi/w_lo)/λ, beside it). The best λ is the one with the
+smallest tube (condition objective) or the smallest steady-state energy bound γ/ρ̄ with
+ρ̄ = 2λ − μ·r (gamma objective; r the declared adaptation rate, 0 when none).
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import io
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ArccmError, printable
+from .files import staged
+from .limits import exceeded, limit
+
+COLUMNS = (
+    "lam",
+    "status",
+    "gamma",
+    "condition_bound",
+    "rho_bar",
+    "tube",
+    "matched_damping",
+    "verified",
+    "seconds",
+    "metric",
+    "message",
+)
+
+
+def parse_sweep(text: str) -> np.ndarray:
+    """λ values from ``LOW:HIGH:N`` (0 < LOW < HIGH, 2 ≤ N)."""
+    try:
+        low, high, n = text.split(":")
+        low, high, count = float(low), float(high), int(n)
+    except ValueError:
+        raise ArccmError(
+            f"--lam-sweep {text!r}: give LOW:HIGH:N, e.g. --lam-sweep 0.2:1.0:9"
+        ) from None
+    if not (math.isfinite(low) and math.isfinite(high) and 0 < low < high):
+        raise ArccmError(f"--lam-sweep {text!r}: need 0 < LOW < HIGH")
+    if count < 2:
+        raise ArccmError(f"--lam-sweep {text!r}: need N >= 2 values of lam")
+    if count > limit("sweep_points"):
+        raise ArccmError(exceeded("sweep_points", count, "--lam-sweep N"))
+    return np.linspace(low, high, count)
+
+
+def solve_one(raw: dict, source: str, lam: float, samples: int, seed: int) -> dict:
+    """One synthesis at ``lam`` (a Dask task): the row of the table and the metric file's
+    content, or the reason nothing was certified. Never raises for a failed synthesis."""
+    from .spec import parse_spec
+    from .synthesis import synthesize
+    from .verify import verify
+
+    t0 = time.perf_counter()
+    row = {"lam": float(lam)}
+    try:
+        spec = parse_spec(copy.deepcopy(raw), source)
+        metric, result = synthesize(spec, lam=float(lam), progress=lambda s: None)
+        report = verify(metric, samples=samples, seed=seed)
+        metric.record["verification"] = report.to_dict()
+    except ArccmError as exc:
+        row.update(status="not certified", message=str(exc), seconds=time.perf_counter() - t0)
+        return row
+    cond = metric.w_hi / metric.w_lo
+    rate = spec.synthesis.adaptation_rate or 0.0
+    row.update(
+        status="certified" if report.ok else "verify failed",
+        gamma=metric.gamma,
+        condition_bound=cond,
+        rho_bar=2 * metric.lam - metric.mu * rate,
+        tube=math.sqrt(cond) / metric.lam,
+        matched_damping=metric.matched_damping,
+        verified=bool(report.ok),
+        seconds=time.perf_counter() - t0,
+        message="",
+        file=metric.to_dict(),
+        objective=result.solver["objective"],
+    )
+    return row
+
+
+def best(rows: list[dict]) -> dict | None:
+    """The certified row with the smallest tube (condition) or γ/ρ̄ (gamma objective)."""
+    ok = [r for r in rows if r["status"] == "certified"]
+    if not ok:
+        return None
+    if ok[0]["objective"] == "condition":
+        return min(ok, key=lambda r: r["tube"])
+    positive = [r for r in ok if r["rho_bar"] > 0]
+    return min(positive, key=lambda r: r["gamma"] / r["rho_bar"]) if positive else None
+
+
+def run_sweep(
+    spec, lams, out: Path, *, workers=None, scheduler=None, samples=100_000, seed=0, progress=None
+) -> list[dict]:
+    """Solve every λ, write the metrics, the table and the figure; returns the rows."""
+    say = progress or (lambda s: print(s, file=sys.stderr, flush=True))
+    raw, source = spec.raw, spec.source
+    say(
+        f"arccm synthesize: {printable(spec.name)}: lam sweep over {len(lams)} values "
+        f"{lams[0]:g} .. {lams[-1]:g}"
+    )
+    rows = []
+    t0 = time.perf_counter()
+
+    def arrived(row):
+        rows.append(row)
+        what = (
+            f"gamma {row['gamma']:.5g}, condition bound {row['condition_bound']:.5g}"
+            if "gamma" in row
+            else row["message"][:120]
+        )
+        say(
+            f"  lam = {row['lam']:.4g}: {row['status']}, {what} ({len(rows)}/{len(lams)}, "
+            f"{time.perf_counter() - t0:.0f} s)"
+        )
+
+    if scheduler is None and (workers or 1) == 1:
+        for lam in lams:
+            arrived(solve_one(raw, source, lam, samples, seed))
+    else:
+        from .campaign import _client
+
+        client, cluster = _client(min(workers or limit("workers"), len(lams)), scheduler)
+        try:
+            from dask.distributed import as_completed
+
+            futures = [
+                client.submit(solve_one, raw, source, float(lam), samples, seed, pure=False)
+                for lam in lams
+            ]
+            for fut in as_completed(futures):
+                arrived(fut.result())
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    rows.sort(key=lambda r: r["lam"])
+    _write(rows, out)
+    return rows
+
+
+def _write(rows, out: Path) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    with staged() as stage:
+        for r in rows:
+            if "file" in r:
+                r["metric"] = f"metric_lam_{r['lam']:.6g}.json"
+                text = _json(r["file"])
+                stage.write(out / r["metric"], lambda tmp, text=text: tmp.write_text(text))
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(COLUMNS)
+        for r in rows:
+            w.writerow([_cell(r.get(c, "")) for c in COLUMNS])
+        stage.write(out / "sweep.csv", lambda tmp: tmp.write_text(buf.getvalue()))
+        fig = figure(rows)
+        if fig is not None:
+            stage.write(
+                out / "sweep.png", lambda tmp: fig.savefig(tmp, dpi=150, bbox_inches="tight")
+            )
+
+
+def _json(data) -> str:
+    import json
+
+    return json.dumps(data, indent=1) + "\n"
+
+
+def _cell(v):
+    if isinstance(v, float):
+        return f"{v:.8g}"
+    if isinstance(v, str):
+        return " ".join(v.split())
+    return v
+
+
+def figure(rows):
+    """The certified figure against λ (left) and the tube size √cond/λ (right)."""
+    ok = [r for r in rows if r["status"] == "certified"]
+    if not ok:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    lam = [r["lam"] for r in ok]
+    gamma_objective = ok[0]["objective"] == "gamma"
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(9, 3.4))
+    if gamma_objective:
+        ax.plot(lam, [r["gamma"] for r in ok], "o-", color="tab:blue")
+        ax.set_ylabel("certified gamma")
+    else:
+        ax.plot(lam, [r["condition_bound"] for r in ok], "o-", color="tab:blue")
+        ax.set_ylabel("certified condition bound w_hi/w_lo")
+    ax.set_xlabel("lambda (distance rate)")
+    ax.grid(True, alpha=0.3)
+    ax2.plot(lam, [r["tube"] for r in ok], "s-", color="tab:orange")
+    choice = best(rows)
+    if choice is not None:
+        ax2.plot(
+            [choice["lam"]],
+            [choice["tube"]],
+            "k*",
+            ms=12,
+            label=f"best: lambda = {choice['lam']:.3g}",
+        )
+        ax2.legend()
+    ax2.set_xlabel("lambda (distance rate)")
+    ax2.set_ylabel("tube size sqrt(w_hi/w_lo)/lambda")
+    ax2.grid(True, alpha=0.3)
+    failed = [r["lam"] for r in rows if r["status"] != "certified"]
+    for x in failed:
+        for a in (ax, ax2):
+            a.axvline(x, color="tab:red", lw=0.8, ls=":")
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,136 @@
+"""Multi-affine variables: vertices (exact) or dominated (sound, polynomial), and the figures
+that are certified — checked at samples and corners with the true functions."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import sympy
+
+from arccm import load_spec, parse_spec, synthesize, verify
+from arccm.poly import from_sympy
+from arccm.sos import SOSProgram
+from arccm.synthesis import formulation
+from arccm.synthesis.acceptance import group_slack
+
+from .conftest import ROOT, run_cli
+
+ARM = ROOT / "benchmarks" / "specs" / "flexible_link.toml"
+THREE = {
+    "name": "three",
+    "states": ["x1", "x2", "x3"],
+    "inputs": ["u"],
+    "parameters": {"a": [0.5, 1.5], "b": [-0.5, 0.5], "c": [-1.0, 1.0]},
+    "dynamics": {
+        "x1": "x2 - a*x1",
+        "x2": "-x2 + x3 + 0.5*sin(x1) + b*x1**2",
+        "x3": "-c*x3 + u",
+    },
+    "domain": {"x1": [-1.5, 1.5], "x2": [-1.5, 1.5], "x3": [-2.0, 2.0]},
+    "metric": {"degree": 2, "parameter_degree": 1},
+    "synthesis": {"lam": 0.4, "damping_slack": 0.0},
+}
+
+
+def count_c1(spec):
+    prog = formulation(spec).program(0.4, 0.5, spec.synthesis).sos
+    return sum(c.name.startswith("C1") for c in prog.constraints)
+
+
+def test_dominated_constraints_grow_linearly_and_vertices_exponentially():
+    """C1-R of THREE is affine in x3, ϑa, ϑb, δc and the two remainders of sin: 2^6 = 64
+    vertices (32 orbits) against one condition plus at most two per monomial."""
+    counts = {}
+    for how in ("vertices", "dominated", "auto"):
+        data = json.loads(json.dumps(THREE))
+        data["synthesis"]["uncertainty"] = how
+        counts[how] = count_c1(parse_spec(data))
+    assert counts["vertices"] == 32
+    assert counts["dominated"] <= 1 + 2 * 6
+    assert counts["auto"] <= counts["dominated"]  # 4 large variables: 8 orbits > 4: dominated
+
+
+def solved(how):
+    data = json.loads(json.dumps(THREE))
+    data["synthesis"]["uncertainty"] = how
+    return synthesize(parse_spec(data), progress=lambda s: None)
+
+
+def test_domination_is_sound():
+    metric, result = solved("dominated")
+    report = verify(metric, samples=5000)  # the true sin, corners included
+    assert report.ok and report.structured_points > 0
+    assert metric.record["uncertainty"]["C1-R"] == "dominated"
+
+
+@pytest.mark.slow
+def test_domination_is_never_better_than_the_vertices():
+    """3.5 min: the 32 vertex constraints are the expensive part."""
+    (mv, rv), (md, rd) = solved("vertices"), solved("dominated")
+    assert verify(mv, samples=5000).ok
+    assert md.gamma >= mv.gamma * (1 - 1e-3)  # a relaxation of the exact condition
+    assert md.gamma <= 1.25 * mv.gamma  # and not far from it on this system
+    assert rd.problem["columns"] < rv.problem["columns"]
+
+
+def test_the_arm_solves_at_the_defaults_with_its_certified_bound():
+    """The stiff flexible-link arm on |x1| ≤ π ended in numerical_error at every λ with the
+    old defaults; its certified condition bound is the ratio of W's certified bounds, and no
+    sampled eigenvalue of W lies outside them."""
+    metric, result = synthesize(load_spec(ARM), progress=lambda s: None)
+    assert result.solver["condition_bound"] == pytest.approx(metric.w_hi / metric.w_lo)
+    assert result.solver["condition_bound"] < 380  # the MATLAB code: 379, surrogate alone
+    x = np.random.default_rng(0).uniform(-1, 1, (20_000, 4)) * np.array([np.pi, 5, np.pi, 5])
+    corners = np.array(np.meshgrid(*[[-np.pi, np.pi], [-5, 5], [-np.pi, np.pi], [-5, 5]]))
+    x = np.vstack([x, corners.reshape(4, -1).T])
+    eig = np.linalg.eigvalsh(metric.W(x, np.zeros(0)))
+    assert eig[:, 0].min() >= metric.w_lo - 1e-12 and eig[:, -1].max() <= metric.w_hi + 1e-12
+    assert verify(metric, samples=5000).ok
+    margins = metric.record["sos_certificate"]["margins"]
+    assert margins["bounds"] == pytest.approx(3e-2 * 0.01)  # relative to w_lo
+    assert margins["C1"] == pytest.approx(3e-2 * 2 * 2.5 * 0.01)  # relative to 2λ·w_lo
+
+
+def test_phase_one_tells_infeasible_from_feasible():
+    x = sympy.Symbol("x")
+    prog = SOSProgram(("x",))
+    prog.add_sos(from_sympy(x**2 - 1, ("x",)), domain={"x": (-2.0, 2.0)}, margin=1e-3)
+    assert prog.best_margin() == pytest.approx(-1.001, abs=1e-3)  # x² − 1 at x = 0
+    prog = SOSProgram(("x",))
+    prog.add_sos(from_sympy(x**2 + 1, ("x",)), domain={"x": (-2.0, 2.0)}, margin=1e-3)
+    assert prog.best_margin(cap=0.5) == pytest.approx(0.5, abs=1e-6)  # feasible, capped
+
+
+def test_a_group_holds_when_its_slacks_add_up_to_zero_or_more():
+    """C ⪯ E₀ + Σ S_m ⪯ −(s₀ + Σ s_m) I: one part short of its margin is covered by the rest;
+    a pair S_m ± E_m counts with the smaller of its two slacks."""
+    certs = [
+        {"group": ("C1", ""), "margin": 1.0, "deficit": 1.5},  # s₀ = −0.5
+        {"group": ("C1", "t1"), "margin": 1.0, "deficit": 0.2},  # +0.8 ...
+        {"group": ("C1", "t1"), "margin": 1.0, "deficit": 0.6},  # ... and +0.4: counts 0.4
+        {"group": ("C1", "t2"), "margin": 1.0, "deficit": 0.9},  # +0.1
+        {"group": None, "margin": 1.0, "deficit": 0.0},
+    ]
+    assert group_slack(certs) == {"C1": pytest.approx(-0.5 + 0.4 + 0.1)}
+
+
+def test_a_lam_sweep_writes_every_metric_the_table_and_the_trade_off(tmp_path):
+    spec = tmp_path / "arm.toml"
+    spec.write_text(ARM.read_text())
+    out = tmp_path / "sweep"
+    res = run_cli(
+        "synthesize", spec, "--lam-sweep", "1.0:4.0:3", "-o", out, "--samples", "500", "-q"
+    )
+    assert res.returncode == 0, res.stderr
+    rows = (out / "sweep.csv").read_text().splitlines()
+    assert rows[0].startswith("lam,status,gamma,condition_bound") and len(rows) == 4
+    certified = [r for r in rows[1:] if ",certified," in r]
+    assert len(certified) >= 2 and (out / "sweep.png").stat().st_size > 0
+    best = res.stdout.split("best: lam = ")[1].split(" ")[0]
+    assert Path(out / f"metric_lam_{float(best):.6g}.json").exists()
+    # a larger λ costs condition: the certified bounds grow with λ where both certify
+    conds = [float(r.split(",")[3]) for r in certified]
+    assert conds == sorted(conds)
+    res = run_cli("synthesize", spec, "--lam-sweep", "1:0.5:3", "-o", out)
+    assert res.returncode == 2 and "0 < LOW < HIGH" in res.stderr
