@@ -49,6 +49,11 @@ def test_dominated_constraints_grow_linearly_and_vertices_exponentially():
     assert counts["vertices"] == 32
     assert counts["dominated"] <= 1 + 2 * 6
     assert counts["auto"] <= counts["dominated"]  # 4 large variables: 8 orbits > 4: dominated
+    form = formulation(parse_spec(THREE))
+    form.program(0.4, 0.5, form.spec.synthesis)
+    assert (
+        "8 vertex orbits > 4, so they are dominated" in form.record()["uncertainty"]["C1-R"]["why"]
+    )
 
 
 def solved(how):
@@ -61,7 +66,10 @@ def test_domination_is_sound():
     metric, result = solved("dominated")
     report = verify(metric, samples=5000)  # the true sin, corners included
     assert report.ok and report.structured_points > 0
-    assert metric.record["uncertainty"]["C1-R"] == "dominated"
+    assert metric.record["uncertainty"]["C1-R"] == {
+        "treatment": "dominated",
+        "why": "uncertainty = 'dominated'",
+    }
 
 
 @pytest.mark.slow
