@@ -2,6 +2,7 @@
 that are certified — checked at samples and corners with the true functions."""
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,7 @@ from arccm.poly import from_sympy
 from arccm.sos import SOSProgram
 from arccm.synthesis import formulation
 from arccm.synthesis.acceptance import group_slack
+from arccm.synthesis.uncertainty import AUTO_PREFERENCE
 
 from .conftest import ROOT, run_cli
 
@@ -48,12 +50,18 @@ def test_dominated_constraints_grow_linearly_and_vertices_exponentially():
         counts[how] = count_c1(parse_spec(data))
     assert counts["vertices"] == 32
     assert counts["dominated"] <= 1 + 2 * 6
-    assert counts["auto"] <= counts["dominated"]  # 4 large variables: 8 orbits > 4: dominated
+    assert counts["auto"] == counts["dominated"]
     form = formulation(parse_spec(THREE))
     form.program(0.4, 0.5, form.spec.synthesis)
-    assert (
-        "8 vertex orbits > 4, so they are dominated" in form.record()["uncertainty"]["C1-R"]["why"]
-    )
+    record = form.record()["uncertainty"]["C1-R"]
+    assert record["treatment"] == "dominated"
+    # the estimated costs are recorded, in the order of exactness, and grow with the vertices
+    costs = re.search(r"estimated solver cost: (.*)\)$", record["why"]).group(1)
+    labels = [part.rsplit(" ", 1)[0] for part in costs.split(", ")]
+    values = [float(part.rsplit(" ", 1)[1]) for part in costs.split(", ")]
+    assert labels == ["vertices", "remainders dominated", "dominated"]
+    assert values[0] > values[1] > values[2]
+    assert values[1] > AUTO_PREFERENCE * values[2]  # hence "dominated" was taken
 
 
 def solved(how):

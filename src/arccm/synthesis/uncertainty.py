@@ -26,6 +26,8 @@ import itertools
 import numpy as np
 
 from ..poly import PolyMatrix, monomials
+from ..sos import SOSProgram
+from ..sos.conic import svec_size
 from . import symmetry
 
 TREATMENTS = ("auto", "vertices", "dominated")
@@ -35,13 +37,20 @@ def impose_negative(form, prog, C: PolyMatrix, rows, box: dict, name: str, eps, 
     """Impose C(v) ⪯ −εI (``rows``: the states of C's rows); returns the treatment used."""
     affine, domain = _split_variables(form, C, box)
     stab = symmetry.stabilizer(C, form.generators, form.vars, form.spec.states, rows)
-    dominated, why = _dominated(form, affine, C, stab)
+    dominated, why = _dominated(form, prog, affine, C, rows, domain, box, stab, name, eps, md)
+    how = _impose(form, prog, C, rows, affine, dominated, domain, box, stab, name, eps, md)
+    form.treatments[name] = {"treatment": how, "why": why}
+    return how
+
+
+def _impose(form, prog, C, rows, affine, dominated, domain, box, stab, name, eps, md) -> str:
+    """The constraints of one treatment: ``dominated`` variables dominated, the rest of
+    ``affine`` at their vertices (one per orbit)."""
     at_vertices = [v for v in affine if v not in dominated]
     if not dominated:
         how = "vertices"
     else:
         how = "dominated" if not at_vertices else f"vertices of {at_vertices}, the rest dominated"
-    form.treatments[name] = {"treatment": how, "why": why}
 
     def each_vertex(P, group, label, rows_P=rows, negate=False, part=None):
         """P (or −P) ⪰ εI at one vertex of each orbit of ``at_vertices`` that P uses; with
@@ -113,38 +122,51 @@ def _vertices(form, affine, stab) -> list[dict]:
     return symmetry.orbit_representatives(vertices, stab, form.vars)
 
 
-#: under "auto", the states and parameters stay at their vertices up to this many orbits
-AUTO_VERTICES = 4
+#: under "auto": the most exact treatment whose estimated cost is within this factor of the
+#: cheapest, among those with at most AUTO_MAX_VERTICES vertex orbits
+AUTO_PREFERENCE = 2.0
+AUTO_MAX_VERTICES = 64
+COST_POWER = 1.5  # fitted to solve times measured on this class of machine (docs/math.md §5)
 
 
-def _dominated(form, affine, C: PolyMatrix, stab) -> tuple[list[str], str]:
-    """(the affine variables to dominate, why): ``[synthesis] uncertainty``
-    (``[metric] remainders`` for the remainders, when given). Under ``auto``: the surrogates'
-    remainders are dominated (their E_m are of the size of the remainder bounds, so domination
-    costs almost nothing); the states and parameters stay at their vertices (exact) while
-    those take at most AUTO_VERTICES orbits, and are dominated beyond (so the count grows
-    linearly, not as 2^k)."""
+def _dominated(
+    form, prog, affine, C, rows, domain, box, stab, name, eps, md
+) -> tuple[list[str], str]:
+    """(the affine variables to dominate, why). ``[synthesis] uncertainty`` (``[metric]
+    remainders`` for the remainders, when given); under ``auto`` the candidates — everything
+    at its vertices, the states and parameters at their vertices with the remainders
+    dominated, everything dominated — are formulated on a scratch program, and the most exact
+    one whose estimated solver cost (_cost) is at most AUTO_PREFERENCE times the cheapest is taken."""
     rem = form.spec.metric.remainders
     forced = {v: rem for v in affine if v in form.remainders and rem is not None}
     how = form.uncertainty
     if how != "auto":
         chosen = [v for v in affine if forced.get(v, how) == "dominated"]
         return chosen, f"uncertainty = {how!r}"
-    small = [
-        v for v in affine if v in form.remainders and forced.get(v, "dominated") == "dominated"
-    ]
-    large = [v for v in affine if v not in form.remainders]
-    orbits = len(_vertices(form, large, stab))
-    if orbits > AUTO_VERTICES:
-        return small + large, (
-            f"auto: the {len(large)} states and parameters C is affine in take {orbits} vertex "
-            f"orbits > {AUTO_VERTICES}, so they are dominated"
-        )
-    return small, (
-        f"auto: the {len(large)} states and parameters C is affine in take {orbits} vertex "
-        f"orbits <= {AUTO_VERTICES}, so they stay at their vertices (exact)"
-        + (f"; the {len(small)} remainders are dominated" if small else "")
-    )
+    fixed = [v for v in affine if forced.get(v) == "dominated"]
+    small = [v for v in affine if v in form.remainders and v not in forced]
+    large = [v for v in affine if v not in form.remainders and v not in forced]
+    candidates = {"vertices": fixed, "remainders dominated": fixed + small}
+    candidates["dominated"] = fixed + small + large
+    costs, seen = {}, []
+    for label, chosen in candidates.items():
+        at_vertices = [v for v in affine if v not in chosen]
+        if chosen in seen or len(_vertices(form, at_vertices, stab)) > AUTO_MAX_VERTICES:
+            continue
+        seen.append(chosen)
+        scratch = SOSProgram(form.vars, symmetric=prog.symmetric)
+        scratch._templates = prog._templates  # shared cache: the real solve reuses them
+        _impose(form, scratch, C, rows, affine, chosen, domain, box, stab, name, eps, md)
+        costs[label] = _cost(scratch)
+    cheapest = min(costs.values())
+    label = next(k for k, v in costs.items() if v <= AUTO_PREFERENCE * cheapest)
+    summary = ", ".join(f"{k} {v:.2g}" for k, v in costs.items())
+    return candidates[label], f"auto: {label} (estimated solver cost: {summary})"
+
+
+def _cost(prog) -> float:
+    """An estimate of a program's solver cost (Σ over Gram blocks of svec(N)^COST_POWER)."""
+    return sum(float(svec_size(b.size)) ** COST_POWER for c in prog.constraints for b in c.blocks)
 
 
 def _support_rows(E: PolyMatrix) -> np.ndarray:
