@@ -14,9 +14,10 @@ monomials m of t. Two treatments, each a sound certificate (docs/math.md §5):
   the matrix-cube relaxation (Ben-Tal & Nemirovski 2002), exact for one variable and for a
   semidefinite E_m, conservative otherwise.
 
-``auto`` dominates the surrogates' remainders (small by construction) and keeps the states and
-parameters at their vertices while they take at most AUTO_VERTICES orbits, dominating them
-beyond. ``[metric] remainders`` (when given) decides for the remainders alone.
+``auto`` formulates three candidates on a scratch program — everything at its vertices, the
+states and parameters at their vertices with the remainders dominated, everything dominated —
+and takes the most exact one whose estimated solver cost is within AUTO_PREFERENCE of the
+cheapest. ``[metric] remainders`` (when given) decides for the remainders alone.
 """
 
 from __future__ import annotations
