@@ -126,3 +126,30 @@ def test_rigorous_metric_refuses_an_estimate_outside_its_estimation_error(packag
     assert metric.estimation_error["theta3"] == 0.01
     with pytest.raises(ArccmError, match="exceeds the estimation error"):
         simulate(metric, t_final=0.1, progress=lambda s: None, uncertified=True)
+
+
+def test_the_controller_is_chosen_by_flag_or_spec_and_recorded(toy_metric_file, tmp_path):
+    r = run_cli("simulate", toy_metric_file, "--controller", "min-norm", "--out", tmp_path / "a")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert summary["settings"]["controller"] == summary["adaptive"]["controller"] == "min-norm"
+    assert summary["adaptive"]["nominal_decrease_violations"] == 0
+    header = (tmp_path / "a" / "trajectory.csv").read_text().splitlines()[0].split(",")
+    assert "decrease_adaptive" in header
+    r = run_cli("simulate", toy_metric_file, "--controller", "pid", "--out", tmp_path / "b")
+    assert r.returncode == 2 and "invalid choice: 'pid'" in r.stderr
+    assert not (tmp_path / "b").exists()
+
+
+def test_a_spec_controller_that_does_not_exist_is_named(tmp_path):
+    import tomllib
+
+    from arccm import parse_spec
+    from arccm.errors import SpecError
+
+    from .conftest import TOY_SPEC
+
+    data = tomllib.loads(TOY_SPEC)
+    data["simulation"]["controller"] = "lqr"
+    with pytest.raises(SpecError, match=r"\[simulation\].*controller = 'lqr' is not one of"):
+        parse_spec(data, "toy.toml")

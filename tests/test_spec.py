@@ -92,8 +92,9 @@ def test_domain_missing_a_state(tmp_path):
 def test_non_polynomial_unmatched_term(tmp_path):
     msg = _bad(tmp_path, GOOD.replace("-x1 + a*x2", "-tanh(x1*x2) + a*x2"))
     assert "x1: tanh(x1*x2) has no surrogate" in msg and "single state" in msg
-    msg = _bad(tmp_path, GOOD.replace("-x1 + a*x2", "-x1 + a*sin(x2)"))
-    assert "parameter factor sin(x2) is not polynomial" in msg
+    # a parameter times a non-polynomial term: one state, a surrogate; two states, none
+    msg = _bad(tmp_path, GOOD.replace("-x1 + a*x2", "-x1 + a*sin(x1*x2)"))
+    assert "x1: sin(x1*x2) has no surrogate" in msg and "single state" in msg
 
 
 def test_state_dependent_input_matrix(tmp_path):

@@ -10,6 +10,8 @@ for any function (tan, tanh, log, sqrt). Dominated remainders are sound (verify 
 true functions) and at most as good as the exact vertices.
 """
 
+import json
+
 import numpy as np
 import pytest
 import sympy
@@ -149,7 +151,8 @@ def test_dominated_remainders_are_sound_cheaper_and_no_better_than_vertices():
         },
         "domain": {"x1": [-1.0, 1.0], "x2": [-1.0, 1.0], "x3": [-1.0, 1.0]},
         "metric": {"degree": 2, "surrogate_degree": 3},
-        "synthesis": {"lam": [0.2, 1.5], "bisection_steps": 6},
+        # x3 at its vertices; the remainders as [metric] remainders says
+        "synthesis": {"lam": [0.2, 1.5], "bisection_steps": 6, "uncertainty": "vertices"},
     }
     count = {}
     for symmetric in (False, True):
@@ -198,3 +201,61 @@ def test_unsupported_terms_in_unactuated_rows(tmp_path, term, needle):
     res = run_cli("synthesize", spec, "-o", tmp_path / "m.json")
     assert res.returncode == 2 and needle in res.stderr and "Traceback" not in res.stderr
     assert not (tmp_path / "m.json").exists()
+
+
+THETA_SIN = {
+    "name": "theta-sin",
+    "states": ["x1", "x2"],
+    "inputs": ["u"],
+    "parameters": {"a": [-0.5, 0.5]},
+    "dynamics": {"x1": "-x1 + x2 + a*sin(x1)", "x2": "u"},
+    "domain": {"x1": [-1.5, 1.5], "x2": [-1.5, 1.5]},
+    "metric": {"degree": 2, "parameter_degree": 1},
+    "synthesis": {"lam": 0.3},
+}
+
+
+def test_a_parameter_times_a_non_polynomial_term_is_certified_on_the_true_function():
+    """x1' = −x1 + x2 + a·sin(x1): the surrogate's remainder multiplies ϑ in C1-R and D = sin
+    enters β D Dᵀ; verify evaluates the true sin (samples and every corner). Against the
+    polynomial a·x1 (|sin x| ≤ |x|, the same sign) γ is of the same size, not orders larger."""
+    spec = parse_spec(json.loads(json.dumps(THETA_SIN)))
+    metric, result = synthesize(spec, progress=lambda s: None)
+    assert result.sos_certificate["certified"] == result.sos_certificate["constraints"]
+    assert [s.term for s in formulation(spec).surrogates] == [sympy.sin(sympy.Symbol("x1"))]
+    report = verify(metric, samples=20_000, seed=7)
+    assert report.ok and report.structured_points > 0
+    linear = json.loads(json.dumps(THETA_SIN))
+    linear["dynamics"]["x1"] = "-x1 + x2 + a*x1"
+    gamma_linear = synthesize(parse_spec(linear), progress=lambda s: None)[0].gamma
+    assert metric.gamma < 3 * gamma_linear
+
+
+def test_the_bound_on_d_dt_holds_at_the_true_remainders():
+    """D Dᵀ ⪯ the polynomial bound (affine in ρ) of Formulation.outer_bound, checked with the
+    true D (sin, cos of the states) and the true remainders ρ = g − p at samples and corners."""
+    data = json.loads(json.dumps(THETA_SIN))
+    data["states"] = ["x1", "x2", "x3"]
+    data["parameters"] = {"a": [-0.5, 0.5], "b": [0.0, 1.0]}
+    data["dynamics"] = {
+        "x1": "-x1 + x2 + a*sin(x1) + b*cos(x2)",
+        "x2": "-x2 + x3 + b*x1*sin(x2)",
+        "x3": "u",
+    }
+    data["domain"]["x3"] = [-1.0, 1.0]
+    spec = parse_spec(data)
+    form = formulation(spec)
+    sur = {s.value_variable: s for s in form.surrogates}
+    assert len(sur) == 3  # sin(x1), cos(x2), sin(x2)
+    true = {name: sympy.lambdify(sympy.Symbol(s.state), s.term, "numpy") for name, s in sur.items()}
+    rng = np.random.default_rng(0)
+    corners = np.array(np.meshgrid(*[[-1.5, 1.5]] * 3)).reshape(3, -1).T
+    for x in np.vstack([rng.uniform(-1.5, 1.5, (200, 3)), corners]):
+        D = np.array([[np.sin(x[0]), np.cos(x[1])], [0.0, x[0] * np.sin(x[1])]])
+        point = dict(zip(spec.states, x, strict=True))
+        for name, s in sur.items():
+            point[name] = float(true[name](point[s.state])) - float(s.evaluate(point[s.state]))
+            point[s.derivative_variable] = 0.0
+        values = [point.get(v, 0.0) for v in form.vars]
+        bound = form.DDt.evaluate(np.array([values]))[0]
+        assert np.linalg.eigvalsh(bound - D @ D.T).min() >= -1e-12

@@ -73,6 +73,7 @@ class Settings:
     rate: float | None = None
     trajectories: str | None = None  # a folder: each run's trajectory as run_<i>.csv
     uncertified: bool = False  # run a metric that is not certified (simulate's --uncertified)
+    controller: str | None = None  # the feedback law (default: the spec's [simulation] one)
 
 
 def sample(spec, settings: Settings, i: int) -> dict:
@@ -116,6 +117,7 @@ def run_one(metric, settings: Settings, i: int) -> dict:
             progress=lambda line: None,
             uncertified=settings.uncertified,
             checked=True,
+            controller=settings.controller,
         )
         a = result.summary()["adaptive"]
         run = result["adaptive"]
@@ -202,6 +204,8 @@ def replay_command(metric_path, settings: Settings, rec: dict, spec) -> str:
         parts += ["--rate", f"{settings.rate:.17g}"]
     if settings.uncertified:
         parts += ["--uncertified"]
+    if settings.controller:
+        parts += ["--controller", settings.controller]
     return shlex.join(parts)
 
 
@@ -378,6 +382,7 @@ def run_campaign(
         noise=settings.noise,
         seed=settings.seed,
         controllers=("adaptive",),
+        controller=settings.controller,
     )
     check_metric(metric, uncertified=settings.uncertified)
     out.mkdir(parents=True, exist_ok=True)

@@ -217,6 +217,12 @@ def _simulate_arguments(ap) -> None:
         help="the adaptive run's estimator (default: the spec's [simulation] estimator)",
     )
     ap.add_argument(
+        "--controller",
+        choices=["geodesic", "min-norm"],
+        help="the feedback law: geodesic u = u_d + int K gamma_s ds, or the pointwise min-norm "
+        "one (default: the spec's [simulation] controller, else geodesic)",
+    )
+    ap.add_argument(
         "--estimator-option",
         nargs="+",
         metavar="NAME=V",
@@ -296,6 +302,7 @@ def cmd_simulate(args) -> int:
         nodes=args.nodes,
         check_domain=not args.no_domain_check,
         uncertified=args.uncertified,
+        controller=args.controller,
     )
     written = write_outputs(result, out, figures=not args.no_figures)
     print(format_table(result.summary()))
@@ -331,6 +338,7 @@ def cmd_campaign(args) -> int:
         rate=args.rate,
         trajectories=str((out / "trajectories").resolve()) if args.keep_trajectories else None,
         uncertified=args.uncertified,
+        controller=args.controller,
     )
     records = run_campaign(
         metric, settings, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume
@@ -469,6 +477,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="x(0) = x_d(0) + a point of this ball, scaled by X's half-widths",
     )
     c.add_argument("--noise", type=_non_negative_float, default=0.0, help="measurement noise A")
+    c.add_argument(
+        "--controller", choices=["geodesic", "min-norm"], help="the feedback law (see simulate)"
+    )
     c.add_argument("--t-final", type=float, help="seconds per run (default: the spec's)")
     c.add_argument("--rate", type=float, help="control rate in Hz (default: the spec's)")
     c.add_argument("-o", "--out", default="campaign", help="output folder")

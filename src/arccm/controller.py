@@ -1,4 +1,13 @@
-"""The aRCCM feedback u = u_d + ∫₀¹ K_θ̂(γ) γ_s ds, K = Y W⁻¹ (paper eq. (control), docs/math.md)."""
+"""Tracking feedback from a metric and its geodesic (docs/math.md §7).
+
+* ``geodesic`` — the aRCCM feedback u = u_d + ∫₀¹ K_θ̂(γ) γ_s ds, K = Y W⁻¹ (paper
+  eq. (control)).
+* ``min-norm`` — the pointwise min-norm feedback of the CCM literature: u = u_d + k with
+  k = argmin |k|² s.t. a + bᵀk ≤ r, where a + bᵀk is the first variation Ė of the geodesic
+  energy under the model at θ̂ and r = −2λE. With metric parameters r is also capped at
+  bᵀk_geo (the geodesic feedback's own term), so Ė is never above the geodesic feedback's and
+  the aRCCM energy bounds carry over.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +15,7 @@ import numpy as np
 
 from .geodesic import Geodesic, GeodesicSolver
 from .metric import ContractionMetric
+from .scenario import CONTROLLERS
 
 
 class ArccmController:
@@ -14,6 +24,8 @@ class ArccmController:
     With m_q = W(γ_q)⁻¹ γ_s,q from the geodesic, K γ_s = Y m_q, so
     u = u_d + Σ_q w_q Y_θ̂(γ_q) m_q.
     """
+
+    name = "geodesic"
 
     def __init__(
         self,
@@ -25,10 +37,60 @@ class ArccmController:
     ):
         self.metric = metric
         self.geodesic = solver_class(metric.n, degree=degree, nodes=nodes, tol=tol)
+        self.decrease = np.nan  # Ė_model + 2λE of the last step (≤ 0: the nominal rate)
+
+    def feedback(self, geo: Geodesic, theta_hat) -> np.ndarray:
+        """∫₀¹ K_θ̂(γ) γ_s ds by the geodesic's quadrature."""
+        Q = self.metric.c1_terms(geo.points, theta_hat, W=geo.W, dW=geo.dW)
+        Y = self.metric.y_from_terms(Q)
+        return np.einsum("q,qmn,qn->m", geo.weights, Y, geo.m)
 
     def __call__(self, x, x_d, u_d, theta_hat) -> tuple[np.ndarray, Geodesic]:
         geo = self.geodesic.solve(self.metric.at(theta_hat), x_d, x)
-        Q = self.metric.c1_terms(geo.points, theta_hat, W=geo.W, dW=geo.dW)
-        Y = self.metric.y_from_terms(Q)
-        u = np.asarray(u_d, dtype=float) + np.einsum("q,qmn,qn->m", geo.weights, Y, geo.m)
-        return u, geo
+        k = self.feedback(geo, theta_hat)
+        a, b = first_variation(self.metric, geo, x, x_d, u_d, theta_hat)
+        self.decrease = a + b @ k + 2.0 * self.metric.lam * geo.energy
+        return np.asarray(u_d, dtype=float) + k, geo
+
+
+class MinNormController(ArccmController):
+    """k = argmin |k|² s.t. a + bᵀk ≤ r (closed form: k = −max(0, a − r) b/|b|²)."""
+
+    name = "min-norm"
+
+    def __call__(self, x, x_d, u_d, theta_hat) -> tuple[np.ndarray, Geodesic]:
+        geo = self.geodesic.solve(self.metric.at(theta_hat), x_d, x)
+        a, b = first_variation(self.metric, geo, x, x_d, u_d, theta_hat)
+        r = -2.0 * self.metric.lam * geo.energy
+        if self.metric.p:  # never less decrease than the geodesic feedback: EB2, EB3 hold
+            r = min(r, a + b @ self.feedback(geo, theta_hat))
+        bb = float(b @ b)
+        excess = a - r
+        k = -(excess / bb) * b if excess > 0 and bb > 0 else np.zeros_like(b)
+        self.decrease = a + b @ k + 2.0 * self.metric.lam * geo.energy
+        return np.asarray(u_d, dtype=float) + k, geo
+
+
+def make_controller(name: str, metric: ContractionMetric, **kwargs) -> ArccmController:
+    """The controller called ``name`` (one of CONTROLLERS)."""
+    if name not in CONTROLLERS:
+        raise ValueError(f"controller {name!r} is not one of {list(CONTROLLERS)}")
+    return {"geodesic": ArccmController, "min-norm": MinNormController}[name](metric, **kwargs)
+
+
+def first_variation(metric, geo: Geodesic, x, x_d, u_d, theta_hat) -> tuple[float, np.ndarray]:
+    """(a, b) with Ė = a + bᵀk for u = u_d + k under the model at θ̂ (θ̂ held):
+    Ė = 2γ_s(1)ᵀM(x)(f(x) + B(u_d + k)) − 2γ_s(0)ᵀM(x_d)(f(x_d) + Bu_d), M = W_θ̂⁻¹."""
+    c = (
+        geo.coefficients
+    )  # γ(s) = Σ c_k T_k(2s − 1): γ_s(1) = 2Σ k² c_k, γ_s(0) = 2Σ (−1)^{k+1} k² c_k
+    k2 = np.arange(c.shape[1], dtype=float) ** 2
+    sign = np.where(np.arange(c.shape[1]) % 2 == 1, 1.0, -1.0)
+    v1, v0 = 2.0 * c @ k2, 2.0 * c @ (sign * k2)
+    W, _ = metric.at(theta_hat).W_dW(np.array([x_d, x], dtype=float))
+    m0, m1 = np.linalg.solve(W[0], v0), np.linalg.solve(W[1], v1)
+    dyn, u_d = metric.dynamics, np.asarray(u_d, dtype=float)
+    th = np.asarray(theta_hat, dtype=float)
+    f1 = dyn.drift_point(np.asarray(x, dtype=float), th) + dyn.B @ u_d
+    f0 = dyn.drift_point(np.asarray(x_d, dtype=float), th) + dyn.B @ u_d
+    return float(2.0 * m1 @ f1 - 2.0 * m0 @ f0), 2.0 * dyn.B.T @ m1

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 COLORS = {"adaptive": "tab:blue", "frozen": "tab:orange"}
 LABELS = {"adaptive": "with adaptation", "frozen": "without adaptation"}
 
@@ -24,6 +26,18 @@ def energy_figure(result):
         ax.semilogy(run.t, run.E, color=COLORS[name], lw=1.6, label=f"E, {LABELS[name]}")
         ax.semilogy(run.t, run.EB2, color="k", lw=1.1, ls=ls, label=f"EB2, {LABELS[name]}")
         ax.semilogy(run.t, run.EB3, color="m", lw=1.1, ls=ls, label=f"EB3, {LABELS[name]}")
+    lam = result.metric.lam
+    for name, run in result.runs.items():
+        if run.controller == "min-norm":  # the decrease it imposes, under the model at θ̂
+            ls = "-" if name == "adaptive" else "--"
+            ax.semilogy(
+                run.t,
+                run.E[0] * np.exp(-2.0 * lam * run.t),
+                color="tab:gray",
+                lw=1.1,
+                ls=ls,
+                label=f"E(0)e^(-2 lam t), {LABELS[name]}",
+            )
     if "adaptive" in result.runs and result.runs["adaptive"].EB_online is not None:
         run = result.runs["adaptive"]
         ax.semilogy(
@@ -42,7 +56,7 @@ def energy_figure(result):
     ax.legend(fontsize=7, ncol=2, loc="lower left")
     m = result.metric
     ax.set_title(
-        f"{m.mode} metric: lam = {m.lam:g}, mu = {m.mu:g}, alpha = {m.gamma**0.5:.3g}, "
+        f"{m.mode} metric, {result.settings.get('controller', 'geodesic')} controller: lam = {m.lam:g}, mu = {m.mu:g}, alpha = {m.gamma**0.5:.3g}, "
         f"c = {m.matched_damping:.3g}",
         fontsize=9,
     )

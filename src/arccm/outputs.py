@@ -32,6 +32,8 @@ def trajectory_columns(result) -> dict[str, np.ndarray]:
         "rho_frozen": f.rho,
         "EB_online": a.EB_online,
         "EB_online_frozen": f.EB_online,
+        "decrease_adaptive": a.decrease,  # Ė + 2λE under the model at θ̂ (≤ 0: nominal rate)
+        "decrease_frozen": f.decrease,
     }
     for run, suffix in ((a, ""), (f, "_frozen")):
         for i, s in enumerate(spec.states):
@@ -117,6 +119,8 @@ def format_table(summary: dict) -> str:
         ("final |theta_hat - theta*|", "final_theta_error", "{:.4g}"),
         ("E(0)", "initial_energy", "{:.4g}"),
         ("E(t_final)", "final_energy", "{:.4g}"),
+        ("controller", "controller", "{}"),
+        ("nominal decrease violations", "nominal_decrease_violations", "{:d}"),
         ("peak |u|", "peak_abs_u", "{:.4g}"),
         ("rms u", "rms_u", "{:.4g}"),
     ]

@@ -26,6 +26,7 @@ ESTIMATOR_OPTIONS = {
     "gradient": ("gain", "tau", "rate"),
     "set-membership": ("tau", "rate", "noise_bound"),
 }
+CONTROLLERS = ("geodesic", "min-norm")  # arccm.controller
 T = sympy.Symbol("t")
 
 
@@ -39,6 +40,7 @@ class SimulationOptions:
     estimator: str = "schedule"
     schedule: tuple[float, float] = (3.0, 7.0)
     estimator_options: dict | None = None  # gain, tau, rate of the gradient estimator
+    controller: str = "geodesic"  # the feedback law: "geodesic" or "min-norm" (arccm.controller)
 
 
 @dataclass
@@ -103,6 +105,12 @@ def parse_simulation(spec, raw) -> SimulationOptions:
                 src, fld, f"estimator = {raw['estimator']!r} is not one of {list(ESTIMATORS)}"
             )
         opts.estimator = raw["estimator"]
+    if "controller" in raw:
+        if raw["controller"] not in CONTROLLERS:
+            raise SpecError(
+                src, fld, f"controller = {raw['controller']!r} is not one of {list(CONTROLLERS)}"
+            )
+        opts.controller = raw["controller"]
     if "estimator_options" in raw:
         eo = raw["estimator_options"]
         known_opts = {k for opts in ESTIMATOR_OPTIONS.values() for k in opts}

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .bounds import eb3_step, energy_bound, rho
-from .controller import ArccmController
+from .controller import CONTROLLERS, make_controller
 from .errors import ArccmError
 from .estimators import Frozen, Gradient, Schedule, SetMembership
 from .geodesic import GeodesicSolver
@@ -62,6 +62,19 @@ class Run:
     set_lo: np.ndarray | None = None  # set membership: the consistent box over time
     set_hi: np.ndarray | None = None
     set_empty: bool = False  # a measurement contradicted the declared error bound
+    controller: str = "geodesic"
+    # Ė + 2λE under the model at θ̂ (first variation, θ̂ held) at each step: ≤ 0 is the nominal
+    # decrease E ≤ E(0)e^{−2λt}; the min-norm controller imposes it
+    decrease: np.ndarray | None = None
+
+    rate_scale: float = 0.0  # λ of the metric (for the tolerance of decrease_violations)
+
+    def decrease_violations(self) -> int:
+        """Steps where Ė > −2λE under the model beyond rounding (RTOL·2λE + ATOL)."""
+        if self.decrease is None:
+            return 0
+        ok = self.decrease <= RTOL * 2.0 * self.rate_scale * self.E + ATOL
+        return int(np.sum(~ok & np.isfinite(self.decrease)))
 
     def bound_ratio(self, bound: np.ndarray) -> float:
         """max E/bound over t > 0 (at t = 0 both bounds equal E(0) by construction)."""
@@ -98,6 +111,7 @@ class SimulationResult:
             and r.violations(r.EB3) == 0
             and r.violations(r.EB_online) == 0
             and r.outside_estimation_error == 0
+            and (r.controller != "min-norm" or r.decrease_violations() == 0)
             and np.isfinite(r.E).all()
             and np.isfinite(r.x).all()
             and np.isfinite(r.u).all()
@@ -154,6 +168,13 @@ class SimulationResult:
                 "initial_energy": float(r.E[0]),
                 "steps_outside_domain": r.left_domain,
                 "geodesics_outside_domain": r.geodesic_left_domain,
+                "controller": r.controller,
+                "nominal_decrease_violations": r.decrease_violations(),
+                "max_nominal_decrease_excess": float(
+                    np.nanmax(r.decrease / np.maximum(r.E, 1e-300))
+                )
+                if r.decrease is not None and np.isfinite(r.decrease).any()
+                else None,
             }
         out["wall_s"] = wall
         for key in (
@@ -203,6 +224,7 @@ def simulate(
     seed: int = 0,
     uncertified: bool = False,
     checked: bool = False,
+    controller: str | None = None,
 ) -> SimulationResult:
     """Simulate the adaptive controller and the frozen baseline on the spec's scenario.
 
@@ -244,11 +266,14 @@ def simulate(
     checked : bool
         The caller has already run :func:`check_metric` on this metric (a campaign does it
         once for all runs).
+    controller : str, optional
+        The feedback law (:mod:`arccm.controller`): "geodesic" (u = u_d + ∫K γ_s ds) or
+        "min-norm" (the pointwise min-norm feedback); default ``[simulation] controller``.
     """
     spec = metric.spec
     say = progress or (lambda s: print(s, file=sys.stderr, flush=True))
     sim = spec.simulation
-    t_final, rate = check_run_options(
+    t_final, rate, controller = check_run_options(
         metric,
         t_final=t_final,
         rate=rate,
@@ -257,6 +282,7 @@ def simulate(
         noise=noise,
         seed=seed,
         controllers=controllers,
+        controller=controller,
     )
     if estimator_options is None:
         estimator_options = sim.estimator_options
@@ -327,7 +353,8 @@ def simulate(
     metric_idx = [list(spec.parameters).index(t) for t in spec.metric_parameters]
     say(
         f"arccm simulate: lam = {metric.lam:g}, mu = {metric.mu:g}, gamma = {metric.gamma:.4g} "
-        f"(mode {metric.mode}); {t_final:g} s at {rate:g} Hz, x(0) = {np.round(x0, 4).tolist()}"
+        f"(mode {metric.mode}), {controller} controller; {t_final:g} s at {rate:g} Hz, "
+        f"x(0) = {np.round(x0, 4).tolist()}"
     )
     settings = {
         "t_final": t_final,
@@ -346,6 +373,7 @@ def simulate(
         "estimator_options": estimator_options or {},
         "noise": noise,
         "seed": seed,
+        "controller": controller,
         "integrator": "RK4, zero-order hold",
         "metric_file": metric.record.get("source_file", ""),
         "certified": metric.certified and metric.spot_check.ok,
@@ -368,6 +396,7 @@ def simulate(
         geodesic_solver,
         float(noise),
         int(seed),
+        controller,
     )
     box = [spec.parameters[t] for t in spec.parameters]
     if settings["estimator"] == "schedule":
@@ -411,11 +440,23 @@ def simulate(
 
 
 def check_run_options(
-    metric, *, t_final, rate, estimator, estimator_options, noise, seed, controllers
-) -> tuple[float, float]:
+    metric,
+    *,
+    t_final,
+    rate,
+    estimator,
+    estimator_options,
+    noise,
+    seed,
+    controllers,
+    controller=None,
+) -> tuple[float, float, str]:
     """Every run option checked before any work (a campaign calls this before its cluster
-    starts); returns (t_final, rate) with the spec's defaults filled in."""
+    starts); returns (t_final, rate, controller) with the spec's defaults filled in."""
     sim = metric.spec.simulation
+    controller = sim.controller if controller is None else controller
+    if controller not in CONTROLLERS:
+        raise ArccmError(f"controller {controller!r} is not one of {list(CONTROLLERS)}")
     if not (isinstance(noise, int | float) and math.isfinite(noise) and noise >= 0):
         raise ArccmError(f"noise = {noise!r} must be a finite number >= 0")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
@@ -460,7 +501,7 @@ def check_run_options(
                 or not (math.isfinite(v) and v > 0)
             ):
                 raise ArccmError(f"estimator option {k} = {v!r} must be a finite number > 0")
-    return float(t_final), float(rate)
+    return float(t_final), float(rate), controller
 
 
 def check_metric(metric: ContractionMetric, *, uncertified: bool = False, checked: bool = False):
@@ -563,6 +604,7 @@ class _Context:
     solver_class: type
     noise: float = 0.0
     seed: int = 0
+    controller: str = "geodesic"
 
 
 def _run(name, est, ref, ctx: _Context) -> Run:
@@ -580,8 +622,8 @@ def _run(name, est, ref, ctx: _Context) -> Run:
     h = 1.0 / rate
     K = int(round(t_final * rate))
     n, m, p = metric.n, metric.m, metric.p
-    ctrl = ArccmController(
-        metric, degree=ctx.degree, nodes=ctx.nodes, solver_class=ctx.solver_class
+    ctrl = make_controller(
+        ctx.controller, metric, degree=ctx.degree, nodes=ctx.nodes, solver_class=ctx.solver_class
     )
     rng = np.random.default_rng([ctx.seed, 0 if name == "adaptive" else 1])
 
@@ -604,6 +646,7 @@ def _run(name, est, ref, ctx: _Context) -> Run:
     RHO = np.empty(K + 1)
     ms = np.empty(K + 1)
     res = np.empty(K + 1)
+    DEC = np.empty(K + 1)
     its = np.empty(K + 1, dtype=int)
     fallbacks = outside = geo_outside = outside_err = 0
     x = x0.copy()
@@ -633,7 +676,7 @@ def _run(name, est, ref, ctx: _Context) -> Run:
                 u, geo = ctrl(xm, xd, ud, th)
         except (ValueError, np.linalg.LinAlgError):
             X[k], XD[k] = x, xd  # the state, the reference or the geodesic diverged: stop
-            for arr in (U, TH, THD, BOUND, E, EB3, EBO, RHO, ms, res):
+            for arr in (U, TH, THD, BOUND, E, EB3, EBO, RHO, ms, res, DEC):
                 arr[k] = np.nan
             its[k] = 0
             k -= 1
@@ -644,6 +687,7 @@ def _run(name, est, ref, ctx: _Context) -> Run:
         if has_set:
             SETLO[k], SETHI[k] = est.set_lo, est.set_hi
         E[k], res[k], its[k] = geo.energy, geo.residual, geo.iterations
+        DEC[k] = ctrl.decrease
         RHO[k] = float(rho(metric.lam, metric.mu, np.sum(np.abs(thd[metric_idx]))))
         fallbacks += geo.fallback
         if np.any(np.abs(th - theta_true) > ctx.estimation_error + 1e-12):
@@ -679,7 +723,7 @@ def _run(name, est, ref, ctx: _Context) -> Run:
             )
             next_report += 1.0
     if k < K:  # a non-finite value ended the run: the rest is NaN, and the run fails
-        for arr in (X, XD, U, TH, THD, BOUND, E, EB3, EBO, RHO, ms, res):
+        for arr in (X, XD, U, TH, THD, BOUND, E, EB3, EBO, RHO, ms, res, DEC):
             arr[k + 1 :] = np.nan
         its[k + 1 :] = 0
         say(f"  {name}: a value became non-finite at t = {t[k + 1]:.3f} s; the run stops")
@@ -725,6 +769,9 @@ def _run(name, est, ref, ctx: _Context) -> Run:
         set_lo=SETLO if has_set else None,
         set_hi=SETHI if has_set else None,
         set_empty=bool(getattr(est, "empty", False)),
+        controller=ctx.controller,
+        decrease=DEC,
+        rate_scale=metric.lam,
     )
 
 

@@ -21,7 +21,6 @@ from .coordinates import Coordinates
 from .errors import SpecError
 from .expressions import CONSTANTS, FUNCTIONS, ExpressionError, parse
 from .limits import exceeded, limit, read_bounded
-from .poly import _non_polynomial_part
 from .surrogates import find as find_surrogates
 
 MODES = ("rigorous", "paper")
@@ -423,7 +422,6 @@ def _extract(spec: SystemSpec) -> None:
     """f, D, B from the dynamics; checks affinity in u and θ and the supported structure."""
     u = sympy.symbols(spec.inputs)
     th = sympy.symbols(list(spec.parameters)) if spec.p else []
-    x = sympy.symbols(spec.states)
     lin = list(u) + list(th)
     f = sympy.zeros(spec.n, 1)
     D = sympy.zeros(spec.n, spec.p)
@@ -471,18 +469,8 @@ def _extract(spec: SystemSpec) -> None:
     # the structure below is that of the coordinates in which B acts on m rows
     f, D = spec.input_coordinates.f, spec.input_coordinates.D
     for i in spec.unactuated:
-        for part in (D[i, j] for j in range(spec.p)):
-            bad = _non_polynomial_part(part, x)
-            if bad is not None:
-                raise SpecError(
-                    spec.source,
-                    "dynamics",
-                    f"{spec.states[i]}: the parameter factor {part} is not polynomial in the "
-                    "states; only rows driven directly by an input may hold non-polynomial "
-                    "parameter terms",
-                )
-        try:
-            find_surrogates([f[i]], spec.states)
+        try:  # θ·g(x) too: a parameter factor's non-polynomial terms get surrogates as f's
+            find_surrogates([f[i], *(D[i, j] for j in range(spec.p))], spec.states)
         except ValueError as exc:
             where = " (in z = T x, where B acts on m rows)" if spec.coordinates else ""
             raise SpecError(spec.source, "dynamics", f"{spec.states[i]}{where}: {exc}") from None

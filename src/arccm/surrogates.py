@@ -176,6 +176,15 @@ def substitute(expr_matrix: sympy.Matrix, surrogates: list[Surrogate], states: l
     return sympy.expand(F), sympy.expand(A)
 
 
+def replace_values(expr_matrix: sympy.Matrix, surrogates: list[Surrogate]) -> sympy.Matrix:
+    """``expr_matrix`` (any shape) with every g(s) replaced by p(s) + ρ (values only)."""
+    values = {
+        sur.term: sur.polynomial(sympy.Symbol(sur.state)) + sympy.Symbol(sur.value_variable)
+        for sur in surrogates
+    }
+    return sympy.expand(expr_matrix.xreplace(values))
+
+
 def _is_polynomial_node(e) -> bool:
     if isinstance(e, sympy.Pow):
         return e.exp.is_Integer and e.exp >= 0

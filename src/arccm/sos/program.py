@@ -548,15 +548,30 @@ def _joint(P: PolyMatrix):
     return exps[keep], coef[np.nonzero(keep)[0]]
 
 
+def _pure_powers(zb, k, n, v, mult_deg, var_deg) -> np.ndarray:
+    """σ_v's basis with the powers y_i t_v^a beyond the "auto" degree that a row's top degree
+    in t_v needs: a term t_v^d of a sign the Gram part σ₀ cannot give (a data term such as
+    β D Dᵀ with D = θ·sin) is carried only by σ_v (1 − t_v²) with t_v^((d−2)/2) in σ_v."""
+    extra = []
+    for i in range(k):
+        for a in range(int(mult_deg[i]) + 1, (int(var_deg[i, v]) - 2) // 2 + 1):
+            z = np.zeros(k + n, dtype=np.int64)
+            z[i], z[k + v] = 1, a
+            extra.append(z)
+    return np.vstack([zb, *extra]) if extra else zb
+
+
 def _template(joint_exps, k, n, active, box, variables, multiplier_degree, symmetric=True):
     """Choose the Gram bases and the matching matrix G for a support: degree bounds, the
     Newton polytope, diagonal consistency, and one block per sign-symmetry class
     (:mod:`arccm.sos.symmetry`) when ``symmetric``."""
     row_deg = np.full(k, -1)
+    var_deg = np.zeros((k, n), dtype=np.int64)  # per row, the largest degree of each variable
     for e in joint_exps:
         d = int(e[k:].sum())
         for i in np.nonzero(e[:k])[0]:
             row_deg[i] = max(row_deg[i], d)
+            var_deg[i] = np.maximum(var_deg[i], e[k:])
     half = np.where(row_deg >= 0, (row_deg + 1) // 2, -1)
     if multiplier_degree is None:  # "full": the largest that keeps the certificate's degree
         mult_deg = half - 1
@@ -573,6 +588,8 @@ def _template(joint_exps, k, n, active, box, variables, multiplier_degree, symme
     support = [joint_exps]
     for v in box:
         zb = gb.candidates(k, n, mult_deg, active)
+        if multiplier_degree == "auto":
+            zb = _pure_powers(zb, k, n, v, mult_deg, var_deg)
         if zb.shape[0] == 0:
             continue
         for part in symmetry.split(zb, generators):

@@ -96,7 +96,7 @@ class Formulation:
         #: the surrogates' tolerance: given, or 1 % of the largest λ asked for
         self.surrogate_tolerance = m.surrogate_tolerance or 1e-2 * float(np.max(lam))
         self.surrogates = []
-        for term, st in surrogates.find([spec.f[i] for i in self.U], spec.states):
+        for term, st in surrogates.find(self.surrogate_sources(), spec.states):
             try:
                 self.surrogates.append(
                     surrogates.build(
@@ -129,7 +129,7 @@ class Formulation:
         F = spec.f + (spec.D * sympy.Matrix(th) if spec.p else sympy.zeros(spec.n, 1))
         self.F_U, self.A_U = self.drift_and_jacobian(F.extract(self.U, [0]))
         DU = spec.D.extract(self.U, list(range(spec.p))) if spec.p else None
-        self.DDt = self.poly(DU * DU.T) if DU is not None and any(DU) else None
+        self.DDt = self.outer_bound(DU) if DU is not None and any(DU) else None
         self.box_U = {spec.states[i]: spec.domain[spec.states[i]] for i in self.U}
         self.uncertainty = spec.synthesis.uncertainty
         self.treatments: dict[str, dict] = {}  # condition -> how its affine variables are covered
@@ -138,6 +138,36 @@ class Formulation:
         for sur in self.surrogates:
             self.boxes[sur.value_variable] = (-sur.bound, sur.bound)
             self.boxes[sur.derivative_variable] = (-sur.derivative_bound, sur.derivative_bound)
+
+    def surrogate_sources(self) -> list:
+        """The expressions whose non-polynomial terms get surrogates: the unactuated rows of f
+        and of D (θ·g(x) terms)."""
+        D = self.spec.D
+        return [self.spec.f[i] for i in self.U] + [
+            D[i, j] for i in self.U for j in range(D.shape[1])
+        ]
+
+    def outer_bound(self, D: sympy.Matrix) -> PolyMatrix:
+        """A polynomial upper bound of D Dᵀ (in the Loewner order) for every admissible
+        remainder. Without surrogates in D it is D Dᵀ. With D = D₀ + Σ_r ρ_r D_r (affine in
+        the remainders ρ_r ∈ [−ε_r, ε_r]), (Σ_r ρ_r D_r)(Σ_r ρ_r D_r)ᵀ ⪯ K Σ_r ε_r² D_r D_rᵀ
+        (Cauchy–Schwarz over the K terms), so
+        D Dᵀ ⪯ D₀D₀ᵀ + Σ_r ρ_r (D₀D_rᵀ + D_rD₀ᵀ) + K Σ_r ε_r² D_r D_rᵀ — affine in ρ, as C1
+        needs, at a cost O(ε²). A D not affine in ρ keeps the exact product."""
+        if not self.surrogates:
+            return self.poly(D * D.T)
+        Ds = surrogates.replace_values(D, self.surrogates)
+        rho = [sympy.Symbol(s.value_variable) for s in self.surrogates]
+        bounds = [s.bound for s in self.surrogates]
+        parts = [(r, e, Ds.diff(r)) for r, e in zip(rho, bounds, strict=True)]
+        parts = [(r, e, Dr) for r, e, Dr in parts if any(Dr)]
+        if not parts or any(any(Dr.diff(q) for q in rho) for _, _, Dr in parts):
+            return self.poly(sympy.expand(Ds * Ds.T))
+        D0 = Ds.subs({r: 0 for r in rho})
+        out = D0 * D0.T
+        for r, e, Dr in parts:
+            out += r * (D0 * Dr.T + Dr * D0.T) + len(parts) * e**2 * (Dr * Dr.T)
+        return self.poly(sympy.expand(out))
 
     @functools.cached_property
     def generators(self) -> np.ndarray:

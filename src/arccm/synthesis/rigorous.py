@@ -49,13 +49,18 @@ class RigorousFormulation(Formulation):
         Dd = spec.D * sympy.Matrix(delta) if spec.p else sympy.zeros(spec.n, 1)
         try:
             self.Fv_U, self.Av_U = self.drift_and_jacobian(F.extract(self.U, [0]))
-            self.Dd_U = [self.poly(Dd[i]) for i in self.U]
-            self.dA = self.poly(Dd.jacobian(sympy.Matrix(x)))
+            Dd_value, self.dA = self.drift_and_jacobian(Dd)
+            self.Dd_U = [Dd_value[i] for i in self.U]
         except NotPolynomialError as exc:
             raise ArccmError(
                 f"{spec.source}: rigorous mode needs D(x) polynomial in every row ({exc}); "
                 'use [synthesis] mode = "paper" or a polynomial model'
             ) from None
+
+    def surrogate_sources(self) -> list:
+        """Also the actuated rows of D: the mismatch D δ and its Jacobian enter C1-R there."""
+        D = self.spec.D
+        return super().surrogate_sources() + [D[i, j] for i in self.R for j in range(D.shape[1])]
 
     def new_damping(self, prog, opts):
         if not self.sweep:
