@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 from arccm import parse_spec, synthesize, verify
-from arccm.errors import ArccmError
 from arccm.poly import PolyMatrix
 from arccm.sos import SOSProgram
 from arccm.synthesis import formulation
@@ -171,8 +170,14 @@ def test_claiming_a_larger_lam_fails_verify_through_c1(rigorous_toy, tmp_path):
     assert int(rows["C1"][2]) > 0 and int(rows["bounds"][2]) == 0 and int(rows["bounds"][4]) == 0
 
 
-def test_rigorous_mode_needs_polynomial_d():
+def test_a_non_polynomial_matched_parameter_term_gets_a_surrogate_in_c1_r():
+    """b·sin(x1) in the actuated row: Y cancels it at θ̂, but the mismatch (ϑ − θ̂)·sin(x1) and
+    its Jacobian stay in C1-R's actuated rows, so sin(x1) gets a surrogate with remainder
+    bounds; verify evaluates the true sin at samples and corners."""
     data = json.loads(json.dumps(TOY))
     data["dynamics"]["x2"] = "-b*sin(x1) + u"
-    with pytest.raises(ArccmError, match="rigorous mode needs D"):
-        formulation(parse_spec(data, "toy"))
+    spec = parse_spec(data, "toy")
+    assert [str(s.term) for s in formulation(spec).surrogates] == ["sin(x1)"]
+    metric, _ = synthesize(spec, progress=quiet)
+    report = verify(metric, samples=20_000)
+    assert report.ok and any(c.name == "C1-R" and c.claimed for c in report.conditions)

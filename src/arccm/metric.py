@@ -37,7 +37,8 @@ CONVENTIONS = {
     "C1-R": "C1 with W, Y at theta_hat and F, A at any vartheta in Theta with "
     "|theta_hat_i - vartheta_i| <= estimation_error_i (rigorous mode)",
     "C2": "W does not change along the columns of B (constant B): W is a polynomial in the "
-    "unactuated coordinates",
+    "unactuated coordinates; with spec metric.c2 = weak only the unactuated block W_UU is, "
+    "C1 is imposed in the B_perp form (its UU block, no Y) and the feedback is min-norm",
     "C3": "-mu W <= dW/dtheta_i <= mu W for each metric parameter",
     "bounds": "w_lo I <= W <= w_hi I",
     "gamma": "gamma = alpha^2 = 1/beta",
@@ -62,7 +63,7 @@ REQUIRED = (
 )
 MODES = ("rigorous", "paper")
 MAX_EXPONENT = 64
-Y_FORMS = ("matched_cancellation",)
+Y_FORMS = ("matched_cancellation", "none")  # "none": weak C2, no Y (the min-norm feedback)
 
 
 class ContractionMetric:
@@ -99,6 +100,9 @@ class ContractionMetric:
         self.n, self.m, self.p = n, spec.m, spec.p
         self.beta = 0.0 if self.gamma == 0 else 1.0 / self.gamma  # γ = 0: no parameters
         self.actuated = spec.actuated
+        #: "strong" or "weak" C2 (spec [metric] c2): with weak C2 there is no Y, C1 is its
+        #: B⊥ form, and only the min-norm feedback is certified
+        self.c2 = spec.metric.c2
         self._flat = self.coefficients.reshape(len(self.coefficients), n * n)
         X = np.array([spec.domain[v] for v in spec.states]).T
         T = np.array([spec.parameters[t] for t in spec.parameters]).reshape(-1, 2).T
@@ -296,6 +300,11 @@ class ContractionMetric:
     def y_from_terms(self, Q):
         """Y = −B_R⁻¹ (Z + (c/2)[0 I]), Z the actuated rows R of Q with its (R, R) block halved:
         He(B Y) then cancels rows and columns R of Q and leaves −cI there."""
+        if self.c2 == "weak":
+            raise ArccmError(
+                "this metric has C2 in its weak form: it defines no Y (no geodesic feedback); "
+                "use the min-norm controller"
+            )
         R, T = self.actuated, self._T
         if T is not None:  # in z = T x: Q_z = T Q Tᵀ, and Y_x = Y_z T⁻ᵀ (arccm.coordinates)
             Q = T @ Q @ T.T
@@ -318,7 +327,9 @@ class ContractionMetric:
             spec=copy.deepcopy(self.spec.raw),
             variables=self.spec.states + list(self.spec.parameters),
             W={"monomials": self.exps.tolist(), "coefficients": self.coefficients.tolist()},
-            Y={
+            Y={"form": "none", "why": "weak C2: the min-norm feedback (no Y)"}
+            if self.c2 == "weak"
+            else {
                 "form": "matched_cancellation",
                 "matched_damping": self.matched_damping,
                 "coordinates": self.spec.coordinates.record(self.spec.states)
@@ -404,12 +415,18 @@ class ContractionMetric:
             raise MetricFileError(
                 f"{source}: Y form {form!r} is not one this arccm evaluates {list(Y_FORMS)}"
             )
-        c = Y.get("matched_damping")
+        if (Y["form"] == "none") != (spec.metric.c2 == "weak"):
+            raise MetricFileError(
+                f"{source}: Y form {Y['form']!r} does not match the embedded spec's C2 "
+                f"({spec.metric.c2}); the file is not one arccm wrote"
+            )
+        c = Y.get("matched_damping", 1.0 if Y["form"] == "none" else None)
         if not (
             isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) and c >= 0
         ):
             raise MetricFileError(f"{source}: Y.matched_damping must be a number >= 0, got {c!r}")
-        _check_coordinates(Y.get("coordinates"), spec.coordinates, source)
+        if Y["form"] != "none":
+            _check_coordinates(Y.get("coordinates"), spec.coordinates, source)
         err = data.get("estimation_error", {})
         if not (
             isinstance(err, dict)
@@ -478,11 +495,15 @@ def _check_terms(exps, coef, spec, source: str) -> None:
             f"{asym:.3g}); the file is corrupted"
         )
     if spec.coordinates is None and spec.actuated:
-        moving = np.nonzero(exps[:, spec.actuated].any(axis=0))[0]
-        if moving.size:
-            state = spec.states[spec.actuated[moving[0]]]
+        moves = exps[:, spec.actuated].any(axis=1)
+        U = spec.unactuated
+        if spec.metric.c2 == "weak":  # only W_UU must not depend on the actuated states
+            moves &= np.abs(coef[:, U][:, :, U]).max(axis=(1, 2), initial=0.0) > 0
+        if moves.any():
+            state = spec.states[spec.actuated[int(np.nonzero(exps[moves][0, spec.actuated])[0][0])]]
+            block = "W's unactuated block depends" if spec.metric.c2 == "weak" else "W depends"
             raise MetricFileError(
-                f"{source}: W depends on the actuated state {state}, which C2 forbids; the "
+                f"{source}: {block} on the actuated state {state}, which C2 forbids; the "
                 "file is not one arccm wrote"
             )
 

@@ -40,7 +40,9 @@ class SimulationOptions:
     estimator: str = "schedule"
     schedule: tuple[float, float] = (3.0, 7.0)
     estimator_options: dict | None = None  # gain, tau, rate of the gradient estimator
-    controller: str = "geodesic"  # the feedback law: "geodesic" or "min-norm" (arccm.controller)
+    # the feedback law: "geodesic" or "min-norm" (arccm.controller); None: what the metric
+    # supports (geodesic with strong C2, min-norm with weak)
+    controller: str | None = None
 
 
 @dataclass

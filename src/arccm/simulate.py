@@ -455,8 +455,16 @@ def check_run_options(
     starts); returns (t_final, rate, controller) with the spec's defaults filled in."""
     sim = metric.spec.simulation
     controller = sim.controller if controller is None else controller
+    weak = metric.c2 == "weak"
+    if controller is None:  # what the metric supports: weak C2 only the min-norm feedback
+        controller = "min-norm" if weak else "geodesic"
     if controller not in CONTROLLERS:
         raise ArccmError(f"controller {controller!r} is not one of {list(CONTROLLERS)}")
+    if weak and controller != "min-norm":
+        raise ArccmError(
+            f"the {controller} controller needs C2 in its strong form; this metric has weak C2 "
+            "(W depends on actuated states): use --controller min-norm"
+        )
     if not (isinstance(noise, int | float) and math.isfinite(noise) and noise >= 0):
         raise ArccmError(f"noise = {noise!r} must be a finite number >= 0")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:

@@ -27,6 +27,7 @@ MODES = ("rigorous", "paper")
 PARAMETERS_AS = ("continuous", "grid")
 OBJECTIVES = ("gamma", "condition")
 REMAINDERS = ("vertices", "dominated")
+C2_FORMS = ("strong", "weak")
 UNCERTAINTY = ("auto", "vertices", "dominated")
 SOLVERS = ("clarabel", "scs")
 #: option -> the limit of arccm.limits that bounds it
@@ -46,6 +47,9 @@ class MetricOptions:
     parameter_degree: int = 2
     parameters: list[str] | None = None  # metric parameters; None: those on unmatched rows
     states: list[str] | None = None  # states W depends on; None: every unactuated state
+    # C2: "strong" (W independent of the actuated states: the geodesic feedback u_d + ∫Kγ_s)
+    # or "weak" (only W's unactuated block is; C1 in the B⊥ form; plain CCMs, min-norm feedback)
+    c2: str = "strong"
     # "continuous": the metric parameters are SOS indeterminates on Θ (every θ certified);
     # "grid": C1–C3 at the points of a grid with ``grid`` points per metric parameter
     parameters_as: str = "continuous"
@@ -370,8 +374,17 @@ def _options(cls, raw, source, fld):
                     "estimation_error must be a table name = bound > 0, e.g. { theta3 = 0.3 }",
                 )
             values[k] = {t: float(e) for t, e in v.items()}
-        elif k in ("mode", "solver", "parameters_as", "objective", "remainders", "uncertainty"):
+        elif k in (
+            "mode",
+            "solver",
+            "parameters_as",
+            "objective",
+            "remainders",
+            "uncertainty",
+            "c2",
+        ):
             allowed = {
+                "c2": C2_FORMS,
                 "remainders": REMAINDERS,
                 "uncertainty": UNCERTAINTY,
                 "mode": MODES,
@@ -525,14 +538,35 @@ def _check_options(spec: SystemSpec) -> None:
                     "metric",
                     f"parameters names '{t}', which is not a declared parameter",
                 )
+    weak = spec.metric.c2 == "weak"
     for st in spec.metric.states or []:
-        if st not in spec.states or spec.states.index(st) in spec.actuated:
+        if st not in spec.states:
+            raise SpecError(
+                spec.source, "metric", f"states names '{st}', which is not a declared state"
+            )
+        if spec.states.index(st) in spec.actuated and not weak:
             raise SpecError(
                 spec.source,
                 "metric",
-                f"states names '{st}': W may depend only on unactuated states "
-                f"{[spec.states[i] for i in spec.unactuated]} (C2)",
+                f"states names '{st}', an actuated state: under C2 in its strong form (the "
+                f"default) W depends only on the unactuated states "
+                f'{[spec.states[i] for i in spec.unactuated]}; c2 = "weak" lets W\'s actuated '
+                "rows and columns depend on it (plain CCMs, the min-norm controller)",
             )
+    if weak and spec.p:
+        raise SpecError(
+            spec.source,
+            "metric",
+            'c2 = "weak" is for plain CCMs (no [parameters]): the aRCCM certificate C1-R and '
+            "its feedback need C2 in its strong form; remove c2 or the parameters",
+        )
+    if weak and spec.coordinates is not None:
+        raise SpecError(
+            spec.source,
+            "metric",
+            'c2 = "weak" needs B to act on m rows directly (one input per actuated state); '
+            "this B acts on more rows",
+        )
     for t in spec.synthesis.estimation_error or {}:
         if t not in spec.parameters:
             raise SpecError(

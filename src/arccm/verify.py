@@ -6,7 +6,8 @@ sech², …), with the Jacobian by complex-step differentiation rather than symp
     C1    −∂_F W + He(A W + B Y) + 2λW + (1/γ) D Dᵀ ⪯ 0        (θ the same everywhere)
     C1-R  the same with A_ϑ, F_ϑ in the dynamics slots, ϑ ∈ Θ, |ϑᵢ − θ̂ᵢ| ≤ eᵢ  (§4)
     C2    ∂_{b_j} W = 0 along every column b_j of B (value: the largest row sum of |∂_{b_j} W|
-          over 1 + max |W_ij|)
+          over 1 + max |W_ij|); with weak C2, of the unactuated block W_UU only, and C1 is
+          its B⊥ form: the UU block of −∂_F W + He(A W) + 2λW (no Y)
     C3    −μW ⪯ ∂W/∂θᵢ ⪯ μW  (metric parameters)
     bounds  w_lo I ⪯ W ⪯ w_hi I
 
@@ -181,24 +182,32 @@ class _Checker:
         L = np.linalg.cholesky(W[pd])
         dW = metric.dW_dx(x, th).reshape(N, n, n, n)
         dBW = np.einsum("nkij,kb->nbij", dW, dyn.B)  # ∂_{b_j} W
+        weak = metric.c2 == "weak"
+        U = metric.spec.unactuated
+        if weak:  # weak C2: B⊥ᵀ ∂_b W B⊥ = 0 (B constant, B⊥ = the unactuated coordinates)
+            dBW = dBW[:, :, U][:, :, :, U]
         scale = 1.0 + np.abs(W).max(axis=(1, 2))
         c2 = np.abs(dBW).sum(axis=-1).max(axis=(1, 2)) if metric.m else np.zeros(N)
         self._record("C2", c2 / scale)
-        Y = metric.Y(x, th).reshape(N, metric.m, n)
-        BY = dyn.B @ Y
         D = dyn.D(x)
         DDt = metric.beta * D @ np.swapaxes(D, 1, 2)
-        common = BY + np.swapaxes(BY, 1, 2) + 2 * metric.lam * W + DDt
+        common = 2 * metric.lam * W + DDt
+        if not weak:  # strong C2: C1 with the feedback's B Y; weak: its B⊥ form (below)
+            BY = dyn.B @ metric.Y(x, th).reshape(N, metric.m, n)
+            common = common + BY + np.swapaxes(BY, 1, 2)
+        perp = np.ix_(U, U) if weak else (slice(None), slice(None))
         for name, theta_dyn in (("C1", th), ("C1-R", vth)):
             A = dyn.A_complex_step(x, theta_dyn)
             F = dyn.drift(x, theta_dyn)
             AW = A @ W
             C = -np.einsum("nk,nkij->nij", F, dW) + AW + np.swapaxes(AW, 1, 2) + common
+            C = C[:, perp[0], perp[1]]
             self._record(name, _max_eig(C))
             if name == "C1" and pd.any():
-                C0 = C[pd] - 2 * metric.lam * W[pd]
+                C0 = C[pd] - 2 * metric.lam * W[:, perp[0], perp[1]][pd]
+                LU = L if not weak else np.linalg.cholesky(W[pd][:, perp[0], perp[1]])
                 e = (
-                    _generalised_eigs(-C0, L)[:, 0]
+                    _generalised_eigs(-C0, LU)[:, 0]
                     if np.isfinite(C0).all()
                     else np.array([-np.inf])
                 )

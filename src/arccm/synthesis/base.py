@@ -130,7 +130,10 @@ class Formulation:
         self.F_U, self.A_U = self.drift_and_jacobian(F.extract(self.U, [0]))
         DU = spec.D.extract(self.U, list(range(spec.p))) if spec.p else None
         self.DDt = self.outer_bound(DU) if DU is not None and any(DU) else None
-        self.box_U = {spec.states[i]: spec.domain[spec.states[i]] for i in self.U}
+        #: the states' boxes the conditions are SOS in: the unactuated states (and, with weak
+        #: C2, the actuated states W depends on)
+        boxed = sorted(set(self.U) | set(w_states))
+        self.box_U = {spec.states[i]: spec.domain[spec.states[i]] for i in boxed}
         self.uncertainty = spec.synthesis.uncertainty
         self.treatments: dict[str, dict] = {}  # condition -> how its affine variables are covered
         #: boxes of every variable that may be put at vertices or become an indeterminate
@@ -268,6 +271,11 @@ class Formulation:
 
     def certificate_basis(self) -> str:
         """What the certificate proves, in words (recorded in the file)."""
+        if self.spec.metric.c2 == "weak":
+            return (
+                "C1 in its B_perp form with weak C2 (W's unactuated block independent of the "
+                "actuated states; a plain CCM: the min-norm feedback) and bounds, for all x in X"
+            )
         if not self.spec.p:
             return "C1 (a plain CCM: no parameters) and bounds, for all x in X"
         return self.describe_basis()
@@ -284,6 +292,7 @@ class Formulation:
                 [v for v, g in zip(self.vars, gen, strict=True) if g] for gen in self.generators
             ],
             "multiplier_degree": {None: "full"}.get(opts.multiplier_degree, opts.multiplier_degree),
+            "c2": self.spec.metric.c2,
         }
         if self.surrogates:
             rec["surrogates"] = [s.record() for s in self.surrogates]
@@ -319,6 +328,11 @@ class Formulation:
         invariant = symmetry.mask(
             self.W_monomials, self.generators, everything, everything, self.vars, spec.states
         )
+        if spec.metric.c2 == "weak":  # W_UU independent of the actuated states: weak C2
+            moves = self.W_monomials[:, self.R].any(axis=1)
+            unactuated = np.zeros((spec.n, spec.n), dtype=bool)
+            unactuated[np.ix_(self.U, self.U)] = True
+            invariant = invariant & ~(moves[:, None, None] & unactuated[None])
         W = self.unit(
             prog.new_poly(self.W_monomials, (spec.n, spec.n), symmetric=True, mask=invariant)
         )
