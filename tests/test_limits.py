@@ -162,8 +162,19 @@ def test_an_input_used_nowhere_is_named():
         parse_spec(toy(inputs=["u", "v"]))
 
 
-def test_many_parameters_load_quickly():
-    """fault pass S-21: 40 states x 64 parameters took 16 s (a simplify per pair)."""
+def test_many_parameters_load_without_simplify(monkeypatch):
+    """fault pass S-21: 40 states x 64 parameters took 16 s (a simplify per pair). The checks
+    are by polynomial arithmetic now: no simplify is called (a count, not a timing)."""
+    import sympy
+
+    calls = []
+
+    def counted(*args, **kwargs):
+        calls.append(args)
+        raise AssertionError("simplify called while parsing a spec")
+
+    monkeypatch.setattr(sympy, "simplify", counted)
+    monkeypatch.setattr(sympy.Basic, "simplify", counted)
     n, p = 40, 64
     states = [f"x{i}" for i in range(n)]
     data = {
@@ -177,9 +188,8 @@ def test_many_parameters_load_quickly():
         | {states[-1]: "u"},
         "domain": {s: [-1.0, 1.0] for s in states},
     }
-    t0 = time.perf_counter()
-    parse_spec(data)
-    assert time.perf_counter() - t0 < 8
+    spec = parse_spec(data)
+    assert not calls and spec.D.shape == (n, p)
 
 
 def test_deep_toml_and_json_are_one_line_errors(tmp_path, packaged_metric):

@@ -1,8 +1,9 @@
 """Weak C2: W's unactuated block independent of the actuated states, C1 in its B⊥ form, the
-min-norm feedback — on a planar thrust-vectoring system whose force direction is an actuated
-state (the quadrotor's structure), where the strong form has no solution."""
+min-norm feedback — on examples/planar_thrust.toml, whose force direction is an actuated state
+(the quadrotor's structure), where the strong form has no solution."""
 
 import json
+import tomllib
 
 import numpy as np
 import pytest
@@ -11,28 +12,11 @@ from arccm import parse_spec, simulate, synthesize
 from arccm.errors import ArccmError, MetricFileError, SpecError
 from arccm.metric import ContractionMetric
 
+from .conftest import ROOT
+
 G = 9.81
-PLANAR = {
-    "name": "planar-thrust",
-    "states": ["vx", "vz", "thrust", "phi"],
-    "inputs": ["u1", "u2"],
-    "dynamics": {
-        "vx": "-thrust*sin(phi)",
-        "vz": f"thrust*cos(phi) - {G}",
-        "thrust": "u1",
-        "phi": "u2",
-    },
-    "domain": {
-        "vx": [-1.5, 1.5],
-        "vz": [-1.5, 1.5],
-        "thrust": [0.5 * G, 2 * G],
-        "phi": [-np.pi / 3, np.pi / 3],
-    },
-    "metric": {"degree": 2, "states": ["thrust", "phi"], "c2": "weak"},
-    "synthesis": {"lam": 1.0},
-    "reference": {"vx": 0.0, "vz": 0.0, "thrust": f"{G} + 0.5*sin(t)", "phi": "0.2*sin(t)"},
-    "simulation": {"x0_offset": [0.3, -0.3, 1.0, 0.2], "t_final": 1.0, "rate": 200},
-}
+PLANAR = tomllib.loads((ROOT / "examples" / "planar_thrust.toml").read_text())
+PLANAR["simulation"].update(t_final=1.0, rate=200)
 U = [0, 1]
 
 

@@ -93,10 +93,17 @@ def cmd_synthesize(args) -> int:
     if not args.quiet:
         print(report.table(metric))
     print(f"certified: {metric.record['certificate_basis']}")
+    feedback = (
+        "weak C2: the min-norm feedback"
+        if metric.c2 == "weak"
+        else f"matched damping c = {metric.matched_damping:.4g}"
+    )
+    bound = metric.record.get("solver", {}).get("condition_bound")
     print(
         f"lam = {metric.lam:g}, mu = {metric.mu:g}, gamma = alpha^2 = {metric.gamma:.6g} "
-        f"(alpha = {metric.gamma**0.5:.6g}), matched damping c = {metric.matched_damping:.4g}; "
-        f"synthesis {result.timings['total_s']:.1f} s; wrote {args.output}"
+        f"(alpha = {metric.gamma**0.5:.6g}), "
+        + (f"condition bound {bound:.5g} (certified), " if bound else "")
+        + f"{feedback}; synthesis {result.timings['total_s']:.1f} s; wrote {args.output}"
     )
     return 0 if report.ok else 1
 

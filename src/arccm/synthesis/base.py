@@ -225,7 +225,8 @@ class Formulation:
         """Refuse, before formulating anything, a program that cannot fit in memory.
 
         A lower estimate: the Gram basis of W ⪰ w_lo I alone has about
-        C(|U| + ⌈d/2⌉, ⌈d/2⌉)·C(p_m + ⌈d_θ/2⌉, ⌈d_θ/2⌉) monomials per row.
+        C(s + ⌈d/2⌉, ⌈d/2⌉)·C(p_m + ⌈d_θ/2⌉, ⌈d_θ/2⌉) monomials per row, s the number of
+        states W depends on.
         """
         from math import comb
 
@@ -234,7 +235,8 @@ class Formulation:
         spec = self.spec
         hx, ht = -(-spec.metric.degree // 2), -(-spec.metric.parameter_degree // 2)
         pm = len(self.metric_params) if self.parameters.how == "continuous" else 0
-        N = spec.n * comb(len(self.U) + hx, hx) * comb(pm + ht, ht)
+        s = len(spec.metric.states) if spec.metric.states else len(self.U)
+        N = spec.n * comb(s + hx, hx) * comb(pm + ht, ht)
         need = 7.0 * 8.0 * (N * (N + 1) / 2) ** 2
         have = _available_memory()
         if have and need > 0.9 * have:
