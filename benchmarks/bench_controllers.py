@@ -1,7 +1,8 @@
 """The geodesic feedback against the pointwise min-norm one, on the shipped scenarios.
 
-For the packaged example (an aRCCM) and the flexible joint (a plain CCM, synthesised here,
-about 1 s) each controller runs the spec's scenario; the table gives peak and rms |u|, the
+For the packaged example (an aRCCM), the flexible joint (a plain CCM) and the planar thrust
+vehicle (weak C2: min-norm only), the last two synthesised here (about 1 s each), each
+controller runs the spec's scenario; the table gives peak and rms |u|, the
 largest E/EB3 and E/(E(0)e^{−2λt}), the final energy and the wall time per run. A third row
 per system is the min-norm feedback *without* the cap at the geodesic feedback's decrease
 (only Ė ≤ −2λE under the model at θ̂): on an aRCCM that is not what the theorem covers, and
@@ -20,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from arccm import load_metric, load_spec, synthesize
-from arccm.controller import MinNormController, first_variation, make_controller
+from arccm.controller import MinNormController, first_variation
 
 simulate_module = importlib.import_module("arccm.simulate")
 ROOT = Path(__file__).resolve().parents[1]
@@ -78,13 +79,16 @@ def main(argv=None) -> int:
         "flexible_joint (CCM)": synthesize(
             load_spec(ROOT / "examples" / "flexible_joint.toml"), progress=lambda s: None
         )[0],
+        "planar_thrust (weak C2)": synthesize(
+            load_spec(ROOT / "examples" / "planar_thrust.toml"), progress=lambda s: None
+        )[0],
     }
     cols = ["peak |u|", "rms u", "max E/EB3", "max E/(E0 e^-2lam t)", "E(t_final)", "ok", "wall s"]
     print("| system | controller | " + " | ".join(cols) + " |")
     print("|" + "---|" * (len(cols) + 2))
     for name, metric in systems.items():
-        make_controller("geodesic", metric)  # fails early on a metric it cannot run
-        for controller in ("geodesic", "min-norm", "min-norm, nominal only"):
+        laws = ("geodesic", "min-norm", "min-norm, nominal only")
+        for controller in laws if metric.c2 == "strong" else laws[1:2]:  # weak: min-norm only
             row = run(metric, controller, args.t_final, args.rate)
             cells = [f"{row[c]:.4g}" if isinstance(row[c], float) else str(row[c]) for c in cols]
             print(f"| {name} | {controller} | " + " | ".join(cells) + " |", flush=True)
