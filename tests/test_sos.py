@@ -181,3 +181,16 @@ def test_unknown_solver_and_bad_setting_are_rejected():
         prog.solve("mosek")
     with pytest.raises(TypeError, match="unknown Clarabel setting"):
         prog.solve("clarabel", not_a_setting=1)
+
+
+def test_a_long_solve_reports_progress(monkeypatch):
+    """A solve running longer than HEARTBEAT_S prints the elapsed time and the child's memory."""
+    import time
+
+    from arccm.sos import program
+
+    monkeypatch.setattr(program, "HEARTBEAT_S", 0.1)
+    lines = []
+    assert program._interruptible(lambda: time.sleep(0.8) or 42, lines.append) == 42
+    assert len(lines) >= 3 and all(line.startswith("  solver running: ") for line in lines)
+    assert "GB resident" in lines[-1]

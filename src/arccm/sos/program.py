@@ -400,8 +400,11 @@ class SOSProgram:
         out = _interruptible(lambda: backend.solve(phase, **options))
         return float(out.x[-1]) if out.x is not None else None
 
-    def solve(self, solver: str = "clarabel", verbose: bool = False, **options) -> SOSResult:
-        """Build and solve. The result's status is never 'optimal' unless the solver said so."""
+    def solve(
+        self, solver: str = "clarabel", verbose: bool = False, progress=None, **options
+    ) -> SOSResult:
+        """Build and solve. The result's status is never 'optimal' unless the solver said so.
+        ``progress`` receives a line every HEARTBEAT_S seconds of a long solve."""
         if solver not in BACKENDS:
             raise ValueError(f"unknown solver '{solver}'; choose one of {BACKENDS}")
         need, have = self.memory_estimate(), _available_memory()
@@ -422,7 +425,9 @@ class SOSProgram:
             problem = self.build()
             build_time = time.perf_counter() - t0
             backend = _backend(solver)
-            output = _interruptible(lambda: backend.solve(problem, verbose=verbose, **options))
+            output = _interruptible(
+                lambda: backend.solve(problem, verbose=verbose, **options), progress
+            )
         if output.x is not None and self._sense < 0:
             output.objective = -output.objective
         return SOSResult(self, output, build_time)
@@ -462,7 +467,23 @@ def _die_with_parent(parent: int) -> None:
         os._exit(1)
 
 
-def _interruptible(solve):
+#: seconds between two progress lines of a running solve
+HEARTBEAT_S = 30.0
+
+
+def _resident_gb(pid: int) -> float | None:
+    """Resident memory of process ``pid`` in GB (Linux /proc; None elsewhere)."""
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            for line in fh:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 2**20
+    except OSError:
+        return None
+    return None
+
+
+def _interruptible(solve, progress=None):
     """Run ``solve()`` in a forked child so that Ctrl-C reaches the caller within 0.2 s.
 
     Solvers keep the interpreter lock during their set-up, so a thread would not do: the
@@ -470,7 +491,8 @@ def _interruptible(solve):
     polls; on KeyboardInterrupt, SIGTERM or SIGHUP (:class:`arccm.errors.Interrupted`) the
     child is killed and the exception propagates (nothing is written after it). Without
     ``fork``, or in a daemonic process (a Dask worker, which may not have children), it runs
-    in-process.
+    in-process. ``progress`` gets a line with the elapsed time and the solver's memory every
+    HEARTBEAT_S seconds.
     """
     if "fork" not in multiprocessing.get_all_start_methods() or (
         multiprocessing.current_process().daemon
@@ -492,8 +514,17 @@ def _interruptible(solve):
 
     worker = ctx.Process(target=child, name="arccm-solver", daemon=True)
     worker.start()
+    t0 = next_beat = time.perf_counter()
+    next_beat += HEARTBEAT_S
     try:
         while not receive.poll(0.2):
+            if progress is not None and time.perf_counter() >= next_beat:
+                gb = _resident_gb(worker.pid)
+                progress(
+                    f"  solver running: {time.perf_counter() - t0:.0f} s"
+                    + (f", {gb:.2f} GB resident" if gb is not None else "")
+                )
+                next_beat += HEARTBEAT_S
             if not worker.is_alive():
                 raise ArccmError(
                     f"the solver process died (exit code {worker.exitcode}"

@@ -181,7 +181,7 @@ def synthesize(
         t_form = time.perf_counter() - t0
         settings = {**_SOLVER_DEFAULTS.get(solver, {}), **(solver_options or {})}
         try:
-            res = program.sos.solve(solver, verbose=verbose, **settings)
+            res = program.sos.solve(solver, verbose=verbose, progress=say, **settings)
         except (MemoryError, ArccmError) as exc:
             hint = (
                 f"; with {len(form.remainders)} surrogate remainders at their vertices, "
@@ -200,7 +200,9 @@ def synthesize(
             # a near miss at this tolerance: solve again, 10x tighter (while that helps)
             say(f"  {verdict.reason}; solving again at tolerance {tighter['tol_feas']:g}")
             spent, worst = res.output.solve_time, max(c["deficit"] for c in fails)
-            res = program.sos.solve(solver, verbose=verbose, **{**settings, **tighter})
+            res = program.sos.solve(
+                solver, verbose=verbose, progress=say, **{**settings, **tighter}
+            )
             res.output.solve_time += spent
             verdict = judge(program, res)
             still = [c["deficit"] for c in verdict.certificates if not c["certified"]]
