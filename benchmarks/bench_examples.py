@@ -45,6 +45,12 @@ EXAMPLES = [
     ),
     ("arm (CCM)", "examples/flexible_joint.toml", ""),
     ("PVTOL drag", "examples/pvtol_drag.toml", "aRCCM, rigorous, dominated remainders"),
+    ("planar thrust", "examples/planar_thrust.toml", "weak C2, min-norm feedback"),
+    (
+        "quadrotor",
+        "benchmarks/specs/quadrotor.toml",
+        "weak C2; MATLAB (RobustMP): lam 1.29, cond 150, surrogate only",
+    ),
 ]
 
 
