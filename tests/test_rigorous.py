@@ -181,3 +181,22 @@ def test_a_non_polynomial_matched_parameter_term_gets_a_surrogate_in_c1_r():
     metric, _ = synthesize(spec, progress=quiet)
     report = verify(metric, samples=20_000)
     assert report.ok and any(c.name == "C1-R" and c.claimed for c in report.conditions)
+
+
+def test_a_two_state_term_in_a_matched_parameter_factor_is_a_clear_error(tmp_path):
+    data = json.loads(json.dumps(TOY))
+    data["dynamics"]["x2"] = "-b*sin(x1*x2) + u"
+    toml = tmp_path / "toy.toml"
+    toml.write_text(_toml(data))
+    res = run_cli("synthesize", toml, "-o", tmp_path / "m.json")
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert "sin(x1*x2) has no surrogate" in res.stderr and "single state" in res.stderr
+
+
+def _toml(data) -> str:
+    lines = [f'name = "{data["name"]}"', f"states = {json.dumps(data['states'])}"]
+    lines += [f"inputs = {json.dumps(data['inputs'])}"]
+    for table in ("parameters", "dynamics", "domain", "metric", "synthesis"):
+        lines.append(f"[{table}]")
+        lines += [f"{k} = {json.dumps(v)}" for k, v in data[table].items()]
+    return "\n".join(lines) + "\n"

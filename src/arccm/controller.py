@@ -81,9 +81,8 @@ def make_controller(name: str, metric: ContractionMetric, **kwargs) -> ArccmCont
 def first_variation(metric, geo: Geodesic, x, x_d, u_d, theta_hat) -> tuple[float, np.ndarray]:
     """(a, b) with Ė = a + bᵀk for u = u_d + k under the model at θ̂ (θ̂ held):
     Ė = 2γ_s(1)ᵀM(x)(f(x) + B(u_d + k)) − 2γ_s(0)ᵀM(x_d)(f(x_d) + Bu_d), M = W_θ̂⁻¹."""
-    c = (
-        geo.coefficients
-    )  # γ(s) = Σ c_k T_k(2s − 1): γ_s(1) = 2Σ k² c_k, γ_s(0) = 2Σ (−1)^{k+1} k² c_k
+    # γ(s) = Σ c_k T_k(2s − 1): γ_s(1) = 2Σ k² c_k, γ_s(0) = 2Σ (−1)^{k+1} k² c_k
+    c = geo.coefficients
     k2 = np.arange(c.shape[1], dtype=float) ** 2
     sign = np.where(np.arange(c.shape[1]) % 2 == 1, 1.0, -1.0)
     v1, v0 = 2.0 * c @ k2, 2.0 * c @ (sign * k2)

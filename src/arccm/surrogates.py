@@ -206,8 +206,9 @@ def find(exprs, states: list[str]) -> list[tuple[sympy.Expr, str]]:
             free = sub.free_symbols
             if len(free) != 1 or not free <= names:
                 raise ValueError(
-                    f"{sub} has no surrogate: a non-polynomial term in an unactuated row "
-                    "must depend on a single state (e.g. sin(phi), sqrt(x1 + 2))"
+                    f"{sub} has no surrogate: a non-polynomial term that C1 must bound (in an "
+                    "unactuated row, or multiplying a parameter in rigorous mode) must depend "
+                    "on a single state (e.g. sin(phi), sqrt(x1 + 2))"
                 )
             if all(sub != t for t, _ in found):
                 found.append((sub, str(next(iter(free)))))

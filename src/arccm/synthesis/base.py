@@ -96,7 +96,11 @@ class Formulation:
         #: the surrogates' tolerance: given, or 1 % of the largest λ asked for
         self.surrogate_tolerance = m.surrogate_tolerance or 1e-2 * float(np.max(lam))
         self.surrogates = []
-        for term, st in surrogates.find(self.surrogate_sources(), spec.states):
+        try:
+            terms = surrogates.find(self.surrogate_sources(), spec.states)
+        except ValueError as exc:  # a term of two states in a matched row (rigorous mode)
+            raise ArccmError(f"{spec.source}: [dynamics] {exc}") from None
+        for term, st in terms:
             try:
                 self.surrogates.append(
                     surrogates.build(
