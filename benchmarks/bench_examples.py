@@ -48,7 +48,7 @@ EXAMPLES = [
     ("planar thrust", "examples/planar_thrust.toml", "weak C2, min-norm feedback"),
     (
         "quadrotor",
-        "benchmarks/specs/quadrotor.toml",
+        "examples/quadrotor.toml",
         "weak C2; MATLAB (RobustMP): lam 1.29, cond 150, surrogate only",
     ),
 ]

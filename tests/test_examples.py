@@ -47,3 +47,28 @@ def test_pvtol_drag_arccm_shipped_metric_is_certified_and_adapts():
     assert out.ok and summary["max_E_over_EB2"] <= 1 and summary["max_E_over_EB3"] <= 1
     start = np.linalg.norm(run.theta_hat[0] - out.theta_true)
     assert np.linalg.norm(run.theta_hat[-1] - out.theta_true) < 0.7 * start
+
+
+def test_quadrotor_shipped_metric_is_weak_c2_and_its_min_norm_feedback_contracts():
+    """The shipped quadrotor metric (examples/quadrotor.toml: weak C2, W(thrust, roll, pitch) of
+    degree 4, λ = 1.29; the synthesis takes about 20 min): verify on the true sin/cos passes
+    (corners included), W's velocity-position block is constant while W moves with the
+    actuated states, and a short run of the min-norm feedback decays at 2λ at every step."""
+    metric = load_metric(ROOT / "examples" / "quadrotor.metric.json")
+    assert metric.c2 == "weak" and metric.lam == 1.29 and metric.certified
+    assert metric.record["solver"]["condition_bound"] <= 160
+    report = verify(metric, samples=5000)
+    assert report.ok and report.structured_points > 1000
+    spec = metric.spec
+    actuated = [spec.states.index(s) for s in ("thrust", "roll", "pitch")]
+    assert np.any(metric.exps[:, actuated])
+    x = np.array([0.1, -0.2, 0.3, 0.5, -0.4, 0.2, 9.0, 0.3, -0.2])
+    Ws = [metric.W(x + d, []) for d in (np.zeros(9), np.eye(9)[6], 0.5 * np.eye(9)[7])]
+    np.testing.assert_allclose(Ws[1][:6, :6], Ws[0][:6, :6], atol=1e-12)
+    np.testing.assert_allclose(Ws[2][:6, :6], Ws[0][:6, :6], atol=1e-12)
+    assert np.abs(Ws[1] - Ws[0]).max() > 1e-6
+    out = simulate(metric, t_final=1.0, rate=500, progress=lambda s: None)
+    run = out["adaptive"]
+    assert out.ok and out.settings["controller"] == "min-norm"
+    assert np.all(run.decrease <= 1e-9 * run.E + 1e-15)
+    assert np.all(run.E <= run.E[0] * np.exp(-2 * metric.lam * run.t) * (1 + 1e-3) + 1e-12)

@@ -17,9 +17,12 @@ def _window(ax, result):
 
 def energy_figure(result):
     """E(t) on a log scale for both controllers with EB2 (black), EB3 (magenta) and, for the
-    adaptive run, EB_online (cyan: the bound the estimator can compute online)."""
+    adaptive run, EB_online (cyan: the bound the estimator can compute online). A plain CCM
+    (no parameters: both runs are the same) gets :func:`ccm_energy_figure`."""
     import matplotlib.pyplot as plt
 
+    if not result.metric.p:
+        return ccm_energy_figure(result)
     fig, (ax, axz) = plt.subplots(1, 2, figsize=(10, 3.8), gridspec_kw={"width_ratios": [2.2, 1]})
     for name, run in result.runs.items():
         ls = "-" if name == "adaptive" else "--"
@@ -70,6 +73,37 @@ def energy_figure(result):
     axz.grid(True, alpha=0.25)
     axz.legend(fontsize=7)
     axz.set_title("tail: the frozen model keeps E > 0", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def ccm_energy_figure(result):
+    """A plain CCM: E(t) against E(0)e^{−2λt} on a log scale, and E(t)/(E(0)e^{−2λt}) ≤ 1."""
+    import matplotlib.pyplot as plt
+
+    run = next(iter(result.runs.values()))
+    lam = result.metric.lam
+    bound = run.E[0] * np.exp(-2.0 * lam * run.t)
+    fig, (ax, axr) = plt.subplots(1, 2, figsize=(10, 3.8), gridspec_kw={"width_ratios": [2.2, 1]})
+    ax.semilogy(run.t, run.E, color=COLORS["adaptive"], lw=1.6, label="E(t)")
+    ax.semilogy(run.t, bound, color="k", lw=1.1, ls="--", label="E(0) exp(-2 lam t)")
+    ax.set_xlabel("time t [s]")
+    ax.set_ylabel("Riemannian energy E(t)")
+    ax.set_xlim(0, run.t[-1])
+    ax.grid(True, which="both", alpha=0.25)
+    ax.legend(fontsize=8, loc="lower left")
+    c2 = "weak C2" if result.metric.c2 == "weak" else "CCM"
+    ax.set_title(
+        f"{c2}, {result.settings.get('controller', 'geodesic')} controller: lam = {lam:g}, "
+        f"certified condition bound {result.metric.w_hi / result.metric.w_lo:.4g}",
+        fontsize=9,
+    )
+    axr.plot(run.t, run.E / np.maximum(bound, 1e-300), color=COLORS["adaptive"], lw=1.4)
+    axr.axhline(1.0, color="k", lw=1.0, ls="--")
+    axr.set_xlabel("time t [s]")
+    axr.set_ylabel("E(t) / (E(0) exp(-2 lam t))")
+    axr.grid(True, alpha=0.25)
+    axr.set_title("the certified decay: ratio <= 1", fontsize=9)
     fig.tight_layout()
     return fig
 
