@@ -125,7 +125,7 @@ def _vertices(form, affine, stab) -> list[dict]:
 
 #: under "auto": the most exact treatment whose estimated cost is within this factor of the
 #: cheapest, among those with at most AUTO_MAX_VERTICES vertex orbits
-AUTO_PREFERENCE = 2.0
+AUTO_PREFERENCE = 3.0
 AUTO_MAX_VERTICES = 64
 COST_POWER = 1.5  # fitted to solve times measured on this class of machine (docs/math.md §5)
 
