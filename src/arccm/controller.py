@@ -86,8 +86,8 @@ def first_variation(metric, geo: Geodesic, x, x_d, u_d, theta_hat) -> tuple[floa
     k2 = np.arange(c.shape[1], dtype=float) ** 2
     sign = np.where(np.arange(c.shape[1]) % 2 == 1, 1.0, -1.0)
     v1, v0 = 2.0 * c @ k2, 2.0 * c @ (sign * k2)
-    W, _ = metric.at(theta_hat).W_dW(np.array([x_d, x], dtype=float))
-    m0, m1 = np.linalg.solve(W[0], v0), np.linalg.solve(W[1], v1)
+    W = metric.at(theta_hat).W(np.array([x_d, x], dtype=float))
+    m0, m1 = np.linalg.solve(W, np.stack([v0, v1])[:, :, None])[:, :, 0]
     dyn, u_d = metric.dynamics, np.asarray(u_d, dtype=float)
     th = np.asarray(theta_hat, dtype=float)
     f1 = dyn.drift_point(np.asarray(x, dtype=float), th) + dyn.B @ u_d

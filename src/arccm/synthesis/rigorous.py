@@ -10,7 +10,8 @@ rows at θ̂ only, so with δ = ϑ − θ̂ the full n × n matrix stays (rows o
     T_UU = −Σ_{k∈U} ∂W_UU/∂x_k F_{ϑ,k} + He(A_{ϑ,U} W_{:,U}) + 2λW_UU + β D_U D_Uᵀ,
     Δ    = −Σ_{k∈U} ∂W/∂x_k (D δ)_k + He(ΔA W),   ΔA = ∂(D δ)/∂x   (rows R taken).
 
-C1-R is affine in ϑ (and in δ), so ϑ and δ are imposed at the vertices of their boxes; a
+C1-R is affine in ϑ (and in δ), so ϑ and δ are covered at the vertices of their boxes or
+dominated (:mod:`.uncertainty`); a
 parameter acting on the unactuated rows is swept as ϑᵢ ∈ Θᵢ (exact for Θ × Θ) unless a tighter
 eᵢ is declared, the others as δᵢ ∈ [−eᵢ, eᵢ] (exact: θ̂ᵢ enters only through δᵢ). The damping
 c of the matched rows is a decision variable in [0, max_damping], recorded in the file and

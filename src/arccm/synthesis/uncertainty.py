@@ -137,7 +137,8 @@ def _dominated(
     remainders`` for the remainders, when given); under ``auto`` the candidates — everything
     at its vertices, the states and parameters at their vertices with the remainders
     dominated, everything dominated — are formulated on a scratch program, and the most exact
-    one whose estimated solver cost (_cost) is at most AUTO_PREFERENCE times the cheapest is taken."""
+    one whose estimated solver cost (_cost) is at most AUTO_PREFERENCE times the cheapest is
+    taken."""
     rem = form.spec.metric.remainders
     forced = {v: rem for v in affine if v in form.remainders and rem is not None}
     how = form.uncertainty
