@@ -15,8 +15,8 @@ import time
 from pathlib import Path
 
 from arccm import load_metric
-from arccm.campaign import Settings, run_campaign, summarize
-from arccm.simulate import packaged_metric_path
+from arccm.simulation.campaign import Settings, run_campaign, summarize
+from arccm.simulation.simulate import packaged_metric_path
 
 
 def timed(metric, settings, workers):

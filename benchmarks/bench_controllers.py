@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from arccm import load_metric, load_spec, synthesize
-from arccm.controller import MinNormController, first_variation
+from arccm.online.controller import MinNormController, first_variation
 
-simulate_module = importlib.import_module("arccm.simulate")
+simulate_module = importlib.import_module("arccm.simulation.simulate")
 ROOT = Path(__file__).resolve().parents[1]
 
 

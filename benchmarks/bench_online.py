@@ -17,8 +17,8 @@ import numpy as np
 from scipy.optimize import minimize
 
 from arccm import load_metric, simulate
-from arccm.geodesic import Geodesic, GeodesicSolver
-from arccm.simulate import packaged_metric_path
+from arccm.online.geodesic import Geodesic, GeodesicSolver
+from arccm.simulation.simulate import packaged_metric_path
 
 
 class ScipyBFGSGeodesic(GeodesicSolver):
@@ -97,7 +97,7 @@ def simulation_table(metric, t_final, rate):
 
 def estimator_table(metric, steps=5000):
     """Cost of one estimator step beside one warm geodesic solve, same states, same run."""
-    from arccm.estimators import Gradient
+    from arccm.online.estimators import Gradient
 
     spec = metric.spec
     box = list(spec.parameters.values())

@@ -17,8 +17,8 @@ import time
 
 import numpy as np
 
-from arccm.poly import PolyMatrix, monomials
 from arccm.sos import SOSProgram
+from arccm.sos.poly import PolyMatrix, monomials
 
 
 def make_program(K: int, nvars: int, degree: int, seed: int = 0) -> SOSProgram:

@@ -55,8 +55,8 @@ def run_process(*args, cwd=None, **kwargs):
 
 @pytest.fixture(scope="session")
 def packaged_metric():
-    from arccm.metric import load_metric
-    from arccm.simulate import packaged_metric_path
+    from arccm.metric.contraction import load_metric
+    from arccm.simulation.simulate import packaged_metric_path
 
     return load_metric(packaged_metric_path())
 

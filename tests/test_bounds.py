@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import sympy
 
-from arccm.bounds import eb3_step, energy_bound
 from arccm.errors import ArccmError
+from arccm.online.bounds import eb3_step, energy_bound
 
 
 def test_eb2_limits_and_rate_condition():

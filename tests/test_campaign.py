@@ -5,8 +5,15 @@ import sys
 
 import pytest
 
-from arccm.campaign import Settings, replay_command, run_campaign, run_one, sample, summarize
 from arccm.errors import ArccmError
+from arccm.simulation.campaign import (
+    Settings,
+    replay_command,
+    run_campaign,
+    run_one,
+    sample,
+    summarize,
+)
 
 from .conftest import run_cli
 
@@ -190,7 +197,7 @@ def test_a_foreign_runs_csv_is_a_clear_error(toy_metric, tmp_path, content):
 
 def test_two_campaigns_cannot_write_one_folder(toy_metric, tmp_path):
     """fault pass S-15: two concurrent --resume ran every run twice."""
-    from arccm.campaign import _Lock
+    from arccm.simulation.campaign_folder import Lock as _Lock
 
     with _Lock(tmp_path), pytest.raises(ArccmError, match="another arccm campaign"):
         toy_campaign(toy_metric, tmp_path, resume=True)
@@ -271,9 +278,9 @@ def test_a_malformed_scheduler_address_is_a_clear_error(address, tmp_path, toy_m
 def test_a_scheduler_without_workers_is_a_clear_error(tmp_path, toy_metric_file, monkeypatch):
     from dask.distributed import LocalCluster
 
-    import arccm.campaign
+    import arccm.cluster
 
-    monkeypatch.setattr(arccm.campaign, "WAIT_FOR_WORKERS", 1.0)
+    monkeypatch.setattr(arccm.cluster, "WAIT_FOR_WORKERS", 1.0)
 
     with LocalCluster(n_workers=0, dashboard_address=None) as cluster:
         res = run_cli(

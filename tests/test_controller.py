@@ -54,7 +54,7 @@ def test_linear_system_constant_metric_gives_linear_feedback():
 
 def test_first_variation_is_analytic_on_a_linear_system_with_a_constant_metric():
     """Straight geodesic, E = δᵀMδ: Ė = 2δᵀM(Aδ + Bk), so a = 2δᵀMAδ and b = 2BᵀMδ."""
-    from arccm.controller import first_variation
+    from arccm.online.controller import first_variation
 
     W = np.array([[1.0, -0.3], [-0.3, 0.8]])
     m = constant_metric(W)
@@ -76,8 +76,8 @@ def test_first_variation_is_analytic_on_a_linear_system_with_a_constant_metric()
 def test_first_variation_matches_finite_differences_of_the_geodesic_energy(toy_metric):
     """On the toy aRCCM (W depends on x1 and a): E along the model's flow at θ̂, by central
     differences of freshly solved geodesics, against a + bᵀk."""
-    from arccm.controller import first_variation
-    from arccm.geodesic import GeodesicSolver
+    from arccm.online.controller import first_variation
+    from arccm.online.geodesic import GeodesicSolver
 
     m, th = toy_metric, np.array([0.3])
     x, xd, ud, k = np.array([0.5, -0.4]), np.array([-0.2, 0.3]), np.array([0.1]), np.array([0.7])
@@ -99,7 +99,7 @@ def test_min_norm_is_the_smallest_feedback_with_the_decrease(toy_metric):
     """KKT of min |k|² s.t. a + bᵀk ≤ r: k = 0 when u_d alone decreases E enough, else k ∥ b
     with the constraint active; r is the smaller of −2λE and the geodesic feedback's term, so
     Ė is never above the geodesic feedback's (the energy bounds carry over)."""
-    from arccm.controller import MinNormController, first_variation
+    from arccm.online.controller import MinNormController, first_variation
 
     m = toy_metric
     rng = np.random.default_rng(3)

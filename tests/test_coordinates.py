@@ -1,4 +1,4 @@
-"""B acting on more than m rows: the change of coordinates z = T x (arccm.coordinates).
+"""B acting on more than m rows: the change of coordinates z = T x (arccm.model.coordinates).
 
 Independent facts: T B vanishes outside the rows R; the polynomial W_x that is stored equals
 T⁻¹ W_z(T x) T⁻ᵀ evaluated numerically at random points; the synthesised metric passes
@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from arccm import load_metric, parse_spec, simulate, synthesize, verify
-from arccm.coordinates import Coordinates
 from arccm.errors import MetricFileError, SpecError
-from arccm.poly import monomial_values
+from arccm.model.coordinates import Coordinates
+from arccm.sos.poly import monomial_values
 
 SHARED = {
     "name": "shared",
@@ -74,7 +74,7 @@ def test_b_on_two_rows_is_certified_in_x_and_contracts(tmp_path):
     assert data["Y"]["coordinates"]["rows"] == ["x3"]
     assert load_metric(path).Y(np.zeros(3), []).shape == (1, 3)
     # W depending on the actuated direction breaks C2, which verify checks in x
-    from arccm.metric import ContractionMetric
+    from arccm.metric.contraction import ContractionMetric
 
     bent = ContractionMetric(
         metric.spec,

@@ -3,7 +3,7 @@
 import numpy as np
 
 from arccm import load_spec
-from arccm.dynamics import Dynamics
+from arccm.model.dynamics import Dynamics
 
 from .conftest import EXAMPLE
 

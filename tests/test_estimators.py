@@ -1,4 +1,4 @@
-"""Estimators that learn θ from the closed loop (``arccm.estimators``).
+"""Estimators that learn θ from the closed loop (``arccm.online.estimators``).
 
 Independent facts: the filtered regression z = Φθ holds exactly for the true θ (so the
 gradient estimate converges on a persistently exciting reference); θ̂ stays in Θ and its rate
@@ -13,7 +13,7 @@ import pytest
 
 from arccm import parse_spec, simulate, synthesize
 from arccm.errors import ArccmError
-from arccm.estimators import Gradient
+from arccm.online.estimators import Gradient
 
 from .conftest import run_cli
 from .test_rigorous import quiet

@@ -64,12 +64,12 @@ def test_simulate_outputs_never_mix_two_runs(toy_metric_file, tmp_path, monkeypa
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     assert set(before) >= {"summary.json", "trajectory.csv", "energy.png", "states.png"}
 
-    import arccm.outputs
+    import arccm.simulation.outputs
 
     def disk_full(*args, **kwargs):
         raise OSError(errno.ENOSPC, "No space left on device", "trajectory.csv")
 
-    monkeypatch.setattr(arccm.outputs, "write_table", disk_full)
+    monkeypatch.setattr(arccm.simulation.outputs, "write_table", disk_full)
     res = run_cli("simulate", toy_metric_file, "--out", out, "--t-final", "0.4")
     assert res.returncode == 1 and "No space left" in res.stderr and "Traceback" not in res.stderr
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # untouched, no temp files
@@ -84,20 +84,20 @@ def test_simulate_outputs_never_mix_two_runs(toy_metric_file, tmp_path, monkeypa
 
 def test_a_full_disk_after_a_solve_keeps_the_metric_elsewhere(tmp_path, monkeypatch):
     """fault pass U17: ENOSPC on -o lost the solve with a traceback."""
-    import arccm.metric
+    import arccm.metric.contraction
 
     spec = tmp_path / "toy.toml"
     spec.write_text(TOY_SPEC)
     out = tmp_path / "m.json"
     out.write_text("old")
-    real = arccm.metric.write_json_atomic
+    real = arccm.metric.contraction.write_json_atomic
 
     def full_here(path, data):
         if str(path) == str(out):
             raise OSError(errno.ENOSPC, "No space left on device", str(path))
         real(path, data)
 
-    monkeypatch.setattr(arccm.metric, "write_json_atomic", full_here)
+    monkeypatch.setattr(arccm.metric.contraction, "write_json_atomic", full_here)
     res = run_cli("synthesize", spec, "-o", out, "--samples", "500", "-q")
     assert res.returncode == 2 and "the metric was saved to" in res.stderr
     rescued = res.stderr.split("the metric was saved to ")[1].strip()

@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from arccm.geodesic import GeodesicSolver
-from arccm.metric import FrozenMetric
+from arccm.metric.contraction import FrozenMetric
+from arccm.online.geodesic import GeodesicSolver
 
 
 def constant_metric(W):

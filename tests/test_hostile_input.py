@@ -18,7 +18,7 @@ import pytest
 
 from arccm import load_metric, parse_spec
 from arccm.errors import ArccmError
-from arccm.expressions import ExpressionError, parse
+from arccm.model.expressions import ExpressionError, parse
 
 from .conftest import EXAMPLE, ROOT, run_cli
 from .test_spec import GOOD

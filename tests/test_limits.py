@@ -11,8 +11,8 @@ import pytest
 
 from arccm import parse_spec
 from arccm.errors import ArccmError
-from arccm.expressions import ExpressionError, degree_and_terms, parse
 from arccm.limits import LIMITS, LimitError, check, read_bounded
+from arccm.model.expressions import ExpressionError, degree_and_terms, parse
 
 from .conftest import run_cli
 

@@ -193,7 +193,7 @@ def test_evaluation_inputs_are_checked(toy_metric):
 
 def test_verify_memory_is_bounded_by_chunks():
     """fault pass S-4: a 30-state W made (20001, 30, 30, 30) arrays at once."""
-    from arccm.verify import CHUNK_BYTES, _chunk_for
+    from arccm.metric.verify import CHUNK_BYTES, _chunk_for
 
     class Fake:
         n, m, p, exps = 30, 1, 0, np.zeros((1, 30))
@@ -209,7 +209,7 @@ def test_the_metric_is_written_before_its_closing_check(tmp_path, monkeypatch):
     def dies(*args, **kwargs):
         raise MemoryError("simulated")
 
-    monkeypatch.setattr(sys.modules["arccm.verify"], "verify", dies)
+    monkeypatch.setattr(sys.modules["arccm.metric.verify"], "verify", dies)
     spec = tmp_path / "toy.toml"
     spec.write_text(TOY_SPEC)
     res = run_cli("synthesize", spec, "-o", tmp_path / "m.json", "-q")

@@ -8,7 +8,7 @@ import sympy
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from arccm.poly import NotPolynomialError, PolyMatrix, from_sympy, monomials
+from arccm.sos.poly import NotPolynomialError, PolyMatrix, from_sympy, monomials
 
 X, Y, Z = sympy.symbols("x y z")
 VARS = ["x", "y", "z"]
@@ -121,7 +121,7 @@ def test_from_sympy_refuses_text_at_any_depth():
     """sympy would parse text (sympify is eval-like): only sympy objects are accepted."""
     import pytest
 
-    from arccm.poly import from_sympy
+    from arccm.sos.poly import from_sympy
 
     for text in ("x", ["x"], [["x", 1]], ([1, ("x",)],)):
         with pytest.raises(TypeError, match="not text"):

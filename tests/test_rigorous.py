@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from arccm import parse_spec, synthesize, verify
-from arccm.poly import PolyMatrix
 from arccm.sos import SOSProgram
+from arccm.sos.poly import PolyMatrix
 from arccm.synthesis import formulation
 from arccm.synthesis.acceptance import judge
 

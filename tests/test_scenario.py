@@ -12,7 +12,7 @@ import pytest
 
 from arccm import load_spec, parse_spec, simulate, synthesize, verify
 from arccm.errors import ArccmError, SpecError
-from arccm.reference import SpecReference
+from arccm.online.reference import SpecReference
 
 from .conftest import EXAMPLE, run_cli
 from .test_rigorous import TOY, quiet

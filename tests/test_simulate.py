@@ -118,7 +118,7 @@ def test_summary_reports_the_gain_cost_and_the_mode(short_run):
 
 def test_rigorous_metric_refuses_an_estimate_outside_its_estimation_error(packaged_metric):
     from arccm.errors import ArccmError
-    from arccm.metric import ContractionMetric
+    from arccm.metric.contraction import ContractionMetric
 
     data = packaged_metric.to_dict()
     data["estimation_error"] = {"theta3": 0.01}  # |midpoint − θ*3| = 0.325
@@ -153,3 +153,23 @@ def test_a_spec_controller_that_does_not_exist_is_named(tmp_path):
     data["simulation"]["controller"] = "lqr"
     with pytest.raises(SpecError, match=r"\[simulation\].*controller = 'lqr' is not one of"):
         parse_spec(data, "toy.toml")
+
+
+def test_simulate_and_campaign_files_share_one_column_rule(short_run):
+    """A one-run file (a campaign's run_<i>.csv) names each column as the two-run
+    trajectory.csv does, without the run suffix; every value is the run's own."""
+    from arccm.simulation.outputs import trajectory_columns
+    from arccm.simulation.results import SimulationResult
+
+    both = trajectory_columns(short_run)
+    run = short_run["adaptive"]
+    one = trajectory_columns(SimulationResult({"adaptive": run}, short_run.metric), aliases=False)
+    assert list(one)[:5] == ["t", "E", "EB2", "EB3", "EB_online"]
+    for name, values in one.items():
+        twin = (
+            name
+            if name in both and name not in ("E", "EB2", "EB3", "rho", "decrease")
+            else (f"{name}_adaptive")
+        )
+        assert np.array_equal(both[twin], values, equal_nan=True), name
+    assert np.array_equal(both["E_frozen"], short_run["frozen"].E)

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import sympy
 
-from arccm.poly import from_sympy
 from arccm.sos import SolverError, SOSProgram
+from arccm.sos.poly import from_sympy
 
 x, y = sympy.symbols("x y")
 PARRILO = 2 * x**4 + 2 * x**3 * y - x**2 * y**2 + 5 * y**4
@@ -187,10 +187,10 @@ def test_a_long_solve_reports_progress(monkeypatch):
     """A solve running longer than HEARTBEAT_S prints the elapsed time and the child's memory."""
     import time
 
-    from arccm.sos import program
+    from arccm.sos import process
 
-    monkeypatch.setattr(program, "HEARTBEAT_S", 0.1)
+    monkeypatch.setattr(process, "HEARTBEAT_S", 0.1)
     lines = []
-    assert program._interruptible(lambda: time.sleep(0.8) or 42, lines.append) == 42
+    assert process.run_interruptible(lambda: time.sleep(0.8) or 42, lines.append) == 42
     assert len(lines) >= 3 and all(line.startswith("  solver running: ") for line in lines)
     assert "GB resident" in lines[-1]

@@ -1,8 +1,10 @@
 """Spec reading: f, D, B of the example against hand-derived matrices; every bad-spec error."""
 
+import pytest
 import sympy
 
-from arccm.spec import load_spec
+from arccm.errors import SpecError
+from arccm.model.spec import load_spec, parse_spec
 
 from .conftest import EXAMPLE, run_cli
 
@@ -112,3 +114,44 @@ def test_missing_spec_file(tmp_path):
     res = run_cli("synthesize", tmp_path / "nope.toml")
     assert res.returncode == 2
     assert "nope.toml: file not found" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_the_spec_reference_is_generated_from_the_option_descriptions():
+    """docs/spec.md is what scripts/spec_reference.py writes from the code: it cannot drift."""
+    import importlib.util
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    loader = importlib.util.spec_from_file_location(
+        "spec_reference", root / "scripts" / "spec_reference.py"
+    )
+    module = importlib.util.module_from_spec(loader)
+    loader.loader.exec_module(module)
+    text = module.render()
+    assert (root / "docs" / "spec.md").read_text() == text
+    from arccm.model.options import SECTIONS, describe
+
+    for cls in SECTIONS.values():
+        for row in describe(cls):
+            assert f"| `{row['name']}` |" in text
+
+
+def test_every_option_is_described_and_checked_by_its_kind():
+    """Each option has help and a known kind; a value of the wrong type names the option."""
+    from dataclasses import fields
+
+    from arccm.model.options import KINDS, SECTIONS
+
+    for section, cls in SECTIONS.items():
+        for f in fields(cls):
+            assert f.metadata["help"] and f.metadata["kind"] in KINDS, (section, f.name)
+    raw = {
+        "name": "t",
+        "states": ["x"],
+        "inputs": ["u"],
+        "dynamics": {"x": "u"},
+        "domain": {"x": [-1, 1]},
+        "synthesis": {"bisection_steps": "seven"},
+    }
+    with pytest.raises(SpecError, match=r"\[synthesis\] bisection_steps must be a non-negative"):
+        parse_spec(raw, "t.toml")

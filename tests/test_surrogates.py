@@ -17,7 +17,7 @@ import pytest
 import sympy
 
 from arccm import parse_spec, synthesize, verify
-from arccm.surrogates import build, find
+from arccm.model.surrogates import build, find
 from arccm.synthesis import formulation
 
 from .conftest import run_cli

@@ -10,8 +10,8 @@ import pytest
 import sympy
 
 from arccm import load_spec, parse_spec, synthesize, verify
-from arccm.poly import from_sympy
 from arccm.sos import SOSProgram
+from arccm.sos.poly import from_sympy
 from arccm.synthesis import formulation
 from arccm.synthesis.acceptance import group_slack
 from arccm.synthesis.uncertainty import AUTO_PREFERENCE

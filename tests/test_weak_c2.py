@@ -10,7 +10,7 @@ import pytest
 
 from arccm import parse_spec, simulate, synthesize
 from arccm.errors import ArccmError, MetricFileError, SpecError
-from arccm.metric import ContractionMetric
+from arccm.metric.contraction import ContractionMetric
 
 from .conftest import ROOT
 

@@ -4,15 +4,15 @@ Offline: :func:`synthesize` a metric from a spec (:func:`load_spec`) and :func:`
 Online: :func:`load_metric`, then :func:`simulate` (or use :class:`ArccmController`).
 """
 
-from .controller import ArccmController
-from .geodesic import GeodesicSolver
-from .metric import ContractionMetric, load_metric
-from .simulate import SimulationResult, simulate
-from .spec import load_spec, parse_spec
+from .metric.contraction import ContractionMetric, load_metric
+from .metric.verify import VerificationReport, verify
+from .model.spec import load_spec, parse_spec
+from .online.controller import ArccmController
+from .online.geodesic import GeodesicSolver
+from .simulation.simulate import SimulationResult, simulate
 from .synthesis import SynthesisResult, synthesize
-from .verify import VerificationReport, verify
+from .version import __version__ as __version__
 
-__version__ = "0.1.0"
 __all__ = [
     "ArccmController",
     "ContractionMetric",

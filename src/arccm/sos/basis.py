@@ -1,4 +1,5 @@
-"""Gram bases for (matrix) SOS certificates: degree bounds, Newton polytope, diagonal consistency.
+"""Gram bases for (matrix) SOS certificates: degree bounds, Newton polytope, diagonal consistency,
+and the template of a constraint (its bases and the matching matrix G, :func:`template`).
 
 All monomials here live in the *joint* space (y_1..y_k, v_1..v_n) of yᵀP(v)y, so a basis
 element y_i v^β is the exponent row (e_i, β) (the multipartite basis y ⊗ z(v)).
@@ -6,10 +7,15 @@ element y_i v^β is the exponent row (e_i, β) (the multipartite basis y ⊗ z(v
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
+import scipy.sparse as sp
 from scipy.optimize import linprog
 
-from ..poly import monomials
+from . import symmetry
+from .conic import svec_indices
+from .poly import monomials
 
 _NEWTON_CACHE: dict[bytes, np.ndarray] = {}
 
@@ -88,3 +94,98 @@ def diagonal_consistency(basis: np.ndarray, support: np.ndarray) -> np.ndarray:
                 keep[i] = False
                 changed = True
     return basis[keep]
+
+
+@dataclass
+class Template:
+    """Everything about a constraint that depends only on its support (cached)."""
+
+    blocks: list[tuple[np.ndarray, str | None]]
+    monomials: np.ndarray  # (M, k + n) joint exponents of the matching rows
+    G: sp.csr_array  # (M, Σ svec sizes): Gram entries -> coefficients
+    index: dict  # joint exponent tuple -> row
+
+
+def _pure_powers(zb, k, n, v, mult_deg, var_deg) -> np.ndarray:
+    """σ_v's basis with the powers y_i t_v^a beyond the "auto" degree that a row's top degree
+    in t_v needs: a term t_v^d of a sign the Gram part σ₀ cannot give (a data term such as
+    β D Dᵀ with D = θ·sin) is carried only by σ_v (1 − t_v²) with t_v^((d−2)/2) in σ_v."""
+    extra = []
+    for i in range(k):
+        for a in range(int(mult_deg[i]) + 1, (int(var_deg[i, v]) - 2) // 2 + 1):
+            z = np.zeros(k + n, dtype=np.int64)
+            z[i], z[k + v] = 1, a
+            extra.append(z)
+    return np.vstack([zb, *extra]) if extra else zb
+
+
+def template(joint_exps, k, n, active, box, variables, multiplier_degree, symmetric=True):
+    """Choose the Gram bases and the matching matrix G for a support: degree bounds, the
+    Newton polytope, diagonal consistency, and one block per sign-symmetry class
+    (:mod:`arccm.sos.symmetry`) when ``symmetric``."""
+    row_deg = np.full(k, -1)
+    var_deg = np.zeros((k, n), dtype=np.int64)  # per row, the largest degree of each variable
+    for e in joint_exps:
+        d = int(e[k:].sum())
+        for i in np.nonzero(e[:k])[0]:
+            row_deg[i] = max(row_deg[i], d)
+            var_deg[i] = np.maximum(var_deg[i], e[k:])
+    half = np.where(row_deg >= 0, (row_deg + 1) // 2, -1)
+    if multiplier_degree is None:  # "full": the largest that keeps the certificate's degree
+        mult_deg = half - 1
+    elif multiplier_degree == "auto":  # about half of that: σ_k of degree 2·max(1, ⌊d/4⌋)
+        mult_deg = np.where(row_deg >= 0, np.minimum(half - 1, np.maximum(1, row_deg // 4)), -1)
+    else:
+        mult_deg = np.where(row_deg >= 0, multiplier_degree // 2, -1)
+    generators = (
+        symmetry.nullspace_gf2(joint_exps, k + n)
+        if symmetric
+        else np.zeros((0, k + n), dtype=np.uint8)
+    )
+    blocks: list[tuple[np.ndarray, str | None]] = []
+    support = [joint_exps]
+    for v in box:
+        zb = candidates(k, n, mult_deg, active)
+        if multiplier_degree == "auto":
+            zb = _pure_powers(zb, k, n, v, mult_deg, var_deg)
+        if zb.shape[0] == 0:
+            continue
+        for part in symmetry.split(zb, generators):
+            blocks.append((part, variables[v]))
+            sums = pair_sums(part)
+            g2 = sums.copy()
+            g2[:, k + v] += 2
+            support += [sums, g2]
+    support = np.vstack(support)
+    z0 = newton_filter(candidates(k, n, half, active), support)
+    parts = [diagonal_consistency(z, support) for z in symmetry.split(z0, generators)]
+    blocks[:0] = [(z, None) for z in parts if z.shape[0]]
+    mons, cols, wts = [], [], []
+    offset = 0
+    for z, mult in blocks:
+        N = z.shape[0]
+        a, b = svec_indices(N)
+        prod = z[a] + z[b]
+        w = np.where(a == b, 1.0, np.sqrt(2.0))
+        pos = offset + np.arange(a.size)
+        if mult is None:
+            mons.append(prod)
+            cols.append(pos)
+            wts.append(w)
+        else:
+            v = variables.index(mult)
+            shifted = prod.copy()
+            shifted[:, k + v] += 2
+            mons += [prod, shifted]
+            cols += [pos, pos]
+            wts += [w, -w]
+        offset += a.size
+    allm = np.vstack([joint_exps] + mons)
+    uniq, inv = np.unique(allm, axis=0, return_inverse=True)
+    inv = inv.ravel()
+    g_rows = inv[joint_exps.shape[0] :]
+    G = sp.csr_array(
+        (np.concatenate(wts), (g_rows, np.concatenate(cols))), shape=(uniq.shape[0], offset)
+    )
+    index = {tuple(e): i for i, e in enumerate(uniq)}
+    return Template(blocks, uniq, G, index)

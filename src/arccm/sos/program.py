@@ -12,22 +12,17 @@ sparse equality block per constraint: G·svec(Q) = coefficients of P (affine in 
 
 from __future__ import annotations
 
-import multiprocessing
-import os
-import signal
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import ArccmError
-from ..poly import PolyMatrix
+from ..registry import SOLVERS
 from . import basis as gb
-from . import symmetry
-from .conic import ConicProblem, SolverError, SolverOutput, smat, svec_indices, svec_size
-
-BACKENDS = ("clarabel", "scs", "cvxpy")
+from .conic import ConicProblem, SolverError, SolverOutput, smat, svec_size
+from .poly import PolyMatrix
+from .process import available_memory, kkt_memory, run_interruptible
 
 
 @dataclass
@@ -41,16 +36,6 @@ class GramBlock:
     @property
     def size(self) -> int:
         return self.basis.shape[0]
-
-
-@dataclass
-class _Template:
-    """Everything about a constraint that depends only on its support (cached)."""
-
-    blocks: list[tuple[np.ndarray, str | None]]
-    monomials: np.ndarray  # (M, k + n) joint exponents of the matching rows
-    G: sp.csr_array  # (M, Σ svec sizes): Gram entries -> coefficients
-    index: dict  # joint exponent tuple -> row
 
 
 @dataclass
@@ -171,7 +156,7 @@ class SOSProgram:
         self.equalities: list[tuple[str, sp.csr_array]] = []
         self._objective = sp.csr_array((1, 1))
         self._sense = 1.0
-        self._templates: dict[bytes, _Template] = {}
+        self._templates: dict[bytes, gb.Template] = {}
 
     # ---- decision variables ----------------------------------------------------------
     def new_poly(self, monomials, shape=(1, 1), symmetric: bool = False, mask=None) -> PolyMatrix:
@@ -258,7 +243,7 @@ class SOSProgram:
         )
         template = self._templates.get(key)
         if template is None:
-            template = _template(
+            template = gb.template(
                 joint_exps, k, n, active, box, self.variables, multiplier_degree, self.symmetric
             )
             self._templates[key] = template
@@ -309,14 +294,8 @@ class SOSProgram:
         }
 
     def memory_estimate(self) -> float:
-        """Bytes an interior-point solve needs: each PSD block of side N is a dense
-        N(N+1)/2-square block of the KKT system; 7× that (factor, workspace) matches the
-        peak memory measured with Clarabel on the example (3.3 GB and 8.8 GB runs)."""
-        return (
-            7.0
-            * 8.0
-            * sum(float(svec_size(b.size)) ** 2 for con in self.constraints for b in con.blocks)
-        )
+        """Bytes an interior-point solve of this program needs (:func:`kkt_memory`)."""
+        return kkt_memory(b.size for con in self.constraints for b in con.blocks)
 
     def build(self) -> ConicProblem:
         """The conic problem: x = [d; svec(Q_1); svec(Q_2); ...]."""
@@ -396,8 +375,10 @@ class SOSProgram:
         phase = ConicProblem(
             A1, np.concatenate([problem.b, [cap]]), c, problem.n_zero, problem.psd_sizes + [1]
         )
-        backend = _backend(solver if solver != "cvxpy" else "clarabel")
-        out = _interruptible(lambda: backend.solve(phase, **options))
+        if SOLVERS.get(solver).settings.get("input") == "program":
+            solver = "clarabel"  # phase one is a conic problem of our own
+        solve_with = SOLVERS.get(solver).load()
+        out = run_interruptible(lambda: solve_with(phase, **options))
         return float(out.x[-1]) if out.x is not None else None
 
     def solve(
@@ -405,9 +386,11 @@ class SOSProgram:
     ) -> SOSResult:
         """Build and solve. The result's status is never 'optimal' unless the solver said so.
         ``progress`` receives a line every HEARTBEAT_S seconds of a long solve."""
-        if solver not in BACKENDS:
-            raise ValueError(f"unknown solver '{solver}'; choose one of {BACKENDS}")
-        need, have = self.memory_estimate(), _available_memory()
+        if solver not in SOLVERS:
+            raise ValueError(f"unknown solver '{solver}'; choose one of {SOLVERS.names(False)}")
+        plugin = SOLVERS[solver]
+        solve_with = plugin.load()
+        need, have = self.memory_estimate(), available_memory()
         if have and need > 0.9 * have:
             largest = max((b.size for c in self.constraints for b in c.blocks), default=0)
             raise MemoryError(
@@ -417,131 +400,17 @@ class SOSProgram:
                 "degrees, the multiplier degree or the number of grid points"
             )
         t0 = time.perf_counter()
-        if solver == "cvxpy":
-            from . import cvxpy_backend
-
-            output, build_time = cvxpy_backend.solve(self, verbose=verbose, **options)
+        if plugin.settings.get("input") == "program":  # builds its own model from the program
+            output, build_time = solve_with(self, verbose=verbose, **options)
         else:
             problem = self.build()
             build_time = time.perf_counter() - t0
-            backend = _backend(solver)
-            output = _interruptible(
-                lambda: backend.solve(problem, verbose=verbose, **options), progress
+            output = run_interruptible(
+                lambda: solve_with(problem, verbose=verbose, **options), progress
             )
         if output.x is not None and self._sense < 0:
             output.objective = -output.objective
         return SOSResult(self, output, build_time)
-
-
-def _backend(solver: str):
-    if solver == "clarabel":
-        from . import clarabel_backend as backend
-    else:
-        from . import scs_backend as backend
-    return backend
-
-
-def _available_memory() -> float:
-    """MemAvailable from /proc/meminfo in bytes (0 when unknown)."""
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return float(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return 0.0
-
-
-def _die_with_parent(parent: int) -> None:
-    """In the solver child: be killed by the kernel when the parent dies (Linux
-    PR_SET_PDEATHSIG), so a SIGKILLed arccm leaves no solver behind."""
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
-    except (OSError, AttributeError):
-        pass  # not Linux: the parent still kills the child on every signal it handles
-    if os.getppid() != parent:  # the parent died before prctl took effect
-        os._exit(1)
-
-
-#: seconds between two progress lines of a running solve
-HEARTBEAT_S = 30.0
-
-
-def _resident_gb(pid: int) -> float | None:
-    """Resident memory of process ``pid`` in GB (Linux /proc; None elsewhere)."""
-    try:
-        with open(f"/proc/{pid}/status") as fh:
-            for line in fh:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) / 2**20
-    except OSError:
-        return None
-    return None
-
-
-def _interruptible(solve, progress=None):
-    """Run ``solve()`` in a forked child so that Ctrl-C reaches the caller within 0.2 s.
-
-    Solvers keep the interpreter lock during their set-up, so a thread would not do: the
-    child ignores SIGINT (and dies with its parent, :func:`_die_with_parent`), the parent
-    polls; on KeyboardInterrupt, SIGTERM or SIGHUP (:class:`arccm.errors.Interrupted`) the
-    child is killed and the exception propagates (nothing is written after it). Without
-    ``fork``, or in a daemonic process (a Dask worker, which may not have children), it runs
-    in-process. ``progress`` gets a line with the elapsed time and the solver's memory every
-    HEARTBEAT_S seconds.
-    """
-    if "fork" not in multiprocessing.get_all_start_methods() or (
-        multiprocessing.current_process().daemon
-    ):
-        return solve()
-    ctx = multiprocessing.get_context("fork")
-    receive, send = ctx.Pipe(duplex=False)
-    parent = os.getpid()
-
-    def child():
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
-        signal.signal(signal.SIGHUP, signal.SIG_DFL)
-        _die_with_parent(parent)
-        try:
-            send.send(("ok", solve()))
-        except BaseException as exc:  # noqa: BLE001 - handed to the parent
-            send.send(("error", exc))
-
-    worker = ctx.Process(target=child, name="arccm-solver", daemon=True)
-    worker.start()
-    t0 = next_beat = time.perf_counter()
-    next_beat += HEARTBEAT_S
-    try:
-        while not receive.poll(0.2):
-            if progress is not None and time.perf_counter() >= next_beat:
-                gb = _resident_gb(worker.pid)
-                progress(
-                    f"  solver running: {time.perf_counter() - t0:.0f} s"
-                    + (f", {gb:.2f} GB resident" if gb is not None else "")
-                )
-                next_beat += HEARTBEAT_S
-            if not worker.is_alive():
-                raise ArccmError(
-                    f"the solver process died (exit code {worker.exitcode}"
-                    + (", most likely out of memory" if worker.exitcode in (-6, -9) else "")
-                    + "); lower [metric] degree or the number of vertex variables"
-                )
-        kind, value = receive.recv()
-    except BaseException:
-        worker.kill()
-        worker.join(5)  # reap it: no zombie is left behind
-        raise
-    finally:
-        send.close()
-    worker.join()
-    if kind == "error":
-        raise value
-    return value
 
 
 def _largest_row(basis: np.ndarray, k: int) -> int:
@@ -577,88 +446,3 @@ def _joint(P: PolyMatrix):
     np.add.at(y, (np.arange(t.size), pj), 1)
     exps = np.hstack([y, P.exps[t]])
     return exps[keep], coef[np.nonzero(keep)[0]]
-
-
-def _pure_powers(zb, k, n, v, mult_deg, var_deg) -> np.ndarray:
-    """σ_v's basis with the powers y_i t_v^a beyond the "auto" degree that a row's top degree
-    in t_v needs: a term t_v^d of a sign the Gram part σ₀ cannot give (a data term such as
-    β D Dᵀ with D = θ·sin) is carried only by σ_v (1 − t_v²) with t_v^((d−2)/2) in σ_v."""
-    extra = []
-    for i in range(k):
-        for a in range(int(mult_deg[i]) + 1, (int(var_deg[i, v]) - 2) // 2 + 1):
-            z = np.zeros(k + n, dtype=np.int64)
-            z[i], z[k + v] = 1, a
-            extra.append(z)
-    return np.vstack([zb, *extra]) if extra else zb
-
-
-def _template(joint_exps, k, n, active, box, variables, multiplier_degree, symmetric=True):
-    """Choose the Gram bases and the matching matrix G for a support: degree bounds, the
-    Newton polytope, diagonal consistency, and one block per sign-symmetry class
-    (:mod:`arccm.sos.symmetry`) when ``symmetric``."""
-    row_deg = np.full(k, -1)
-    var_deg = np.zeros((k, n), dtype=np.int64)  # per row, the largest degree of each variable
-    for e in joint_exps:
-        d = int(e[k:].sum())
-        for i in np.nonzero(e[:k])[0]:
-            row_deg[i] = max(row_deg[i], d)
-            var_deg[i] = np.maximum(var_deg[i], e[k:])
-    half = np.where(row_deg >= 0, (row_deg + 1) // 2, -1)
-    if multiplier_degree is None:  # "full": the largest that keeps the certificate's degree
-        mult_deg = half - 1
-    elif multiplier_degree == "auto":  # about half of that: σ_k of degree 2·max(1, ⌊d/4⌋)
-        mult_deg = np.where(row_deg >= 0, np.minimum(half - 1, np.maximum(1, row_deg // 4)), -1)
-    else:
-        mult_deg = np.where(row_deg >= 0, multiplier_degree // 2, -1)
-    generators = (
-        symmetry.nullspace_gf2(joint_exps, k + n)
-        if symmetric
-        else np.zeros((0, k + n), dtype=np.uint8)
-    )
-    blocks: list[tuple[np.ndarray, str | None]] = []
-    support = [joint_exps]
-    for v in box:
-        zb = gb.candidates(k, n, mult_deg, active)
-        if multiplier_degree == "auto":
-            zb = _pure_powers(zb, k, n, v, mult_deg, var_deg)
-        if zb.shape[0] == 0:
-            continue
-        for part in symmetry.split(zb, generators):
-            blocks.append((part, variables[v]))
-            sums = gb.pair_sums(part)
-            g2 = sums.copy()
-            g2[:, k + v] += 2
-            support += [sums, g2]
-    support = np.vstack(support)
-    z0 = gb.newton_filter(gb.candidates(k, n, half, active), support)
-    parts = [gb.diagonal_consistency(z, support) for z in symmetry.split(z0, generators)]
-    blocks[:0] = [(z, None) for z in parts if z.shape[0]]
-    mons, cols, wts = [], [], []
-    offset = 0
-    for z, mult in blocks:
-        N = z.shape[0]
-        a, b = svec_indices(N)
-        prod = z[a] + z[b]
-        w = np.where(a == b, 1.0, np.sqrt(2.0))
-        pos = offset + np.arange(a.size)
-        if mult is None:
-            mons.append(prod)
-            cols.append(pos)
-            wts.append(w)
-        else:
-            v = variables.index(mult)
-            shifted = prod.copy()
-            shifted[:, k + v] += 2
-            mons += [prod, shifted]
-            cols += [pos, pos]
-            wts += [w, -w]
-        offset += a.size
-    allm = np.vstack([joint_exps] + mons)
-    uniq, inv = np.unique(allm, axis=0, return_inverse=True)
-    inv = inv.ravel()
-    g_rows = inv[joint_exps.shape[0] :]
-    G = sp.csr_array(
-        (np.concatenate(wts), (g_rows, np.concatenate(cols))), shape=(uniq.shape[0], offset)
-    )
-    index = {tuple(e): i for i, e in enumerate(uniq)}
-    return _Template(blocks, uniq, G, index)

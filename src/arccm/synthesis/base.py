@@ -24,11 +24,12 @@ from dataclasses import dataclass
 import numpy as np
 import sympy
 
-from .. import surrogates
 from ..errors import ArccmError
-from ..poly import PolyMatrix, from_sympy, monomials
+from ..metric.conditions import c1_terms
+from ..model import surrogates
+from ..model.spec import SystemSpec
 from ..sos import SOSProgram
-from ..spec import SystemSpec
+from ..sos.poly import PolyMatrix, from_sympy, monomials
 from . import symmetry, uncertainty
 
 
@@ -130,7 +131,7 @@ class Formulation:
         )
         self.W_monomials = (mx[:, None, :] + mp[None, :, :]).reshape(-1, len(self.vars))
         x, th = spec.symbols
-        F = spec.f + (spec.D * sympy.Matrix(th) if spec.p else sympy.zeros(spec.n, 1))
+        F = spec.drift(th)
         self.F_U, self.A_U = self.drift_and_jacobian(F.extract(self.U, [0]))
         DU = spec.D.extract(self.U, list(range(spec.p))) if spec.p else None
         self.DDt = self.outer_bound(DU) if DU is not None and any(DU) else None
@@ -218,7 +219,7 @@ class Formulation:
 
     def drift_and_jacobian(self, FU: sympy.Matrix):
         """Polynomials of the unactuated rows F_U and of their Jacobian A_U, with every
-        surrogate's remainder as a bounded variable (:mod:`arccm.surrogates`)."""
+        surrogate's remainder as a bounded variable (:mod:`arccm.model.surrogates`)."""
         if self.surrogates:
             F, A = surrogates.substitute(FU, self.surrogates, self.spec.states)
         else:
@@ -234,15 +235,14 @@ class Formulation:
         """
         from math import comb
 
-        from ..sos.program import _available_memory
+        from ..sos.process import available_memory, kkt_memory
 
         spec = self.spec
         hx, ht = -(-spec.metric.degree // 2), -(-spec.metric.parameter_degree // 2)
         pm = len(self.metric_params) if self.parameters.how == "continuous" else 0
         s = len(spec.metric.states) if spec.metric.states else len(self.U)
         N = spec.n * comb(s + hx, hx) * comb(pm + ht, ht)
-        need = 7.0 * 8.0 * (N * (N + 1) / 2) ** 2
-        have = _available_memory()
+        need, have = kkt_memory([N]), available_memory()
         if have and need > 0.9 * have:
             raise ArccmError(
                 f"{spec.source}: [metric] degree = {spec.metric.degree} (parameter_degree = "
@@ -257,13 +257,9 @@ class Formulation:
     def unmatched_block(self, W, A_U, F_U, point, lam, beta) -> PolyMatrix:
         """−Σ_{k∈U} ∂W_UU/∂x_k F_k + He(A_U W_{:,U}) + 2λW_UU + β D_U D_Uᵀ at θ = ``point``."""
         U = self.U
-        AW = A_U.subs(point) @ W[:, U]
-        Q = AW + AW.T + 2.0 * lam * W[U, U]
-        for k, j in enumerate(U):
-            Q = Q - F_U[k].subs(point) * W.diff(self.vars[j])[U, U]
-        if beta is not None and self.DDt is not None:
-            Q = Q + beta * self.DDt
-        return Q
+        dW_F = sum(F_U[k].subs(point) * W.diff(self.vars[j])[U, U] for k, j in enumerate(U))
+        DDt = beta * self.DDt if beta is not None and self.DDt is not None else None
+        return c1_terms(W[U, U], A_U.subs(point) @ W[:, U], dW_F, lam, DDt)
 
     # ---- the interface ------------------------------------------------------------------
     def c1_conditions(self, W, point, lam, beta, damping) -> list[tuple[str, PolyMatrix, list]]:

@@ -1,7 +1,7 @@
 """Paper mode: C1 with the same θ in the metric and the dynamics (Gessow & Lopez, docs/math.md).
 
 With constant B acting on the rows R, Y cancels every term of C1 in those rows and leaves −cI
-there (:mod:`arccm.metric`), so C1 holds iff its unmatched block does:
+there (:mod:`arccm.metric.contraction`), so C1 holds iff its unmatched block does:
 
     Q_UU = −Σ_{k∈U} ∂W_UU/∂x_k F_k + He(A_U W_{:,U}) + 2λW_UU + β D_U D_Uᵀ ⪯ −εI,
 

@@ -26,7 +26,7 @@ import numpy as np
 import sympy
 
 from ..errors import ArccmError
-from ..poly import NotPolynomialError, PolyMatrix
+from ..sos.poly import NotPolynomialError, PolyMatrix
 from .base import Formulation, Parameters
 
 
@@ -46,8 +46,8 @@ class RigorousFormulation(Formulation):
             v = sympy.Symbol(s["variable"])
             theta_dyn.append(v if s["kind"] == "vartheta" else t + v)
             delta.append(v - t if s["kind"] == "vartheta" else v)
-        F = spec.f + spec.D * sympy.Matrix(theta_dyn) if spec.p else spec.f
-        Dd = spec.D * sympy.Matrix(delta) if spec.p else sympy.zeros(spec.n, 1)
+        F = spec.drift(theta_dyn)
+        Dd = spec.uncertain_term(delta)
         try:
             self.Fv_U, self.Av_U = self.drift_and_jacobian(F.extract(self.U, [0]))
             Dd_value, self.dA = self.drift_and_jacobian(Dd)

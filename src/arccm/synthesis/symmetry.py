@@ -21,7 +21,7 @@ import itertools
 
 import numpy as np
 
-from ..poly import PolyMatrix
+from ..sos.poly import PolyMatrix
 from ..sos.symmetry import characters, nullspace_gf2
 
 

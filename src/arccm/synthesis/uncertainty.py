@@ -26,9 +26,9 @@ import itertools
 
 import numpy as np
 
-from ..poly import PolyMatrix, monomials
 from ..sos import SOSProgram
 from ..sos.conic import svec_size
+from ..sos.poly import PolyMatrix, monomials
 from . import symmetry
 
 TREATMENTS = ("auto", "vertices", "dominated")

@@ -58,21 +58,22 @@ class GeodesicSolver:
         xi, w = legendre.leggauss(Q)
         self.s = 0.5 * (xi + 1.0)
         self.w = 0.5 * w
-        self.T = cheb.chebvander(xi, degree)  # (Q, N+1)
-        dT = np.zeros_like(self.T)
+        # Chebyshev values T_k(ξ_q) and s-derivatives at the nodes: (Q, N+1)
+        self.cheb_values = cheb.chebvander(xi, degree)
+        dT = np.zeros_like(self.cheb_values)
         for k in range(degree + 1):
             e = np.zeros(degree + 1)
             e[k] = 1.0
             dT[:, k] = 2.0 * cheb.chebval(xi, cheb.chebder(e))
-        self.dT = dT
+        self.cheb_slopes = dT
         # null space of the endpoint map c ↦ (Σ c_k (−1)^k, Σ c_k), orthonormalised
         Zraw = np.zeros((degree + 1, max(degree - 1, 0)))
         for j, k in enumerate(range(2, degree + 1)):
             Zraw[k, j] = 1.0
             Zraw[k % 2, j] = -1.0
         self.Z = np.linalg.qr(Zraw)[0] if Zraw.shape[1] else Zraw
-        self.TZ = self.T @ self.Z  # (Q, N−1)
-        self.dTZ = self.dT @ self.Z
+        self.values_Z = self.cheb_values @ self.Z  # (Q, N−1)
+        self.slopes_Z = self.cheb_slopes @ self.Z
         self.tol, self.max_iter = tol, max_iter
         self.reset()
 
@@ -88,15 +89,15 @@ class GeodesicSolver:
 
     def _evaluate(self, metric, c_line, z):
         """E, ∇_z E and the node quantities for z of shape (n, N−1)."""
-        g_pts = (c_line @ self.T.T + z @ self.TZ.T).T  # (Q, n)
-        g_s = (c_line @ self.dT.T + z @ self.dTZ.T).T
+        g_pts = (c_line @ self.cheb_values.T + z @ self.values_Z.T).T  # (Q, n)
+        g_s = (c_line @ self.cheb_slopes.T + z @ self.slopes_Z.T).T
         W, dW = metric.W_dW(g_pts)
         m = np.linalg.solve(W, g_s[:, :, None])[:, :, 0]
         speed = np.einsum("qi,qi->q", g_s, m)
         E = float(self.w @ speed)
         quad = np.einsum("qa,qiab,qb->qi", m, dW, m)
         wm = self.w[:, None] * m
-        grad = 2.0 * wm.T @ self.dTZ - (self.w[:, None] * quad).T @ self.TZ
+        grad = 2.0 * wm.T @ self.slopes_Z - (self.w[:, None] * quad).T @ self.values_Z
         return E, grad, (g_pts, g_s, m, speed, W, dW)
 
     def solve(self, metric, x_d, x, warm: bool = True) -> Geodesic:

@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..metric.contraction import ContractionMetric
+from ..registry import CONTROLLERS
 from .geodesic import Geodesic, GeodesicSolver
-from .metric import ContractionMetric
-from .scenario import CONTROLLERS
 
 
 class ArccmController:
@@ -72,10 +72,8 @@ class MinNormController(ArccmController):
 
 
 def make_controller(name: str, metric: ContractionMetric, **kwargs) -> ArccmController:
-    """The controller called ``name`` (one of CONTROLLERS)."""
-    if name not in CONTROLLERS:
-        raise ValueError(f"controller {name!r} is not one of {list(CONTROLLERS)}")
-    return {"geodesic": ArccmController, "min-norm": MinNormController}[name](metric, **kwargs)
+    """The controller called ``name`` (:data:`arccm.registry.CONTROLLERS`)."""
+    return CONTROLLERS.get(name).load()(metric, **kwargs)
 
 
 def first_variation(metric, geo: Geodesic, x, x_d, u_d, theta_hat) -> tuple[float, np.ndarray]:

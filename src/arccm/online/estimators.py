@@ -7,16 +7,22 @@ the interval), ``rate_bound(indices)`` = max_t Σ_{i∈indices} |θ̂̇ᵢ| decl
 needs it), ``a_priori_error`` = max_t |θ̂ − θ|₂ known in advance, and optionally
 ``begin(x0)`` (called with the first measurement) and ``error_bound()`` = a bound on
 |θ̂(t) − θ|₂ known online (EB_online; without it the a-priori bound is used).
+
+Each class is built for a run by ``from_run(run, **options)`` from what the run may tell it
+(:class:`RunContext`); :func:`make_estimator` does it by name through
+:data:`arccm.registry.ESTIMATORS`, which lists the names, the options and their defaults.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 import sympy
 
-from .errors import ArccmError
+from ..errors import ArccmError
+from ..registry import ESTIMATORS
 
 
 class Estimator(Protocol):
@@ -27,6 +33,34 @@ class Estimator(Protocol):
     def step(self, t: float, h: float, x, u) -> None: ...
 
     def rate_bound(self, indices) -> float: ...
+
+
+@dataclass
+class RunContext:
+    """What a run tells its estimator: the model, θ̂(0) (the midpoint of Θ), Θ, the indices of
+    the metric's parameters, the measurement noise, the default rate bound λ/μ, and — for the
+    scripted schedule alone, which is told the answer — θ* and its window."""
+
+    dynamics: object
+    theta0: np.ndarray
+    box: list[tuple[float, float]]
+    metric_indices: list[int]
+    theta_true: np.ndarray
+    window: tuple[float, float] = (3.0, 7.0)
+    noise: float = 0.0
+    default_rate: float = 1.0
+
+    @property
+    def half_width_norm(self) -> float:
+        """|θ̂ − θ|₂ for θ̂ at the midpoint and θ anywhere in Θ."""
+        lo, hi = np.asarray(self.box, dtype=float).reshape(-1, 2).T
+        return float(np.linalg.norm(0.5 * (hi - lo)))
+
+
+def make_estimator(name: str, run: RunContext, options: dict | None = None) -> Estimator:
+    """The estimator registered as ``name``, its options defaulted from the registry."""
+    plugin = ESTIMATORS.get(name)
+    return plugin.load().from_run(run, **{**plugin.defaults(), **(options or {})})
 
 
 class Schedule:
@@ -41,6 +75,12 @@ class Schedule:
         self.t0, self.t1 = float(t0), float(t1)
         self.t = 0.0
         self.a_priori_error = float(np.linalg.norm(self.start - self.target))
+
+    @classmethod
+    def from_run(cls, run: RunContext) -> Schedule:
+        est = cls(run.theta0, run.theta_true, *run.window)
+        est.a_priori_error = run.half_width_norm  # θ̂ stays between the midpoint and θ*
+        return est
 
     def at(self, t: float):
         if t < self.t0:
@@ -67,6 +107,10 @@ class Frozen:
     def __init__(self, value, a_priori_error: float):
         self.value = np.asarray(value, dtype=float)
         self.a_priori_error = float(a_priori_error)
+
+    @classmethod
+    def from_run(cls, run: RunContext) -> Frozen:
+        return cls(run.theta0, run.half_width_norm)
 
     def estimate(self):
         return self.value.copy(), np.zeros_like(self.value)
@@ -104,6 +148,11 @@ class Gradient:
         self._next = self.theta.copy()
         self.x_prev = None
         self._h = self._a = None
+
+    @classmethod
+    def from_run(cls, run: RunContext, gain, tau, rate) -> Gradient:
+        rate = run.default_rate if rate is None else rate
+        return cls(run.dynamics, run.theta0, run.box, run.metric_indices, gain, tau, rate)
 
     def rate_bound(self, indices) -> float:
         return self.rate if [i for i in indices if i in self.metric] else 0.0
@@ -169,7 +218,7 @@ class SetMembership(Gradient):
         self, dynamics, theta0, box, metric_indices, noise=0.0, noise_bound=None, rate=1.0, tau=0.05
     ):
         super().__init__(dynamics, theta0, box, metric_indices, gain=1.0, tau=tau, rate=rate)
-        from . import intervals
+        from ..model import intervals
 
         spec = dynamics.spec
         X = {s: spec.domain[s] for s in spec.states}
@@ -204,6 +253,13 @@ class SetMembership(Gradient):
         self.noise_bound = None if noise_bound is None else float(noise_bound)
         self.set_lo, self.set_hi = self.lo.copy(), self.hi.copy()
         self.empty = False
+
+    @classmethod
+    def from_run(cls, run: RunContext, tau, rate, noise_bound) -> SetMembership:
+        rate = run.default_rate if rate is None else rate
+        return cls(
+            run.dynamics, run.theta0, run.box, run.metric_indices, run.noise, noise_bound, rate, tau
+        )
 
     def begin(self, x0) -> None:
         super().begin(x0)

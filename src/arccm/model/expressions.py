@@ -20,7 +20,7 @@ import math
 
 import sympy
 
-from .limits import LimitError, exceeded, limit
+from ..limits import LimitError, exceeded, limit
 
 #: functions an expression may call (by plain name) and the constant ``pi``
 FUNCTIONS = {

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import ArccmError
+from ..errors import ArccmError
 
 
 def rho(lam: float, mu: float, rate_sum) -> np.ndarray:

@@ -9,44 +9,57 @@ from pathlib import Path
 
 import numpy as np
 
-from .files import staged, write_atomic
+from ..files import staged, write_atomic
+from .results import RUN_FIGURES
 
 FIGURES = ("energy.png", "energy.pdf", "states.png", "estimates.png")
 
 
-def trajectory_columns(result) -> dict[str, np.ndarray]:
-    """trajectory.csv's columns: named after the spec (``x1``, ``x1_d``, ``u``,
-    ``theta1_hat``), the frozen run's with suffix ``_frozen``; ``x1d`` and ``theta_hat_1`` are
-    kept as aliases."""
+#: a run's series in a trajectory file: these before its state columns, EXTRA_SERIES (any
+#: per-step value the loop records, by its name in Run.series) after
+ENERGY_SERIES = ("E", "EB2", "EB3", "EB_online")
+EXTRA_SERIES = ("rho", "decrease")  # decrease: Ė + 2λE under the model at θ̂ (≤ 0: nominal)
+
+
+def _series_column(series: str, run: str, several: bool) -> str:
+    """A series' column: unsuffixed in a one-run file; in a file of several runs, suffixed with
+    the run's name — but the adaptive run's ``EB_online`` keeps the name of version 0.1."""
+    if not several or (run == "adaptive" and series == "EB_online"):
+        return series
+    return f"{series}_{run}"
+
+
+def run_columns(run, spec, several: bool = False) -> dict[str, np.ndarray]:
+    """One run's columns, named after the spec (``x1``, ``x1_d``, ``u``, ``theta1_hat``; the
+    frozen run's with suffix ``_frozen`` in a file of several runs)."""
+    suffix = f"_{run.name}" if several and run.name != "adaptive" else ""
+    cols = {_series_column(s, run.name, several): getattr(run, s) for s in ENERGY_SERIES}
+    for i, s in enumerate(spec.states):
+        cols[f"{s}{suffix}"] = run.x[:, i]
+        cols[f"{s}_d{suffix}"] = run.x_d[:, i]
+    for j, u in enumerate(spec.inputs):
+        cols[f"{u}{suffix}"] = run.u[:, j]
+    for i, t in enumerate(spec.parameters):
+        cols[f"{t}_hat{suffix}"] = run.theta_hat[:, i]
+        if run.set_lo is not None:
+            cols[f"{t}_lo{suffix}"] = run.set_lo[:, i]
+            cols[f"{t}_hi{suffix}"] = run.set_hi[:, i]
+    cols.update({_series_column(s, run.name, several): run.series[s] for s in EXTRA_SERIES})
+    return cols
+
+
+def trajectory_columns(result, aliases: bool = True) -> dict[str, np.ndarray]:
+    """The columns of a trajectory file (``trajectory.csv``, a campaign's ``run_<i>.csv``):
+    ``t``, then every run's :func:`run_columns`; with ``aliases`` also the names of version
+    0.1 (``x1d``, ``theta_hat_1``)."""
     spec = result.metric.spec
-    a, f = result.runs["adaptive"], result.runs["frozen"]
-    cols = {
-        "t": a.t,
-        "E_adaptive": a.E,
-        "E_frozen": f.E,
-        "EB2_adaptive": a.EB2,
-        "EB2_frozen": f.EB2,
-        "EB3_adaptive": a.EB3,
-        "EB3_frozen": f.EB3,
-        "rho_adaptive": a.rho,
-        "rho_frozen": f.rho,
-        "EB_online": a.EB_online,
-        "EB_online_frozen": f.EB_online,
-        "decrease_adaptive": a.decrease,  # Ė + 2λE under the model at θ̂ (≤ 0: nominal rate)
-        "decrease_frozen": f.decrease,
-    }
-    for run, suffix in ((a, ""), (f, "_frozen")):
+    runs = list(result.runs.values())
+    cols = {"t": runs[0].t}
+    for run in runs:
+        cols.update(run_columns(run, spec, several=len(runs) > 1))
+    for run in runs if aliases else ():
+        suffix = "_frozen" if run.name == "frozen" and len(runs) > 1 else ""
         for i, s in enumerate(spec.states):
-            cols[f"{s}{suffix}"] = run.x[:, i]
-            cols[f"{s}_d{suffix}"] = run.x_d[:, i]
-        for j, u in enumerate(spec.inputs):
-            cols[f"{u}{suffix}"] = run.u[:, j]
-        for i, t in enumerate(spec.parameters):
-            cols[f"{t}_hat{suffix}"] = run.theta_hat[:, i]
-            if run.set_lo is not None:
-                cols[f"{t}_lo{suffix}"] = run.set_lo[:, i]
-                cols[f"{t}_hi{suffix}"] = run.set_hi[:, i]
-        for i, s in enumerate(spec.states):  # the names of version 0.1
             cols.setdefault(f"{s}d{suffix}", run.x_d[:, i])
         for i in range(spec.p):
             cols.setdefault(f"theta_hat_{i + 1}{suffix}", run.theta_hat[:, i])
@@ -64,9 +77,9 @@ def write_table(path: Path, cols: dict[str, np.ndarray], chunk: int = 10_000) ->
             fh.write(buf.getvalue())
 
 
-def write_csv(result, path: Path) -> None:
-    """trajectory.csv (:func:`trajectory_columns`), atomically."""
-    write_atomic(path, lambda tmp: write_table(tmp, trajectory_columns(result)))
+def write_csv(result, path: Path, aliases: bool = True) -> None:
+    """A trajectory file (:func:`trajectory_columns`), atomically."""
+    write_atomic(path, lambda tmp: write_table(tmp, trajectory_columns(result, aliases)))
 
 
 def write_outputs(result, out: Path, figures: bool = True) -> list[str]:
@@ -106,30 +119,17 @@ def write_outputs(result, out: Path, figures: bool = True) -> list[str]:
 
 
 def format_table(summary: dict) -> str:
+    """The printed table: the metric's figures, then every labelled figure of
+    :data:`arccm.simulation.results.RUN_FIGURES` per run."""
     names = [k for k in ("adaptive", "frozen") if k in summary]
-    rows = [
-        ("wall time [s]", "wall_s", "{:.2f}"),
-        ("geodesic median [ms]", "geodesic_ms_median", "{:.3f}"),
-        ("geodesic p99 [ms]", "geodesic_ms_p99", "{:.3f}"),
-        ("fallbacks", "geodesic_fallbacks", "{:d}"),
-        ("optimality residual (median)", "geodesic_residual_median", "{:.1e}"),
-        ("max E / EB2", "max_E_over_EB2", "{:.4f}"),
-        ("max E / EB3", "max_E_over_EB3", "{:.4f}"),
-        ("max E / EB_online", "max_E_over_EB_online", "{:.4f}"),
-        ("final |theta_hat - theta*|", "final_theta_error", "{:.4g}"),
-        ("E(0)", "initial_energy", "{:.4g}"),
-        ("E(t_final)", "final_energy", "{:.4g}"),
-        ("controller", "controller", "{}"),
-        ("nominal decrease violations", "nominal_decrease_violations", "{:d}"),
-        ("peak |u|", "peak_abs_u", "{:.4g}"),
-        ("rms u", "rms_u", "{:.4g}"),
-    ]
     lines = [
         f"lam = {summary['lam']:g} (distance rate), mu = {summary['mu']:g}, "
         f"gamma = {summary['gamma']:.4g} (alpha = {summary['alpha']:.4g}), "
         f"c = {summary['matched_damping']:.4g}, mode {summary['mode']}",
         f"{'':<30}" + "".join(f"{n:>14}" for n in names),
     ]
-    for label, key, fmt in rows:
-        lines.append(f"{label:<30}" + "".join(f"{fmt.format(summary[n][key]):>14}" for n in names))
+    for f in RUN_FIGURES:
+        if f.label is not None:
+            cells = "".join(f"{f.fmt.format(summary[n][f.key]):>14}" for n in names)
+            lines.append(f"{f.label:<30}" + cells)
     return "\n".join(lines)

@@ -22,9 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ArccmError, printable
-from .files import staged
-from .limits import exceeded, limit
+from ..cluster import dask_client
+from ..errors import ArccmError, printable
+from ..files import staged
+from ..limits import exceeded, limit
 
 COLUMNS = (
     "lam",
@@ -62,9 +63,9 @@ def parse_sweep(text: str) -> np.ndarray:
 def solve_one(raw: dict, source: str, lam: float, samples: int, seed: int) -> dict:
     """One synthesis at ``lam`` (a Dask task): the row of the table and the metric file's
     content, or the reason nothing was certified. Never raises for a failed synthesis."""
-    from .spec import parse_spec
-    from .synthesis import synthesize
-    from .verify import verify
+    from ..metric.verify import verify
+    from ..model.spec import parse_spec
+    from . import synthesize
 
     t0 = time.perf_counter()
     row = {"lam": float(lam)}
@@ -134,9 +135,7 @@ def run_sweep(
         for lam in lams:
             arrived(solve_one(raw, source, lam, samples, seed))
     else:
-        from .campaign import _client
-
-        client, cluster = _client(min(workers or limit("workers"), len(lams)), scheduler)
+        client, cluster = dask_client(min(workers or limit("workers"), len(lams)), scheduler)
         try:
             from dask.distributed import as_completed
 

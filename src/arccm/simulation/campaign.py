@@ -18,13 +18,10 @@ failing, recorded as ``lost`` — ``resume`` runs those again.
 
 from __future__ import annotations
 
-import csv
-import fcntl
 import functools
 import itertools
 import json
 import math
-import os
 import shlex
 import sys
 import time
@@ -33,31 +30,22 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .errors import ArccmError
-from .files import write_atomic, write_json_atomic
-from .limits import exceeded, limit, read_bounded
-
-STATUSES = ("ok", "bound_exceeded", "failed", "lost")
-RETRIES = 3  # attempts of a run the infrastructure failed before it is recorded as lost
-WAIT_FOR_WORKERS = 10.0  # seconds an existing scheduler gets to show one worker
-COLUMNS = (
-    "run",
-    "status",
-    "message",
-    "theta_true",
-    "x0",
-    "seed",
-    "max_E_over_EB2",
-    "max_E_over_EB3",
-    "max_E_over_EB_online",
-    "final_energy",
-    "peak_abs_u",
-    "geodesic_fallbacks",
-    "steps_outside_domain",
-    "theta_error0",
-    "wall_s",
+from ..cluster import dask_client
+from ..errors import ArccmError
+from ..files import write_atomic, write_json_atomic
+from ..limits import exceeded, limit
+from .campaign_folder import (
+    CAMPAIGN_FIGURES,
+    Lock,
+    append,
+    check_manifest,
+    manifest,
+    read_runs,
+    rewrite,
 )
+from .outputs import write_csv
+
+RETRIES = 3  # attempts of a run the infrastructure failed before it is recorded as lost
 
 
 @dataclass
@@ -122,18 +110,12 @@ def run_one(metric, settings: Settings, i: int) -> dict:
         a = result.summary()["adaptive"]
         run = result["adaptive"]
         if settings.trajectories:
-            _write_trajectory(Path(settings.trajectories) / f"run_{i}.csv", result)
+            write_csv(result, Path(settings.trajectories) / f"run_{i}.csv", aliases=False)
         rec.update(
             status="ok" if result.ok else "bound_exceeded",
             message="",
             x0=run.x[0].tolist(),
-            max_E_over_EB2=a["max_E_over_EB2"],
-            max_E_over_EB3=a["max_E_over_EB3"],
-            max_E_over_EB_online=a["max_E_over_EB_online"],
-            final_energy=a["final_energy"],
-            peak_abs_u=a["peak_abs_u"],
-            geodesic_fallbacks=a["geodesic_fallbacks"],
-            steps_outside_domain=a["steps_outside_domain"],
+            **{key: a[key] for key in CAMPAIGN_FIGURES},
             theta_error0=float(np.linalg.norm(run.theta_hat[0] - result.theta_true)),
         )
     except Exception as exc:  # noqa: BLE001 - a failed run is data, recorded with its message
@@ -159,7 +141,7 @@ def _guarded(fn, metric, settings: Settings, i: int) -> dict:
 @functools.lru_cache(maxsize=4)
 def _metric_from_text(text: str, uncertified: str | None):
     """The metric of a task, loaded once per worker process (keyed by the file's text)."""
-    from .metric import ContractionMetric
+    from ..metric.contraction import ContractionMetric
 
     metric = ContractionMetric.from_dict(json.loads(text), "campaign metric")
     metric.uncertified = uncertified
@@ -169,21 +151,6 @@ def _metric_from_text(text: str, uncertified: str | None):
 def _task(fn, payload, settings: Settings, i: int) -> dict:
     """What a Dask worker runs: the metric from the task's own payload, then one run."""
     return _guarded(fn, _metric_from_text(*payload), settings, i)
-
-
-def _write_trajectory(path: Path, result) -> None:
-    spec, run = result.metric.spec, result["adaptive"]
-    cols = {"t": run.t, "E": run.E, "EB2": run.EB2, "EB3": run.EB3, "EB_online": run.EB_online}
-    for k, s in enumerate(spec.states):
-        cols[s] = run.x[:, k]
-        cols[f"{s}_d"] = run.x_d[:, k]
-    for k, u in enumerate(spec.inputs):
-        cols[u] = run.u[:, k]
-    for k, t in enumerate(spec.parameters):
-        cols[f"{t}_hat"] = run.theta_hat[:, k]
-    data = np.column_stack(list(cols.values()))
-    text = ",".join(cols) + "\n" + "\n".join(",".join(f"{v:.10g}" for v in row) for row in data)
-    write_atomic(path, lambda tmp: tmp.write_text(text + "\n"))
 
 
 def replay_command(metric_path, settings: Settings, rec: dict, spec) -> str:
@@ -209,142 +176,6 @@ def replay_command(metric_path, settings: Settings, rec: dict, spec) -> str:
     return shlex.join(parts)
 
 
-# ---- the campaign folder ----------------------------------------------------------------
-def _manifest(metric, settings: Settings) -> dict:
-    from .metric import digest
-
-    fields = {k: v for k, v in asdict(settings).items() if k != "runs"}
-    return {
-        "format": "arccm-campaign",
-        "version": 1,
-        "arccm": __version__,
-        "metric_digest": digest(metric.to_dict()),
-        "settings": fields,
-    }
-
-
-def _check_manifest(path: Path, expected: dict) -> None:
-    """campaign.json must hold the same settings and metric as this campaign."""
-    try:
-        found = json.loads(read_bounded(path, "spec_bytes"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError):
-        raise ArccmError(
-            f"{path} cannot be read as an arccm campaign manifest; choose another --out"
-        ) from None
-    if not isinstance(found, dict) or found.get("format") != "arccm-campaign":
-        raise ArccmError(f"{path} is not an arccm campaign manifest; choose another --out")
-    if found.get("metric_digest") != expected["metric_digest"]:
-        raise ArccmError(
-            f"--resume: {path.parent} was started with another metric (its digest differs); "
-            "resume with the same metric file or choose another --out"
-        )
-    old = found.get("settings") if isinstance(found.get("settings"), dict) else {}
-    for key, value in expected["settings"].items():
-        if old.get(key) != value:
-            raise ArccmError(
-                f"--resume: {key} = {value!r} differs from the campaign's {key} = "
-                f"{old.get(key)!r} ({path}); resume with the same settings or choose another --out"
-            )
-
-
-class _Lock:
-    """An exclusive lock on the campaign folder for the life of the campaign."""
-
-    def __init__(self, folder: Path):
-        self.path = folder / ".campaign.lock"
-
-    def __enter__(self):
-        self.fh = open(self.path, "a")
-        try:
-            fcntl.flock(self.fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            self.fh.close()
-            raise ArccmError(
-                f"another arccm campaign is writing to {self.path.parent}; wait for it to "
-                "finish or choose another --out"
-            ) from None
-        return self
-
-    def __exit__(self, *exc):
-        fcntl.flock(self.fh, fcntl.LOCK_UN)
-        self.fh.close()
-
-
-def _read_runs(path: Path, runs: int, say) -> dict[int, tuple[dict, str]]:
-    """The valid records of runs.csv as {run: (record, its line)}; a torn or malformed line
-    is dropped (that run is done again), and the file is rewritten without it."""
-    if not path.exists():
-        return {}
-    try:
-        text = read_bounded(path, "campaign_bytes", binary=True).decode("utf-8")
-    except UnicodeDecodeError:
-        raise ArccmError(f"{path} is not a text file; it is not an arccm campaign's") from None
-    header = ",".join(COLUMNS)
-    lines = text.split("\n")
-    if lines and lines[0] and lines[0] != header:
-        raise ArccmError(
-            f"{path} has another header ({lines[0][:60]!r}); it is not an arccm campaign's "
-            "runs.csv; choose another --out"
-        )
-    complete = lines[1:-1]  # the last piece has no newline: empty, or a torn line
-    dropped = [lines[-1]] if len(lines) > 1 and lines[-1] else []
-    records: dict[int, tuple[dict, str]] = {}
-    for line in complete:
-        rec = _parse_line(line, runs)
-        if rec is None:
-            dropped.append(line)
-        else:
-            records[rec["run"]] = (rec, line)
-    if dropped or not text.endswith("\n") or lines[0] != header:
-        if dropped:
-            say(
-                f"  runs.csv: {len(dropped)} torn or malformed line(s) dropped; those runs run again"
-            )
-        _rewrite(path, [line for _, line in records.values()])
-    return records
-
-
-def _parse_line(line: str, runs: int) -> dict | None:
-    """A record from one line of runs.csv, or None if the line is not a whole record."""
-    try:
-        fields = next(csv.reader([line]))
-    except (csv.Error, StopIteration):
-        return None
-    if len(fields) != len(COLUMNS):
-        return None
-    row = dict(zip(COLUMNS, fields, strict=True))
-    try:
-        rec = _parse_row(row)
-    except (ValueError, TypeError):
-        return None
-    if rec["status"] not in STATUSES or rec["run"] is None or rec["run"] < 0:
-        return None
-    if rec["status"] in ("ok", "bound_exceeded") and rec.get("wall_s") is None:
-        return None  # a whole record of a finished run ends with its wall time
-    return rec
-
-
-def _append(path: Path, rec: dict) -> None:
-    new = not path.exists() or path.stat().st_size == 0
-    with open(path, "a", newline="") as fh:
-        w = csv.writer(fh, lineterminator="\n")
-        if new:
-            w.writerow(COLUMNS)
-        w.writerow([_cell(rec.get(c, "")) for c in COLUMNS])
-        fh.flush()
-        os.fsync(fh.fileno())
-
-
-def _cell(v):
-    if isinstance(v, list):
-        return json.dumps(v)
-    if isinstance(v, float):
-        return f"{v:.10g}"
-    if isinstance(v, str):
-        return " ".join(v.split())  # one record, one line
-    return "" if v is None else v
-
-
 def run_campaign(
     metric,
     settings: Settings,
@@ -363,7 +194,7 @@ def run_campaign(
     :func:`run_one` (e.g. to inject a failure in a test). Every option and the metric are
     checked before a cluster starts.
     """
-    from .simulate import check_metric, check_run_options
+    from .options import check_metric, check_run_options
 
     say = progress or (lambda s: print(s, file=sys.stderr, flush=True))
     fn = run_function or run_one
@@ -387,22 +218,22 @@ def run_campaign(
     check_metric(metric, uncertified=settings.uncertified)
     out.mkdir(parents=True, exist_ok=True)
     path, manifest_path = out / "runs.csv", out / "campaign.json"
-    manifest = _manifest(metric, settings)
+    expected = manifest(metric, settings)
     fresh = False
-    with _Lock(out):
+    with Lock(out):
         if (path.exists() or manifest_path.exists()) and not resume:
             raise ArccmError(
                 f"{out} holds a campaign; pass --resume to finish it or choose another --out"
             )
         if manifest_path.exists():
-            _check_manifest(manifest_path, manifest)
+            check_manifest(manifest_path, expected)
         elif path.exists() and path.stat().st_size:
             raise ArccmError(
                 f"{path} has no campaign.json beside it (written by an older arccm?); its "
                 "settings cannot be checked, so it cannot be resumed: choose another --out"
             )
         else:
-            write_json_atomic(manifest_path, manifest)
+            write_json_atomic(manifest_path, expected)
             fresh = True
         try:
             records = _resume_and_run(fn, metric, settings, path, workers, scheduler, serial, say)
@@ -415,7 +246,7 @@ def run_campaign(
 
 def _resume_and_run(fn, metric, settings, path, workers, scheduler, serial, say) -> list[dict]:
     """Read what runs.csv holds (repairing it), run the rest; every record in run order."""
-    done = _read_runs(path, settings.runs, say)
+    done = read_runs(path, settings.runs, say)
     beyond = sorted(i for i in done if i >= settings.runs)
     if beyond:
         raise ArccmError(
@@ -425,7 +256,7 @@ def _resume_and_run(fn, metric, settings, path, workers, scheduler, serial, say)
     lost = [i for i, (r, _) in done.items() if r["status"] == "lost"]
     if lost:  # the infrastructure failed them: they run again
         done = {i: v for i, v in done.items() if i not in lost}
-        _rewrite(path, [line for _, line in done.values()])
+        rewrite(path, [line for _, line in done.values()])
     todo = [i for i in range(settings.runs) if i not in done]
     say(
         f"arccm campaign: {settings.runs} runs, {len(done)} recorded, {len(todo)} to go"
@@ -436,12 +267,6 @@ def _resume_and_run(fn, metric, settings, path, workers, scheduler, serial, say)
     return [every[i] for i in sorted(every)]
 
 
-def _rewrite(path: Path, lines: list[str]) -> None:
-    """runs.csv with its header and exactly ``lines``, atomically."""
-    text = ",".join(COLUMNS) + "\n" + "".join(line + "\n" for line in lines)
-    write_atomic(path, lambda tmp: tmp.write_text(text))
-
-
 def _execute(fn, metric, settings, todo, path, workers, scheduler, serial, say) -> list[dict]:
     """Run ``todo`` (serially or on Dask), appending each record to runs.csv as it arrives."""
     records = []
@@ -450,7 +275,7 @@ def _execute(fn, metric, settings, todo, path, workers, scheduler, serial, say) 
 
     def record(rec):
         nonlocal failures
-        _append(path, rec)
+        append(path, rec)
         records.append(rec)
         failures += rec["status"] != "ok"
         k = len(records)
@@ -461,7 +286,7 @@ def _execute(fn, metric, settings, todo, path, workers, scheduler, serial, say) 
         for i in todo:
             record(_guarded(fn, metric, settings, i))
         return records
-    client, cluster = _client(min(workers or limit("workers"), len(todo)), scheduler)
+    client, cluster = dask_client(min(workers or limit("workers"), len(todo)), scheduler)
     try:
         from dask.distributed import as_completed
 
@@ -493,51 +318,6 @@ def _execute(fn, metric, settings, todo, path, workers, scheduler, serial, say) 
         if cluster is not None:
             cluster.close()
     return records
-
-
-def _parse_row(row: dict) -> dict:
-    out = {}
-    for k, v in row.items():
-        if k in ("theta_true", "x0"):
-            out[k] = json.loads(v) if v else None
-        elif k in ("status", "message"):
-            out[k] = v
-        elif k in ("run", "seed", "geodesic_fallbacks", "steps_outside_domain"):
-            out[k] = int(v) if v else None
-        else:
-            out[k] = float(v) if v else None
-    return out
-
-
-def _client(workers, scheduler):
-    try:
-        from dask.distributed import Client, LocalCluster
-    except ImportError:
-        raise ArccmError(
-            "arccm campaign needs Dask: pip install 'arccm[campaign]' (dask[distributed])"
-        ) from None
-    if scheduler:
-        try:
-            client = Client(scheduler, timeout="5s")
-        except (OSError, TimeoutError, ValueError, TypeError) as exc:
-            raise ArccmError(
-                f"the Dask scheduler {scheduler} does not answer ({type(exc).__name__}); start "
-                "one with 'dask scheduler' and 'dask worker ADDRESS' or use --workers; the "
-                "address looks like tcp://host:8786"
-            ) from None
-        try:
-            client.wait_for_workers(1, timeout=WAIT_FOR_WORKERS)
-        except (OSError, TimeoutError) as exc:
-            client.close()
-            raise ArccmError(
-                f"the Dask scheduler {scheduler} has no workers ({type(exc).__name__}); start "
-                f"one with 'dask worker {scheduler}'"
-            ) from None
-        return client, None
-    cluster = LocalCluster(
-        n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
-    )
-    return Client(cluster), cluster
 
 
 def summarize(records: list[dict], settings: Settings) -> dict:

@@ -475,7 +475,7 @@ def from_sympy(expr, variables: Sequence[str]) -> PolyMatrix:
     polynomial in ``variables`` with numeric coefficients.
     """
     if _holds_text(expr):
-        raise TypeError("from_sympy() takes sympy objects, not text (use arccm.expressions)")
+        raise TypeError("from_sympy() takes sympy objects, not text (use arccm.model.expressions)")
     if isinstance(expr, sympy.MatrixBase):
         M = expr
     elif isinstance(expr, (list, tuple)):

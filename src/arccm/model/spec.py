@@ -17,85 +17,12 @@ from pathlib import Path
 import numpy as np
 import sympy
 
+from ..errors import SpecError
+from ..limits import exceeded, limit, read_bounded
 from .coordinates import Coordinates
-from .errors import SpecError
 from .expressions import CONSTANTS, FUNCTIONS, ExpressionError, parse
-from .limits import exceeded, limit, read_bounded
+from .options import MetricOptions, SynthesisOptions, check_options, is_number, read_options
 from .surrogates import find as find_surrogates
-
-MODES = ("rigorous", "paper")
-PARAMETERS_AS = ("continuous", "grid")
-OBJECTIVES = ("gamma", "condition")
-REMAINDERS = ("vertices", "dominated")
-C2_FORMS = ("strong", "weak")
-UNCERTAINTY = ("auto", "vertices", "dominated")
-SOLVERS = ("clarabel", "scs")
-#: option -> the limit of arccm.limits that bounds it
-_LIMITED = {
-    ("metric", "degree"): "w_degree",
-    ("metric", "parameter_degree"): "parameter_degree",
-    ("metric", "surrogate_degree"): "surrogate_degree",
-    ("metric", "grid"): "grid_points",
-    ("synthesis", "multiplier_degree"): "multiplier_degree",
-    ("synthesis", "bisection_steps"): "bisection_steps",
-}
-
-
-@dataclass
-class MetricOptions:
-    degree: int = 4
-    parameter_degree: int = 2
-    parameters: list[str] | None = None  # metric parameters; None: those on unmatched rows
-    states: list[str] | None = None  # states W depends on; None: every unactuated state
-    # C2: "strong" (W independent of the actuated states: the geodesic feedback u_d + ∫Kγ_s)
-    # or "weak" (only W's unactuated block is; C1 in the B⊥ form; plain CCMs, min-norm feedback)
-    c2: str = "strong"
-    # "continuous": the metric parameters are SOS indeterminates on Θ (every θ certified);
-    # "grid": C1–C3 at the points of a grid with ``grid`` points per metric parameter
-    parameters_as: str = "continuous"
-    grid: int = 21
-    # a non-polynomial term of one state in an unactuated row: a Chebyshev surrogate of this
-    # degree, or of the smallest degree whose remainder bounds are below the tolerance
-    surrogate_degree: int | None = None
-    # the smallest degree with remainder bounds at most this; None: 1e-2·λ (the remainder of
-    # the Jacobian then costs about 1 % of the rate 2λ, arccm.synthesis.base)
-    surrogate_tolerance: float | None = None
-    # how C1 covers the surrogates' remainders ρ when it should differ from
-    # [synthesis] uncertainty: "vertices" or "dominated" (None: as uncertainty)
-    remainders: str | None = None
-
-
-@dataclass
-class SynthesisOptions:
-    lam: float | list[float] = 0.5
-    mu: float | list[float] = 0.5
-    adaptation_rate: float | None = None  # r = max Σ|θ̂̇ᵢ| for the (λ, μ) search
-    w_lo: float = 0.01
-    w_hi: float = 1.0
-    # ε in C1 ⪯ −εI etc., relative: ε = margin·w_lo for the bounds, ·2λ·w_lo for C1,
-    # ·μ·w_lo for C3 (Formulation.margins)
-    margin: float = 3e-2
-    gamma_min: float = 1e-3  # lower bound on γ (upper bound 1/γ_min on β = 1/γ)
-    matched_damping: float = 1.0  # c in paper mode: C1's matched block is −c I (docs/math.md)
-    max_damping: float = 30.0  # rigorous mode: c is a decision variable in [0, max_damping]
-    # rigorous mode: a second solve minimises c with γ ≤ (1 + damping_slack)·γ* (0: skip it)
-    damping_slack: float = 0.05
-    # rigorous mode: |θ̂ᵢ − ϑᵢ| ≤ eᵢ covered by C1-R (default: the full width of Θᵢ)
-    estimation_error: dict[str, float] | None = None
-    bisection_steps: int = 7
-    mode: str = "rigorous"
-    # "gamma": max β = 1/γ (default with unmatched parameters); "condition": min w_hi with
-    # w_lo fixed, the tube-size objective of the CCM literature (default without)
-    objective: str | None = None
-    solver: str = "clarabel"
-    # degree of the Putinar multipliers σ_k: "auto" (per row, from the degree d of the
-    # polynomial certified: σ_k of degree 2·max(1, ⌊d/4⌋), at most the full d − 2), "full"
-    # (d − 2) or a number
-    multiplier_degree: int | str | None = "auto"
-    # how C1 covers the variables it is multi-affine in (arccm.synthesis.uncertainty)
-    uncertainty: str = "auto"
-    # exploit sign symmetries of the data (lossless: invariant W, split Gram blocks, orbits)
-    symmetry: bool = True
 
 
 @dataclass
@@ -118,7 +45,7 @@ class SystemSpec:
     f: sympy.Matrix = field(repr=False, default=None)
     D: sympy.Matrix = field(repr=False, default=None)
     B: sympy.Matrix = field(repr=False, default=None)
-    # z = T x when B acts on more than m rows (arccm.coordinates), else None
+    # z = T x when B acts on more than m rows (arccm.model.coordinates), else None
     coordinates: object = field(repr=False, default=None)
     # on a spec already transformed to z: the Coordinates it came from (the bounds on W hold
     # for W_x = T⁻¹ W T⁻ᵀ)
@@ -144,7 +71,7 @@ class SystemSpec:
     @property
     def actuated(self) -> list[int]:
         """The m rows R the inputs act on (in the coordinates z = T x when B acts on more
-        rows, :mod:`arccm.coordinates`)."""
+        rows, :mod:`arccm.model.coordinates`)."""
         if self.coordinates is not None:
             return list(self.coordinates.rows)
         return [i for i in range(self.n) if any(self.B[i, j] != 0 for j in range(self.m))]
@@ -159,6 +86,14 @@ class SystemSpec:
         given = self.synthesis.estimation_error or {}
         return {t: min(given.get(t, hi - lo), hi - lo) for t, (lo, hi) in self.parameters.items()}
 
+    def drift(self, theta) -> sympy.Matrix:
+        """F_θ(x) = f(x) + D(x)θ for these θ (symbols or expressions, one per parameter)."""
+        return self.f + self.D * sympy.Matrix(list(theta)) if self.p else self.f
+
+    def uncertain_term(self, theta) -> sympy.Matrix:
+        """D(x)θ for these θ (a zero column without parameters)."""
+        return self.D * sympy.Matrix(list(theta)) if self.p else sympy.zeros(self.n, 1)
+
     @property
     def metric_parameters(self) -> list[str]:
         if self.metric.parameters is not None:
@@ -170,7 +105,7 @@ class SystemSpec:
     @functools.cached_property
     def input_coordinates(self) -> SystemSpec:
         """This spec in the coordinates where B acts on m rows: itself, or its transform
-        z = T x (:mod:`arccm.coordinates`), computed once."""
+        z = T x (:mod:`arccm.model.coordinates`), computed once."""
         return self.coordinates.transform(self) if self.coordinates is not None else self
 
 
@@ -258,8 +193,8 @@ def parse_spec(data: dict, source: str = "spec") -> SystemSpec:
         if s not in dom_raw:
             raise SpecError(source, "domain", f"state '{s}' has no interval; add {s} = [low, high]")
         domain[s] = _interval(dom_raw[s], source, "domain", s)
-    metric = _options(MetricOptions, data.get("metric", {}), source, "metric")
-    synthesis = _options(SynthesisOptions, data.get("synthesis", {}), source, "synthesis")
+    metric = read_options(MetricOptions, data.get("metric", {}), source, "metric")
+    synthesis = read_options(SynthesisOptions, data.get("synthesis", {}), source, "synthesis")
     spec = SystemSpec(
         name=name,
         source=source,
@@ -273,7 +208,7 @@ def parse_spec(data: dict, source: str = "spec") -> SystemSpec:
         raw=data,
     )
     _extract(spec)
-    _check_options(spec)
+    check_options(spec)
     from .scenario import parse_reference, parse_simulation
 
     spec.simulation = parse_simulation(spec, data.get("simulation", {}))
@@ -310,12 +245,8 @@ def _names(data, key, source, required):
     return list(val)
 
 
-def _number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
 def _interval(v, source, fld, key):
-    if not (isinstance(v, list) and len(v) == 2 and all(_number(t) for t in v)):
+    if not (isinstance(v, list) and len(v) == 2 and all(is_number(t) for t in v)):
         raise SpecError(source, fld, f"{key} must be an interval [low, high] of two numbers")
     lo, hi = float(v[0]), float(v[1])
     if not math.isfinite(hi - lo):
@@ -328,96 +259,6 @@ def _interval(v, source, fld, key):
             source, fld, f"{key} = [{v[0]}, {v[1]}] is {what}; write [low, high] with low < high"
         )
     return lo, hi
-
-
-def _options(cls, raw, source, fld):
-    if not isinstance(raw, dict):
-        raise SpecError(source, fld, "must be a table")
-    defaults = cls()
-    names = set(cls.__dataclass_fields__)
-    for k in raw:
-        if k not in names:
-            raise SpecError(source, fld, f"unknown option '{k}'; known: {sorted(names)}")
-    values = {}
-    for k, v in raw.items():
-        default = getattr(defaults, k)
-        if k in ("lam", "mu"):
-            if _number(v) and v > 0:
-                values[k] = float(v)
-            elif (
-                isinstance(v, list)
-                and len(v) == 2
-                and all(_number(t) and t > 0 for t in v)
-                and v[0] < v[1]
-            ):
-                values[k] = [float(v[0]), float(v[1])]
-            else:
-                raise SpecError(
-                    source, fld, f"{k} must be a positive number or an interval [low, high]"
-                )
-        elif k == "parameters":
-            if not (isinstance(v, list) and all(isinstance(t, str) for t in v)):
-                raise SpecError(source, fld, "parameters must be a list of parameter names")
-            values[k] = list(v)
-        elif k == "states":
-            if not (isinstance(v, list) and all(isinstance(t, str) for t in v)):
-                raise SpecError(source, fld, "states must be a list of state names")
-            values[k] = list(v)
-        elif k == "estimation_error":
-            if not (
-                isinstance(v, dict)
-                and all(isinstance(t, str) and _number(e) and e > 0 for t, e in v.items())
-            ):
-                raise SpecError(
-                    source,
-                    fld,
-                    "estimation_error must be a table name = bound > 0, e.g. { theta3 = 0.3 }",
-                )
-            values[k] = {t: float(e) for t, e in v.items()}
-        elif k in (
-            "mode",
-            "solver",
-            "parameters_as",
-            "objective",
-            "remainders",
-            "uncertainty",
-            "c2",
-        ):
-            allowed = {
-                "c2": C2_FORMS,
-                "remainders": REMAINDERS,
-                "uncertainty": UNCERTAINTY,
-                "mode": MODES,
-                "solver": SOLVERS,
-                "parameters_as": PARAMETERS_AS,
-                "objective": OBJECTIVES,
-            }[k]
-            if v not in allowed:
-                raise SpecError(source, fld, f"{k} = {v!r} is not one of {list(allowed)}")
-            values[k] = v
-        elif isinstance(default, bool):
-            if not isinstance(v, bool):
-                raise SpecError(source, fld, f"{k} must be true or false")
-            values[k] = v
-        elif k == "multiplier_degree" and v in ("full", "auto"):
-            values[k] = None if v == "full" else "auto"  # None: the largest degree
-        elif (
-            isinstance(default, int)
-            and not isinstance(default, bool)
-            or k in ("multiplier_degree", "surrogate_degree")
-        ):
-            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
-                extra = ' (or "auto" or "full")' if k == "multiplier_degree" else ""
-                raise SpecError(source, fld, f"{k} must be a non-negative integer{extra}")
-            values[k] = v
-            top = _LIMITED.get((fld, k))
-            if top and v > limit(top):
-                raise SpecError(source, fld, exceeded(top, v, k))
-        else:
-            if not (_number(v) and v >= 0):
-                raise SpecError(source, fld, f"{k} must be a non-negative number")
-            values[k] = float(v)
-    return cls(**{**defaults.__dict__, **values})
 
 
 def _parse(expr_text, spec: SystemSpec, state: str):
@@ -526,98 +367,6 @@ def _polynomial_in(expr, symbol) -> bool:
     except sympy.PolynomialError:
         return False
     return True
-
-
-def _check_options(spec: SystemSpec) -> None:
-    mp = spec.metric.parameters
-    if mp is not None:
-        for t in mp:
-            if t not in spec.parameters:
-                raise SpecError(
-                    spec.source,
-                    "metric",
-                    f"parameters names '{t}', which is not a declared parameter",
-                )
-    weak = spec.metric.c2 == "weak"
-    for st in spec.metric.states or []:
-        if st not in spec.states:
-            raise SpecError(
-                spec.source, "metric", f"states names '{st}', which is not a declared state"
-            )
-        if spec.states.index(st) in spec.actuated and not weak:
-            raise SpecError(
-                spec.source,
-                "metric",
-                f"states names '{st}', an actuated state: under C2 in its strong form (the "
-                f"default) W depends only on the unactuated states "
-                f'{[spec.states[i] for i in spec.unactuated]}; c2 = "weak" lets W\'s actuated '
-                "rows and columns depend on it (plain CCMs, the min-norm controller)",
-            )
-    if weak and spec.p:
-        raise SpecError(
-            spec.source,
-            "metric",
-            'c2 = "weak" is for plain CCMs (no [parameters]): the aRCCM certificate C1-R and '
-            "its feedback need C2 in its strong form; remove c2 or the parameters",
-        )
-    if weak and spec.coordinates is not None:
-        raise SpecError(
-            spec.source,
-            "metric",
-            'c2 = "weak" needs B to act on m rows directly (one input per actuated state); '
-            "this B acts on more rows",
-        )
-    for t in spec.synthesis.estimation_error or {}:
-        if t not in spec.parameters:
-            raise SpecError(
-                spec.source,
-                "synthesis",
-                f"estimation_error names '{t}', which is not a declared parameter {list(spec.parameters)}",
-            )
-    if spec.metric.grid < 2 and spec.metric_parameters:
-        raise SpecError(
-            spec.source, "metric", "grid must be at least 2 points per metric parameter"
-        )
-    syn = spec.synthesis
-    if isinstance(syn.lam, list) and isinstance(syn.mu, list) and syn.adaptation_rate is None:
-        raise SpecError(
-            spec.source,
-            "synthesis",
-            "searching both lam and mu maximises 2*lam - mu*r; give adaptation_rate = r",
-        )
-    if not 0 < syn.w_lo < syn.w_hi:
-        raise SpecError(spec.source, "synthesis", "need 0 < w_lo < w_hi")
-    if spec.metric.surrogate_tolerance is not None and not spec.metric.surrogate_tolerance > 0:
-        raise SpecError(spec.source, "metric", "surrogate_tolerance must be > 0")
-    for name in ("gamma_min", "margin"):
-        if not getattr(syn, name) > 0:
-            raise SpecError(spec.source, "synthesis", f"{name} must be > 0")
-    if syn.mode == "rigorous" and not syn.max_damping > 0:
-        raise SpecError(spec.source, "synthesis", "max_damping must be > 0")
-
-
-def check_rates(lam, mu, adaptation_rate, source: str) -> None:
-    """λ and μ given as overrides: a number > 0 or [low, high] with 0 < low < high."""
-    for name, v in (("lam", lam), ("mu", mu)):
-        ok = (_number(v) and v > 0) or (
-            isinstance(v, list)
-            and len(v) == 2
-            and all(_number(t) and t > 0 for t in v)
-            and v[0] < v[1]
-        )
-        if v is not None and not ok:
-            raise SpecError(
-                source,
-                "synthesis",
-                f"{name} = {v!r} must be a number > 0 or [low, high] with 0 < low < high",
-            )
-    if isinstance(lam, list) and isinstance(mu, list) and adaptation_rate is None:
-        raise SpecError(
-            source,
-            "synthesis",
-            "searching both lam and mu maximises 2*lam - mu*r; give adaptation_rate = r "
-            "(or --adaptation-rate R)",
-        )
 
 
 def _check_finite_on_domain(spec: SystemSpec, f, D) -> None:

@@ -27,9 +27,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import ArccmError
-from .limits import check as check_limit
-from .metric import ContractionMetric
+from ..errors import ArccmError
+from ..limits import check as check_limit
+from .contraction import ContractionMetric
 
 TOL = 1e-8  # an eigenvalue above this counts as a violation
 NAMES = ("C1", "C1-R", "C2", "C3", "bounds")
@@ -244,8 +244,8 @@ CHUNK_BYTES = 256 * 2**20
 def _chunk_for(metric) -> int:
     """Points per chunk so that one chunk's arrays (W, ∂W/∂x, Y, A, the condition matrices,
     the monomial values) stay within CHUNK_BYTES: memory grows as n³ per point."""
-    n, m, p, T = metric.n, metric.m, metric.p, len(metric.exps)
-    per_point = 8 * (24 * n * n + 4 * n**3 + 2 * m * n * n + 4 * p * n * n + (n + p + 2) * T)
+    n, m, p, terms = metric.n, metric.m, metric.p, len(metric.exps)
+    per_point = 8 * (24 * n * n + 4 * n**3 + 2 * m * n * n + 4 * p * n * n + (n + p + 2) * terms)
     return max(1, CHUNK_BYTES // per_point)
 
 

@@ -1,7 +1,7 @@
 """Reference trajectories x_d(t), u_d(t) feasible for the current model θ̂(t).
 
 Anything with the three methods of :class:`Reference` plugs into :func:`arccm.simulate`;
-:class:`SpecReference` is the implementation of a spec's ``[reference]`` (:mod:`arccm.scenario`).
+:class:`SpecReference` is the implementation of a spec's ``[reference]`` (:mod:`arccm.model.scenario`).
 """
 
 from __future__ import annotations
@@ -11,8 +11,9 @@ from typing import Protocol
 import numpy as np
 import sympy
 
-from .errors import ArccmError
-from .scenario import T
+from ..errors import ArccmError
+from ..model.dynamics import rk4
+from ..model.scenario import TIME
 
 
 class Reference(Protocol):
@@ -37,16 +38,16 @@ class SpecReference:
                 f"{spec.source}: the spec has no [reference]; add one (x_d per state) or pass "
                 "reference= to arccm.simulate"
             )
-        from .dynamics import Dynamics
+        from ..model.dynamics import Dynamics
 
         self.spec, ref = spec, spec.reference
         self.dyn = Dynamics(spec)
         th = [sympy.Symbol(t) for t in spec.parameters]
-        args = [T, *th]
+        args = [TIME, *th]
         self.pre = [spec.states.index(s) for s in ref.prescribed]
         exprs = list(ref.prescribed.values())
         self._e = _vector(exprs, args)
-        self._e_t = _vector([sympy.diff(e, T) for e in exprs], args)
+        self._e_t = _vector([sympy.diff(e, TIME) for e in exprs], args)
         self._e_th = [_vector([sympy.diff(e, t) for e in exprs], args) for t in th]
         self.given = [spec.inputs.index(u) for u in ref.given_inputs]
         self._u = _vector(list(ref.given_inputs.values()), args)
@@ -105,12 +106,7 @@ class SpecReference:
             x = self._state(tt, th, z)
             return (self.dyn.drift_point(x, th) + self.B @ self._given_u(tt, th))[self.integ]
 
-        z = self.z
-        k1 = f(t, z)
-        k2 = f(t + h / 2, z + h / 2 * k1)
-        k3 = f(t + h / 2, z + h / 2 * k2)
-        k4 = f(t + h, z + h * k3)
-        self.z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        self.z = rk4(f, t, self.z, h)
 
 
 def _vector(exprs, args):

@@ -27,7 +27,9 @@ _DECREASING = {"acos": math.acos}
 
 def bound(expr, box: dict[str, tuple[float, float]]) -> tuple[float, float]:
     if not isinstance(expr, sympy.Basic | int | float):
-        raise TypeError("bound() takes a sympy expression (parse text with arccm.expressions)")
+        raise TypeError(
+            "bound() takes a sympy expression (parse text with arccm.model.expressions)"
+        )
     lo, hi = _iv(sympy.sympify(expr), box)
     pad = 1e-12 * max(1.0, abs(lo), abs(hi))
     return lo - pad, hi + pad

@@ -15,34 +15,11 @@ from dataclasses import dataclass, field
 
 import sympy
 
-from .errors import SpecError
+from ..errors import SpecError
 from .expressions import ExpressionError, parse
+from .options import SimulationOptions, is_number, read_options
 
-ESTIMATORS = ("schedule", "frozen", "gradient", "set-membership")
-#: the options each estimator takes (all numbers > 0)
-ESTIMATOR_OPTIONS = {
-    "schedule": (),
-    "frozen": (),
-    "gradient": ("gain", "tau", "rate"),
-    "set-membership": ("tau", "rate", "noise_bound"),
-}
-CONTROLLERS = ("geodesic", "min-norm")  # arccm.controller
-T = sympy.Symbol("t")
-
-
-@dataclass
-class SimulationOptions:
-    theta_true: dict[str, float] | None = None  # default: the spec has none; simulate needs it
-    x0: list[float] | None = None
-    x0_offset: list[float] | None = None
-    t_final: float = 10.0
-    rate: float = 1000.0
-    estimator: str = "schedule"
-    schedule: tuple[float, float] = (3.0, 7.0)
-    estimator_options: dict | None = None  # gain, tau, rate of the gradient estimator
-    # the feedback law: "geodesic" or "min-norm" (arccm.controller); None: what the metric
-    # supports (geodesic with strong C2, min-norm with weak)
-    controller: str | None = None
+TIME = sympy.Symbol("t")  # the time of a prescribed reference
 
 
 @dataclass
@@ -57,86 +34,11 @@ class ReferenceSpec:
     )  # input -> the state it is solved from
 
 
-def _number(v) -> bool:
-    import math
-
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-
-
 def parse_simulation(spec, raw) -> SimulationOptions:
-    src, fld = spec.source, "simulation"
-    if not isinstance(raw, dict):
-        raise SpecError(src, fld, "must be a table")
-    known = set(SimulationOptions.__dataclass_fields__)
-    for k in raw:
-        if k not in known:
-            raise SpecError(src, fld, f"unknown option '{k}'; known: {sorted(known)}")
-    opts = SimulationOptions()
-    if "theta_true" in raw:
-        tt = raw["theta_true"]
-        if not isinstance(tt, dict) or set(tt) != set(spec.parameters):
-            raise SpecError(
-                src,
-                fld,
-                f"theta_true must give every parameter {list(spec.parameters)}, e.g. "
-                "theta_true = { theta1 = 0.2, ... }",
-            )
-        for t, v in tt.items():
-            lo, hi = spec.parameters[t]
-            if not _number(v) or not lo <= v <= hi:
-                raise SpecError(
-                    src, fld, f"theta_true {t} = {v!r} must be a number in [{lo}, {hi}]"
-                )
-        opts.theta_true = {t: float(tt[t]) for t in spec.parameters}
-    for key in ("x0", "x0_offset"):
-        if key in raw:
-            v = raw[key]
-            if not (isinstance(v, list) and len(v) == spec.n and all(_number(e) for e in v)):
-                raise SpecError(src, fld, f"{key} must be a list of {spec.n} numbers {spec.states}")
-            setattr(opts, key, [float(e) for e in v])
-    if "x0" in raw and "x0_offset" in raw:
-        raise SpecError(src, fld, "give x0 or x0_offset, not both")
-    for key in ("t_final", "rate"):
-        if key in raw:
-            if not (_number(raw[key]) and raw[key] > 0):
-                raise SpecError(src, fld, f"{key} must be a number > 0")
-            setattr(opts, key, float(raw[key]))
-    if "estimator" in raw:
-        if raw["estimator"] not in ESTIMATORS:
-            raise SpecError(
-                src, fld, f"estimator = {raw['estimator']!r} is not one of {list(ESTIMATORS)}"
-            )
-        opts.estimator = raw["estimator"]
-    if "controller" in raw:
-        if raw["controller"] not in CONTROLLERS:
-            raise SpecError(
-                src, fld, f"controller = {raw['controller']!r} is not one of {list(CONTROLLERS)}"
-            )
-        opts.controller = raw["controller"]
-    if "estimator_options" in raw:
-        eo = raw["estimator_options"]
-        known_opts = {k for opts in ESTIMATOR_OPTIONS.values() for k in opts}
-        if (
-            not isinstance(eo, dict)
-            or set(eo) - known_opts
-            or not all(_number(v) and v > 0 for v in eo.values())
-        ):
-            raise SpecError(
-                src, fld, f"estimator_options must be a table of {sorted(known_opts)} = number > 0"
-            )
-        opts.estimator_options = {k: float(v) for k, v in eo.items()}
-    if "schedule" in raw:
-        v = raw["schedule"]
-        if not (
-            isinstance(v, list)
-            and len(v) == 2
-            and all(_number(e) and e >= 0 for e in v)
-            and v[0] < v[1]
-        ):
-            raise SpecError(
-                src, fld, "schedule must be [start, end] with 0 <= start < end (seconds)"
-            )
-        opts.schedule = (float(v[0]), float(v[1]))
+    """``[simulation]``, each option checked against its description (:mod:`.options`)."""
+    opts = read_options(SimulationOptions, raw, spec.source, "simulation", spec)
+    if opts.x0 is not None and opts.x0_offset is not None:
+        raise SpecError(spec.source, "simulation", "give x0 or x0_offset, not both")
     return opts
 
 
@@ -163,7 +65,7 @@ def parse_reference(spec, raw) -> ReferenceSpec:
                 msg = str(exc).replace("a declared name", "t or a parameter name")
                 raise SpecError(src, fld, f"{k} {msg}") from None
             (ref.prescribed if k in spec.states else ref.given_inputs)[k] = e
-        elif _number(v):
+        elif is_number(v):
             if k in spec.states:
                 ref.integrated[k] = float(v)
             else:
@@ -177,10 +79,15 @@ def parse_reference(spec, raw) -> ReferenceSpec:
                 fld,
                 f"gives nothing for {s}: a string (prescribed x_d) or a number (its x_d(0), integrated)",
             )
-    x = sympy.symbols(spec.states)
-    th = [sympy.Symbol(t) for t in spec.parameters]
-    # θ̂̇ᵢ as "d<name>/dt": not an identifier, so no declared name can be the same symbol
-    thd = [sympy.Symbol(f"d{t}/dt") for t in spec.parameters]
+    _solve_inputs(spec, ref)
+    _check_prescribed_rows(spec, ref, raw)
+    return ref
+
+
+def _solve_inputs(spec, ref: ReferenceSpec) -> None:
+    """The inputs not given by name are solved from prescribed actuated rows (an invertible
+    block of B); an integrated state may be driven only by given inputs."""
+    src, fld = spec.source, "reference"
     solved = [u for u in spec.inputs if u not in ref.given_inputs]
     if solved and spec.coordinates is not None:
         raise SpecError(
@@ -212,10 +119,19 @@ def parse_reference(spec, raw) -> ReferenceSpec:
                 fld,
                 f'{s} is integrated but driven by {missing}; prescribe {s} or give {missing[0]} = "..."',
             )
+
+
+def _check_prescribed_rows(spec, ref: ReferenceSpec, raw) -> None:
+    """Every prescribed state outside the solved rows satisfies its own row identically (for
+    every θ̂ and θ̂̇), checked symbolically."""
+    src, fld = spec.source, "reference"
+    x = sympy.symbols(spec.states)
+    th = [sympy.Symbol(t) for t in spec.parameters]
+    # θ̂̇ᵢ as "d<name>/dt": not an identifier, so no declared name can be the same symbol
+    thd = [sympy.Symbol(f"d{t}/dt") for t in spec.parameters]
     solved_rows = {spec.states.index(s) for s in ref.solved_rows}
-    # every prescribed state outside the solved rows must satisfy its own row identically
     xd = {x[i]: ref.prescribed.get(s, x[i]) for i, s in enumerate(spec.states)}
-    F = spec.f + (spec.D * sympy.Matrix(th) if spec.p else sympy.zeros(spec.n, 1))
+    F = spec.drift(th)
     for s, e in ref.prescribed.items():
         i = spec.states.index(s)
         if i in solved_rows:
@@ -224,7 +140,7 @@ def parse_reference(spec, raw) -> ReferenceSpec:
         for j, u in enumerate(spec.inputs):
             if spec.B[i, j] != 0:
                 rhs += spec.B[i, j] * ref.given_inputs[u]
-        lhs = sympy.diff(e, T) + sum(sympy.diff(e, th[k]) * thd[k] for k in range(spec.p))
+        lhs = sympy.diff(e, TIME) + sum(sympy.diff(e, th[k]) * thd[k] for k in range(spec.p))
         residual = sympy.simplify(sympy.expand(lhs - rhs))
         if residual != 0:
             raise SpecError(
@@ -233,4 +149,3 @@ def parse_reference(spec, raw) -> ReferenceSpec:
                 f"{s} = {raw[s]!r} does not satisfy its row d{s}/dt = {F[i]}: residual "
                 f"{residual}; prescribe it consistently or make it a number",
             )
-    return ref

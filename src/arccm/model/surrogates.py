@@ -14,7 +14,7 @@ Jacobian as two bounded quantities ρ ∈ [−ε₀, ε₀], ρ′ ∈ [−ε₁
 The bounds: on a grid of spacing h, |r| ≤ max_grid |r| + (h²/8)·sup|r″| and
 |r′| ≤ max_grid |r′| + (h²/8)·sup|r‴| (the error of linear interpolation between grid
 points), with sup|r^(j)| ≤ sup|g^(j)| + sup|p^(j)|; sup|g^(j)| is bounded by interval
-arithmetic on the symbolic derivative over 64 sub-intervals (:mod:`arccm.intervals`), and
+arithmetic on the symbolic derivative over 64 sub-intervals (:mod:`arccm.model.intervals`), and
 sup|p^(j)| ≤ Σ_k |c_k| T_k^(j)(1) (2/(b − a))^j (Markov: |T_k^(j)| ≤ T_k^(j)(1) on [−1, 1]).
 """
 
@@ -117,7 +117,9 @@ def build(term, state: str, interval, degree=None, tolerance=1e-4) -> Surrogate:
     if g is not smooth on the interval (its derivatives cannot be bounded there)."""
     x = sympy.Symbol(state)
     if not isinstance(term, sympy.Basic):
-        raise TypeError("build() takes a sympy expression (parse text with arccm.expressions)")
+        raise TypeError(
+            "build() takes a sympy expression (parse text with arccm.model.expressions)"
+        )
     a, b = map(float, interval)
     g, dg = _numeric(term, x), _numeric(sympy.diff(term, x), x)
     try:

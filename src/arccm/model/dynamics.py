@@ -35,7 +35,7 @@ class Dynamics:
         x, th = spec.symbols
         self.n, self.m, self.p = spec.n, spec.m, spec.p
         self.B = np.array(spec.B, dtype=float)
-        F0 = spec.f + (spec.D * sympy.Matrix(th) if spec.p else sympy.zeros(spec.n, 1))
+        F0 = spec.drift(th)
         self._D = _lambdify_matrix(spec.D, list(x)) if spec.p else None
         args = list(x) + list(th)
         self._F0 = _lambdify_matrix(F0, args)
@@ -110,3 +110,13 @@ class Dynamics:
             xc[:, j] += 1j * h
             out[:, :, j] = self._F0(xc, th.astype(complex))[:, :, 0].imag / h
         return out
+
+
+def rk4(f, t: float, x: np.ndarray, h: float) -> np.ndarray:
+    """One classical Runge–Kutta step of ẋ = f(t, x) from (t, x) over h (the one integrator of
+    the plant and the reference)."""
+    k1 = f(t, x)
+    k2 = f(t + h / 2, x + h / 2 * k1)
+    k3 = f(t + h / 2, x + h / 2 * k2)
+    k4 = f(t + h, x + h * k3)
+    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)

@@ -1,0 +1,41 @@
+"""The Dask cluster that campaigns and λ sweeps run on (Dask is the optional extra
+``arccm[campaign]``)."""
+
+from __future__ import annotations
+
+from .errors import ArccmError
+
+WAIT_FOR_WORKERS = 10.0  # seconds an existing scheduler gets to show one worker
+
+
+def dask_client(workers: int, scheduler: str | None):
+    """(client, local cluster or None): a local cluster of ``workers`` single-threaded
+    processes, or the scheduler at ``scheduler`` once it shows a worker."""
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        raise ArccmError(
+            "arccm campaign and --lam-sweep need Dask: pip install 'arccm[campaign]' (dask[distributed])"
+        ) from None
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout="5s")
+        except (OSError, TimeoutError, ValueError, TypeError) as exc:
+            raise ArccmError(
+                f"the Dask scheduler {scheduler} does not answer ({type(exc).__name__}); start "
+                "one with 'dask scheduler' and 'dask worker ADDRESS' or use --workers; the "
+                "address looks like tcp://host:8786"
+            ) from None
+        try:
+            client.wait_for_workers(1, timeout=WAIT_FOR_WORKERS)
+        except (OSError, TimeoutError) as exc:
+            client.close()
+            raise ArccmError(
+                f"the Dask scheduler {scheduler} has no workers ({type(exc).__name__}); start "
+                f"one with 'dask worker {scheduler}'"
+            ) from None
+        return client, None
+    cluster = LocalCluster(
+        n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
+    )
+    return Client(cluster), cluster

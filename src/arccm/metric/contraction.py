@@ -1,0 +1,361 @@
+"""The metric a coefficient file describes (the file itself: :mod:`.file_format`).
+
+``ContractionMetric`` evaluates the dual metric W_θ(x) (a polynomial in the unactuated
+states and the metric parameters), its derivatives, M = W⁻¹ and the controller matrix
+
+    Y_θ(x) = −B_R⁻¹ Z_θ(x),   Z = rows R of  −∂_{F_θ(x,0)}W + He(A_θ W) + 2λW + (1/γ) D Dᵀ,
+
+with the (R, R) block halved and (c/2)I added, R the actuated rows (docs/math.md, "cancel every
+term of C1 in the matched rows"); when B acts on more than m rows, in the coordinates
+z = T x of :mod:`arccm.model.coordinates`. With this Y, C1 becomes diag(Q_UU, −cI), so C1 holds
+iff its unmatched block does, which is what the synthesis certifies.
+"""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ArccmError
+from ..files import write_json_atomic
+from ..model.dynamics import Dynamics
+from ..model.spec import SystemSpec
+from ..sos.poly import monomial_values
+from . import file_format
+from .conditions import c1_terms
+
+
+class ContractionMetric:
+    """W_θ(x), Y_θ(x), M_θ(x) of an aRCCM, evaluated for one point or a batch.
+
+    ``x`` is (n,) or (N, n); ``theta`` is the full parameter vector (p,) or (N, p), in the
+    spec's order. Batched calls return arrays with a leading N axis.
+    """
+
+    def __init__(
+        self,
+        spec: SystemSpec,
+        exps,
+        coefficients,
+        lam,
+        mu,
+        gamma,
+        w_lo,
+        w_hi,
+        mode="paper",
+        matched_damping=1.0,
+        record: dict | None = None,
+    ):
+        self.spec = spec
+        self.dynamics = Dynamics(spec)
+        self.exps = np.asarray(exps, dtype=np.int64)
+        self.coefficients = np.asarray(coefficients, dtype=float)
+        self.lam, self.mu, self.gamma = float(lam), float(mu), float(gamma)
+        self.w_lo, self.w_hi = float(w_lo), float(w_hi)
+        self.mode = mode
+        self.matched_damping = float(matched_damping)
+        self.record = dict(record or {})
+        n = spec.n
+        self.n, self.m, self.p = n, spec.m, spec.p
+        self.beta = 0.0 if self.gamma == 0 else 1.0 / self.gamma  # γ = 0: no parameters
+        self.actuated = spec.actuated
+        #: "strong" or "weak" C2 (spec [metric] c2): with weak C2 there is no Y, C1 is its
+        #: B⊥ form, and only the min-norm feedback is certified
+        self.c2 = spec.metric.c2
+        self._flat = self.coefficients.reshape(len(self.coefficients), n * n)
+        X = np.array([spec.domain[v] for v in spec.states]).T
+        Theta = np.array([spec.parameters[t] for t in spec.parameters]).reshape(-1, 2).T
+        self._lo = np.concatenate([X[0], Theta[0]]) - 1e-9
+        self._hi = np.concatenate([X[1], Theta[1]]) + 1e-9
+        self._warned = False
+        # at(θ): the x-monomials of W and the map collapsing the θ-monomials onto them are
+        # fixed; the last frozen metric is cached as one (θ, FrozenMetric) tuple, replaced
+        # whole, so threads sharing this object never see another thread's θ
+        x_exps, index = np.unique(self.exps[:, :n], axis=0, return_inverse=True)
+        self._collapse = np.zeros((x_exps.shape[0], len(self.exps)))
+        self._collapse[index.ravel(), np.arange(len(self.exps))] = 1.0
+        self._frozen_structure = _FrozenStructure(x_exps, n)
+        self._frozen = None
+        #: whether the file's digest matched (None: not loaded from a file); see ``uncertified``
+        self.uncertified: str | None = None
+        self._spot = None
+        self._B_R_inv = np.linalg.inv(self.dynamics.B[self.actuated, :])
+        coords = spec.coordinates
+        self._T = None if coords is None else coords.T
+        self._T_inv_T = None if coords is None else coords.T_inv.T
+        # derivative polynomials ∂W/∂v for every variable v = (x, θ)
+        self._dexps, self._dcoef = [], []
+        for v in range(n + self.p):
+            e = self.exps[:, v]
+            keep = e > 0
+            de = self.exps[keep].copy()
+            de[:, v] -= 1
+            self._dexps.append(de)
+            self._dcoef.append(self.coefficients[keep] * e[keep, None, None])
+
+    def __repr__(self) -> str:
+        return (
+            f"ContractionMetric({self.spec.name!r}, mode={self.mode!r}, lam={self.lam:g}, "
+            f"mu={self.mu:g}, gamma={self.gamma:.5g}, c={self.matched_damping:.4g}, "
+            f"{len(self.exps)} monomials)"
+        )
+
+    @property
+    def estimation_error(self) -> dict[str, float]:
+        """eᵢ with |θ̂ᵢ − ϑᵢ| ≤ eᵢ covered by the C1-R certificate (default: Θ's full widths)."""
+        full = {t: hi - lo for t, (lo, hi) in self.spec.parameters.items()}
+        return {**full, **self.record.get("estimation_error", {})}
+
+    @property
+    def spot_check(self):
+        """:func:`arccm.metric.verify.verify` at 500 samples and up to 1500 corner and face points
+        (about 0.1 s), computed once: what ``simulate`` checks before it runs."""
+        if self._spot is None:
+            from .verify import verify
+
+            self._spot = verify(self, samples=500, max_structured=1500, seed=1)
+        return self._spot
+
+    @property
+    def certified(self) -> bool:
+        """False when the file's content does not match its digest (``uncertified`` says why)."""
+        return self.uncertified is None
+
+    def at(self, theta) -> FrozenMetric:
+        """W_θ(x) for one fixed θ (e.g. the current estimate θ̂), fast for few points.
+
+        Thread-safe: the cache is one immutable tuple, replaced whole."""
+        th = self._theta(theta)
+        cached = self._frozen
+        if cached is not None and np.array_equal(cached[0], th):
+            return cached[1]
+        th_mono = (
+            np.prod(th ** self.exps[:, self.n :], axis=1) if self.p else np.ones(len(self.exps))
+        )
+        frozen = FrozenMetric._of(
+            self._frozen_structure, self._collapse @ (th_mono[:, None] * self._flat)
+        )
+        self._frozen = (th, frozen)
+        return frozen
+
+    def _theta(self, theta) -> np.ndarray:
+        """One θ as a (p,) array: finite, the right length (warns once outside Θ)."""
+        th = np.asarray(theta, dtype=float)
+        if th.size != self.p or th.ndim > 1:
+            raise ValueError(
+                f"theta must be one vector of p = {self.p} entries {list(self.spec.parameters)}, "
+                f"got shape {th.shape}"
+            )
+        th = th.reshape(self.p)
+        if not np.isfinite(th).all():
+            raise ValueError("theta must be finite (got NaN or inf)")
+        self._warn_outside(th[None], slice(self.n, None))
+        return th
+
+    def _warn_outside(self, pts, columns=slice(None)) -> None:
+        """Warn once if points of X × Θ (or of the ``columns`` of it) leave the box."""
+        lo, hi = self._lo[columns], self._hi[columns]
+        if (
+            not self._warned
+            and pts.size
+            and ((pts.min(axis=0) < lo).any() or (pts.max(axis=0) > hi).any())
+        ):
+            self._warned = True
+            warnings.warn(
+                "x or theta lies outside X x Theta: the metric is certified only on the box",
+                stacklevel=4,
+            )
+
+    # ---- evaluation ---------------------------------------------------------------------
+    def _points(self, x, theta):
+        """(N, n + p) points [x, θ] after checking shapes and finiteness (warns once outside
+        X × Θ); the hot path of every evaluation, so a handful of numpy calls."""
+        x = np.asarray(x, dtype=float)
+        shape, single = x.shape, x.ndim == 1
+        x = x[None] if single else x
+        if x.ndim != 2 or x.shape[1] != self.n:
+            raise ValueError(
+                f"x must have n = {self.n} entries ({', '.join(self.spec.states)}) per point, "
+                f"got shape {shape}"
+            )
+        th = np.asarray(theta, dtype=float)
+        if self.p == 1 and th.ndim == 0:
+            th = th.reshape(1)
+        if self.p and th.shape[-1:] != (self.p,):
+            raise ValueError(
+                f"theta must have p = {self.p} entries {list(self.spec.parameters)} per point, "
+                f"got shape {th.shape}"
+            )
+        th = th.reshape(-1, self.p) if self.p else np.zeros((1, 0))
+        N = x.shape[0]
+        if th.shape[0] not in (1, N):
+            raise ValueError(f"x has {N} points but theta has {th.shape[0]}")
+        pts = np.empty((N, self.n + self.p))
+        pts[:, : self.n] = x
+        pts[:, self.n :] = th
+        if not np.isfinite(pts).all():
+            raise ValueError("x and theta must be finite (got NaN or inf)")
+        self._warn_outside(pts)
+        return pts, single
+
+    def _eval(self, exps, coef, pts):
+        if exps.shape[0] == 0:
+            return np.zeros((pts.shape[0], self.n, self.n))
+        return np.einsum("nt,tij->nij", monomial_values(pts, exps), coef)
+
+    def W(self, x, theta):
+        """Dual metric W_θ(x): (n, n) or (N, n, n)."""
+        pts, single = self._points(x, theta)
+        out = self._eval(self.exps, self.coefficients, pts)
+        return out[0] if single else out
+
+    def dW_dx(self, x, theta):
+        """∂W/∂x_k stacked on axis −3: (n, n, n) or (N, n, n, n)."""
+        pts, single = self._points(x, theta)
+        out = np.stack([self._eval(self._dexps[k], self._dcoef[k], pts) for k in range(self.n)], 1)
+        return out[0] if single else out
+
+    def dW_dtheta(self, x, theta):
+        """∂W/∂θ_i stacked on axis −3: (p, n, n) or (N, p, n, n)."""
+        pts, single = self._points(x, theta)
+        out = (
+            np.stack(
+                [
+                    self._eval(self._dexps[self.n + i], self._dcoef[self.n + i], pts)
+                    for i in range(self.p)
+                ],
+                1,
+            )
+            if self.p
+            else np.zeros((pts.shape[0], 0, self.n, self.n))
+        )
+        return out[0] if single else out
+
+    def M(self, x, theta):
+        """Metric M_θ(x) = W_θ(x)⁻¹."""
+        return np.linalg.inv(self.W(x, theta))
+
+    def c1_terms(self, x, theta, W=None, dW=None):
+        """−∂_{F_θ(x,0)}W + He(A_θ W) + 2λW + (1/γ) D Dᵀ (C1 without the B Y terms): (N, n, n)."""
+        pts, _ = self._points(x, theta)
+        xs, th = pts[:, : self.n], pts[:, self.n :]
+        W = self._eval(self.exps, self.coefficients, pts) if W is None else W
+        dW = self.dW_dx(xs, th).reshape(-1, self.n, self.n, self.n) if dW is None else dW
+        F, A, D = self.dynamics.drift_jacobian_D(xs, th)
+        DDt = self.beta * D @ np.swapaxes(D, 1, 2) if self.p else None
+        dW_F = np.einsum("nk,nkij->nij", F, dW)
+        return c1_terms(W, A @ W, dW_F, self.lam, DDt, lambda X: np.swapaxes(X, 1, 2))
+
+    def Y(self, x, theta):
+        """Controller matrix Y_θ(x) (m, n) or (N, m, n), including the cancellation terms."""
+        x_arr = np.asarray(x, dtype=float)
+        single = x_arr.ndim == 1
+        Q = self.c1_terms(x, theta)
+        Y = self.y_from_terms(Q)
+        return Y[0] if single else Y
+
+    def y_from_terms(self, Q):
+        """Y = −B_R⁻¹ (Z + (c/2)[0 I]), Z the actuated rows R of Q with its (R, R) block halved:
+        He(B Y) then cancels rows and columns R of Q and leaves −cI there."""
+        if self.c2 == "weak":
+            raise ArccmError(
+                "this metric has C2 in its weak form: it defines no Y (no geodesic feedback); "
+                "use the min-norm controller"
+            )
+        R, T = self.actuated, self._T
+        if T is not None:  # in z = T x: Q_z = T Q Tᵀ, and Y_x = Y_z T⁻ᵀ (arccm.model.coordinates)
+            Q = T @ Q @ T.T
+        Z = Q[:, R, :].copy()
+        Z[:, :, R] *= 0.5
+        idx = np.arange(len(R))
+        Z[:, idx, np.array(R)] += 0.5 * self.matched_damping
+        Y = -np.einsum("jr,nrk->njk", self._B_R_inv, Z)
+        return Y if T is None else Y @ self._T_inv_T
+
+    # ---- file (arccm.metric.file_format) -----------------------------------------------
+    def to_dict(self) -> dict:
+        """The coefficient file's content (a copy: changing it leaves the metric intact)."""
+        return file_format.to_dict(self)
+
+    def save(self, path: str | Path) -> None:
+        """Write the coefficient file atomically (temp file + rename)."""
+        write_json_atomic(path, self.to_dict())
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "metric") -> ContractionMetric:
+        """The metric of a coefficient file's content, checked field by field."""
+        spec, exps, coef, fields, uncertified = file_format.read(data, source)
+        metric = cls(spec, exps, coef, **fields)
+        metric.uncertified = uncertified
+        return metric
+
+
+class _FrozenStructure:
+    """The monomials of W(x) and of each ∂W/∂x_k, stacked: (1 + n)·terms exponent rows and the
+    factors from differentiation (shared, read-only, by every FrozenMetric of a metric)."""
+
+    def __init__(self, exps, n: int):
+        self.exps = np.asarray(exps, dtype=np.int64)
+        terms = self.exps.shape[0]
+        self.n, self.terms = n, terms
+        self.deg = int(self.exps.max()) if terms else 0
+        blocks, factors = [self.exps], [np.ones(terms)]
+        for k in range(n):
+            e = self.exps.copy()
+            factors.append(e[:, k].astype(float))
+            e[:, k] = np.maximum(e[:, k] - 1, 0)
+            blocks.append(e)
+        self.all = np.vstack(blocks)
+        self.factor = np.concatenate(factors)
+        self.used = [j for j in range(n) if np.any(self.all[:, j])]
+
+
+class FrozenMetric:
+    """W(x) = Σ_t x^{α_t} C_t and ∂W/∂x for a fixed θ, evaluated in one product per call."""
+
+    def __init__(self, exps, coef):
+        coef = np.asarray(coef, dtype=float)
+        self._init(_FrozenStructure(exps, coef.shape[1]), coef)
+
+    @classmethod
+    def _of(cls, structure: _FrozenStructure, coef) -> FrozenMetric:
+        """A frozen metric sharing ``structure`` (no monomial work)."""
+        self = cls.__new__(cls)
+        self._init(structure, coef)
+        return self
+
+    def _init(self, structure, coef):
+        self._s = structure
+        self.n = structure.n
+        self._C = np.asarray(coef, dtype=float).reshape(structure.terms, self.n * self.n)
+
+    def W_dW(self, points):
+        """W (Q, n, n) and ∂W/∂x (Q, n, n, n) at points (Q, n)."""
+        s = self._s
+        pts = np.asarray(points, dtype=float)
+        Q = pts.shape[0]
+        pw = np.ones((Q, pts.shape[1], s.deg + 1))
+        for e in range(1, s.deg + 1):
+            pw[:, :, e] = pw[:, :, e - 1] * pts
+        mono = np.ones((Q, s.all.shape[0]))
+        for j in s.used:
+            mono *= pw[:, j, s.all[:, j]]
+        mono *= s.factor
+        out = (mono.reshape(Q * (1 + self.n), s.terms) @ self._C).reshape(
+            Q, 1 + self.n, self.n, self.n
+        )
+        return out[:, 0], out[:, 1:]
+
+    def W(self, points):
+        return self.W_dW(np.atleast_2d(points))[0]
+
+
+def load_metric(path: str | Path) -> ContractionMetric:
+    """Load a coefficient file written by ``arccm synthesize``; clear errors for bad files.
+
+    A file whose content does not match its digest loads with ``metric.certified`` False
+    (``metric.uncertified`` says why): ``verify`` runs on it, ``simulate`` refuses it unless
+    told ``uncertified=True``."""
+    return ContractionMetric.from_dict(file_format.read_json(path), str(path))

@@ -1,0 +1,454 @@
+"""The spec's ``[metric]`` and ``[synthesis]`` options, each described once.
+
+Every option is a dataclass field made by :func:`option`: its default, its help, its kind (how
+a TOML value is checked and converted, :data:`KINDS`) and, where one applies, its choices and
+the limit of :mod:`arccm.limits` that bounds it. :func:`read_options` checks a spec's table
+against these descriptions, :func:`describe` lists them for the docs (``docs/spec.md``) and
+the CLI; :func:`check_options` checks what needs the whole spec (names, ranges, combinations).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+
+from ..errors import SpecError
+from ..limits import exceeded, limit
+from ..registry import CONTROLLERS, ESTIMATORS, MODES, SOLVERS
+
+PARAMETERS_AS = ("continuous", "grid")
+
+
+def option(default, help: str, kind: str, *, choices=None, limit: str | None = None):
+    """A spec option: a dataclass field carrying its description."""
+    meta = {"help": help, "kind": kind, "choices": choices, "limit": limit}
+    if isinstance(default, list | dict):
+        return field(default_factory=lambda: type(default)(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+def is_number(v) -> bool:
+    """A finite int or float (not a bool)."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _integer(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= 0
+
+
+def _read_rate(k, v, spec=None):
+    if is_number(v) and v > 0:
+        return float(v)
+    if (
+        isinstance(v, list)
+        and len(v) == 2
+        and all(is_number(t) and t > 0 for t in v)
+        and v[0] < v[1]
+    ):
+        return [float(v[0]), float(v[1])]
+    raise ValueError(f"{k} must be a positive number or an interval [low, high]")
+
+
+def _read_names(what):
+    def read(k, v, spec=None):
+        if not (isinstance(v, list) and all(isinstance(t, str) for t in v)):
+            raise ValueError(f"{k} must be a list of {what} names")
+        return list(v)
+
+    return read
+
+
+def _read_bounds(k, v, spec=None):
+    if not (
+        isinstance(v, dict)
+        and all(isinstance(t, str) and is_number(e) and e > 0 for t, e in v.items())
+    ):
+        raise ValueError(f"{k} must be a table name = bound > 0, e.g. {{ theta3 = 0.3 }}")
+    return {t: float(e) for t, e in v.items()}
+
+
+def _read_bool(k, v, spec=None):
+    if not isinstance(v, bool):
+        raise ValueError(f"{k} must be true or false")
+    return v
+
+
+def _read_integer(k, v, spec=None):
+    if not _integer(v):
+        raise ValueError(f"{k} must be a non-negative integer")
+    return v
+
+
+def _read_multiplier(k, v, spec=None):
+    if v in ("full", "auto"):
+        return None if v == "full" else "auto"  # None: the largest degree
+    if not _integer(v):
+        raise ValueError(f'{k} must be a non-negative integer (or "auto" or "full")')
+    return v
+
+
+def _read_number(k, v, spec=None):
+    if not (is_number(v) and v >= 0):
+        raise ValueError(f"{k} must be a non-negative number")
+    return float(v)
+
+
+def _read_theta(k, v, spec):
+    if not isinstance(v, dict) or set(v) != set(spec.parameters):
+        raise ValueError(
+            f"{k} must give every parameter {list(spec.parameters)}, e.g. "
+            f"{k} = {{ theta1 = 0.2, ... }}"
+        )
+    for t, e in v.items():
+        lo, hi = spec.parameters[t]
+        if not is_number(e) or not lo <= e <= hi:
+            raise ValueError(f"{k} {t} = {e!r} must be a number in [{lo}, {hi}]")
+    return {t: float(v[t]) for t in spec.parameters}
+
+
+def _read_state_vector(k, v, spec):
+    if not (isinstance(v, list) and len(v) == spec.n and all(is_number(e) for e in v)):
+        raise ValueError(f"{k} must be a list of {spec.n} numbers {spec.states}")
+    return [float(e) for e in v]
+
+
+def _read_positive(k, v, spec=None):
+    if not (is_number(v) and v > 0):
+        raise ValueError(f"{k} must be a number > 0")
+    return float(v)
+
+
+def _read_window(k, v, spec=None):
+    if not (
+        isinstance(v, list)
+        and len(v) == 2
+        and all(is_number(e) and e >= 0 for e in v)
+        and v[0] < v[1]
+    ):
+        raise ValueError(f"{k} must be [start, end] with 0 <= start < end (seconds)")
+    return (float(v[0]), float(v[1]))
+
+
+def _read_estimator_options(k, v, spec=None):
+    known = set(ESTIMATORS.option_names())
+    if (
+        not isinstance(v, dict)
+        or set(v) - known
+        or not all(is_number(e) and e > 0 for e in v.values())
+    ):
+        raise ValueError(f"{k} must be a table of {sorted(known)} = number > 0")
+    return {o: float(e) for o, e in v.items()}
+
+
+#: kind -> (what the docs call it, reader(name, value, spec) -> value or ValueError)
+KINDS = {
+    "rate": ("number > 0 or [low, high]", _read_rate),
+    "parameter names": ("list of parameter names", _read_names("parameter")),
+    "state names": ("list of state names", _read_names("state")),
+    "bounds": ("table name = number > 0", _read_bounds),
+    "choice": ("one of", None),
+    "bool": ("true or false", _read_bool),
+    "integer": ("integer >= 0", _read_integer),
+    "multiplier": ('integer >= 0, "auto" or "full"', _read_multiplier),
+    "number": ("number >= 0", _read_number),
+    "positive": ("number > 0", _read_positive),
+    "theta": ("table parameter = number in Theta", _read_theta),
+    "state vector": ("list of n numbers", _read_state_vector),
+    "window": ("[start, end], seconds", _read_window),
+    "estimator options": ("table option = number > 0", _read_estimator_options),
+}
+
+
+@dataclass
+class MetricOptions:
+    degree: int = option(4, "degree of W in the states it depends on", "integer", limit="w_degree")
+    parameter_degree: int = option(
+        2, "degree of W in the metric parameters", "integer", limit="parameter_degree"
+    )
+    parameters: list[str] | None = option(
+        None, "the metric parameters (default: those acting on unactuated rows)", "parameter names"
+    )
+    states: list[str] | None = option(
+        None, "the states W depends on (default: every unactuated state)", "state names"
+    )
+    c2: str = option(
+        "strong",
+        "C2's form: strong (W independent of the actuated states, the geodesic feedback) or "
+        "weak (only W's unactuated block; C1 in the B_perp form; plain CCMs, min-norm feedback)",
+        "choice",
+        choices=("strong", "weak"),
+    )
+    parameters_as: str = option(
+        "continuous",
+        "continuous: the metric parameters are SOS indeterminates on Theta (every theta "
+        "certified); grid: C1-C3 at the points of a grid",
+        "choice",
+        choices=PARAMETERS_AS,
+    )
+    grid: int = option(
+        21, "points per metric parameter with parameters_as = grid", "integer", limit="grid_points"
+    )
+    surrogate_degree: int | None = option(
+        None,
+        "degree of the Chebyshev surrogate of a non-polynomial term (default: the smallest "
+        "whose remainder bounds are below surrogate_tolerance)",
+        "integer",
+        limit="surrogate_degree",
+    )
+    surrogate_tolerance: float | None = option(
+        None,
+        "remainder bound the surrogate degree is chosen for (default 1e-2*lam: about 1 % of "
+        "the rate 2*lam)",
+        "number",
+    )
+    remainders: str | None = option(
+        None,
+        "how C1 covers the surrogates' remainders when it should differ from [synthesis] "
+        "uncertainty (default: as uncertainty)",
+        "choice",
+        choices=("vertices", "dominated"),
+    )
+
+
+@dataclass
+class SynthesisOptions:
+    lam: float | list[float] = option(
+        0.5,
+        "contraction rate lam (distance rate; E decays at 2*lam), or [low, high] to bisect",
+        "rate",
+    )
+    mu: float | list[float] = option(0.5, "C3's bound mu, or [low, high] to bisect", "rate")
+    adaptation_rate: float | None = option(
+        None, "r = max sum |d theta_hat_i/dt| for a joint (lam, mu) search", "number"
+    )
+    w_lo: float = option(0.01, "lower bound of W (w_lo I <= W)", "number")
+    w_hi: float = option(1.0, "upper bound of W (W <= w_hi I)", "number")
+    margin: float = option(
+        3e-2,
+        "relative margin eps of every strict inequality: eps = margin*w_lo for the bounds, "
+        "*2*lam*w_lo for C1, *mu*w_lo for C3",
+        "number",
+    )
+    gamma_min: float = option(
+        1e-3, "lower bound on gamma (beta = 1/gamma <= 1/gamma_min)", "number"
+    )
+    matched_damping: float = option(1.0, "paper mode: c of C1's matched block -c I", "number")
+    max_damping: float = option(
+        30.0, "rigorous mode: c is a decision variable in [0, max_damping]", "number"
+    )
+    damping_slack: float = option(
+        0.05,
+        "rigorous mode: a second solve minimises c with gamma <= (1 + slack)*gamma* (0: skip it)",
+        "number",
+    )
+    estimation_error: dict[str, float] | None = option(
+        None,
+        "rigorous mode: |theta_hat_i - vartheta_i| <= e_i covered by C1-R (default: the full "
+        "width of Theta_i)",
+        "bounds",
+    )
+    bisection_steps: int = option(
+        7, "bisection steps of a lam or mu search", "integer", limit="bisection_steps"
+    )
+    mode: str = option("rigorous", MODES.help(), "choice", choices=MODES.names)
+    objective: str | None = option(
+        None,
+        "gamma: max beta = 1/gamma (default with unmatched parameters); condition: min w_hi "
+        "with w_lo fixed, the tube-size objective (default without)",
+        "choice",
+        choices=("gamma", "condition"),
+    )
+    solver: str = option("clarabel", SOLVERS.help(), "choice", choices=SOLVERS.names)
+    multiplier_degree: int | str | None = option(
+        "auto",
+        "degree of the Putinar multipliers: auto (per row, from the degree d of the polynomial "
+        "certified: 2*max(1, floor(d/4)), at most d - 2), full (d - 2) or a number",
+        "multiplier",
+        limit="multiplier_degree",
+    )
+    uncertainty: str = option(
+        "auto",
+        "how C1 covers the variables it is multi-affine in: vertices, dominated, or auto (the "
+        "most exact within 3x of the cheapest estimated cost; the file records why)",
+        "choice",
+        choices=("auto", "vertices", "dominated"),
+    )
+    symmetry: bool = option(
+        True, "exploit sign symmetries of the data (lossless: split Gram blocks)", "bool"
+    )
+
+
+@dataclass
+class SimulationOptions:
+    theta_true: dict[str, float] | None = option(
+        None, "theta* of the plant (simulate needs it when there are parameters)", "theta"
+    )
+    x0: list[float] | None = option(None, "x(0) (default: x_d(0) + x0_offset)", "state vector")
+    x0_offset: list[float] | None = option(None, "x(0) - x_d(0)", "state vector")
+    t_final: float = option(10.0, "seconds simulated", "positive")
+    rate: float = option(1000.0, "control rate [Hz] (RK4 with zero-order hold on u)", "positive")
+    estimator: str = option(
+        "schedule",
+        "the adaptive run's estimator: " + ESTIMATORS.help(),
+        "choice",
+        choices=ESTIMATORS.names,
+    )
+    schedule: tuple[float, float] = option(
+        (3.0, 7.0), "the schedule estimator's window [start, end]", "window"
+    )
+    estimator_options: dict | None = option(
+        None, "the estimator's options (arccm.registry.ESTIMATORS)", "estimator options"
+    )
+    controller: str | None = option(
+        None,
+        "the feedback law (default: what the metric supports: geodesic with strong C2, "
+        "min-norm with weak): " + CONTROLLERS.help(),
+        "choice",
+        choices=CONTROLLERS.names,
+    )
+
+
+SECTIONS = {
+    "metric": MetricOptions,
+    "synthesis": SynthesisOptions,
+    "simulation": SimulationOptions,
+}
+
+
+def _choices(meta) -> list:
+    choices = meta["choices"]
+    return list(choices() if callable(choices) else choices)
+
+
+def read_options(cls, raw, source: str, section: str, spec=None):
+    """``cls`` from a spec's table, every value checked against its field's description
+    (``spec``: the spec read so far, for options that name its states or parameters)."""
+    if not isinstance(raw, dict):
+        raise SpecError(source, section, "must be a table")
+    described = {f.name: f.metadata for f in fields(cls)}
+    for k in raw:
+        if k not in described:
+            raise SpecError(source, section, f"unknown option '{k}'; known: {sorted(described)}")
+    values = {}
+    for k, v in raw.items():
+        meta = described[k]
+        if meta["kind"] == "choice":
+            if v not in _choices(meta):
+                raise SpecError(source, section, f"{k} = {v!r} is not one of {_choices(meta)}")
+            values[k] = v
+            continue
+        try:
+            values[k] = KINDS[meta["kind"]][1](k, v, spec)
+        except ValueError as exc:
+            raise SpecError(source, section, str(exc)) from None
+        top = meta["limit"]
+        if top and isinstance(values[k], int) and values[k] > limit(top):
+            raise SpecError(source, section, exceeded(top, values[k], k))
+    return cls(**values)
+
+
+def describe(cls) -> list[dict]:
+    """Each option of ``cls``: name, kind (as the docs say it), default and help."""
+    rows = []
+    for f in fields(cls):
+        meta = f.metadata
+        kind = KINDS[meta["kind"]][0]
+        if meta["choices"]:
+            kind = f"{kind} {', '.join(_choices(meta))}"
+        default = f.default_factory() if callable(f.default_factory) else f.default
+        rows.append({"name": f.name, "kind": kind, "default": default, "help": meta["help"]})
+    return rows
+
+
+def check_options(spec) -> None:
+    """What needs the whole spec: option values naming its states and parameters, ranges,
+    and combinations that cannot work."""
+    _check_metric_names(spec)
+    for t in spec.synthesis.estimation_error or {}:
+        if t not in spec.parameters:
+            raise SpecError(
+                spec.source,
+                "synthesis",
+                f"estimation_error names '{t}', which is not a declared parameter "
+                f"{list(spec.parameters)}",
+            )
+    if spec.metric.grid < 2 and spec.metric_parameters:
+        raise SpecError(
+            spec.source, "metric", "grid must be at least 2 points per metric parameter"
+        )
+    syn = spec.synthesis
+    if isinstance(syn.lam, list) and isinstance(syn.mu, list) and syn.adaptation_rate is None:
+        raise SpecError(
+            spec.source,
+            "synthesis",
+            "searching both lam and mu maximises 2*lam - mu*r; give adaptation_rate = r",
+        )
+    if not 0 < syn.w_lo < syn.w_hi:
+        raise SpecError(spec.source, "synthesis", "need 0 < w_lo < w_hi")
+    if spec.metric.surrogate_tolerance is not None and not spec.metric.surrogate_tolerance > 0:
+        raise SpecError(spec.source, "metric", "surrogate_tolerance must be > 0")
+    for name in ("gamma_min", "margin"):
+        if not getattr(syn, name) > 0:
+            raise SpecError(spec.source, "synthesis", f"{name} must be > 0")
+    if syn.mode == "rigorous" and not syn.max_damping > 0:
+        raise SpecError(spec.source, "synthesis", "max_damping must be > 0")
+
+
+def _check_metric_names(spec) -> None:
+    """[metric] parameters and states name declared ones; C2's form allows the states."""
+    for t in spec.metric.parameters or []:
+        if t not in spec.parameters:
+            raise SpecError(
+                spec.source, "metric", f"parameters names '{t}', which is not a declared parameter"
+            )
+    weak = spec.metric.c2 == "weak"
+    for st in spec.metric.states or []:
+        if st not in spec.states:
+            raise SpecError(
+                spec.source, "metric", f"states names '{st}', which is not a declared state"
+            )
+        if spec.states.index(st) in spec.actuated and not weak:
+            raise SpecError(
+                spec.source,
+                "metric",
+                f"states names '{st}', an actuated state: under C2 in its strong form (the "
+                f"default) W depends only on the unactuated states "
+                f'{[spec.states[i] for i in spec.unactuated]}; c2 = "weak" lets W\'s actuated '
+                "rows and columns depend on it (plain CCMs, the min-norm controller)",
+            )
+    if weak and spec.p:
+        raise SpecError(
+            spec.source,
+            "metric",
+            'c2 = "weak" is for plain CCMs (no [parameters]): the aRCCM certificate C1-R and '
+            "its feedback need C2 in its strong form; remove c2 or the parameters",
+        )
+    if weak and spec.coordinates is not None:
+        raise SpecError(
+            spec.source,
+            "metric",
+            'c2 = "weak" needs B to act on m rows directly (one input per actuated state); '
+            "this B acts on more rows",
+        )
+
+
+def check_rates(lam, mu, adaptation_rate, source: str) -> None:
+    """λ and μ given as overrides: a number > 0 or [low, high] with 0 < low < high."""
+    for name, v in (("lam", lam), ("mu", mu)):
+        if v is None:
+            continue
+        try:
+            _read_rate(name, v)
+        except ValueError:
+            raise SpecError(
+                source,
+                "synthesis",
+                f"{name} = {v!r} must be a number > 0 or [low, high] with 0 < low < high",
+            ) from None
+    if isinstance(lam, list) and isinstance(mu, list) and adaptation_rate is None:
+        raise SpecError(
+            source,
+            "synthesis",
+            "searching both lam and mu maximises 2*lam - mu*r; give adaptation_rate = r "
+            "(or --adaptation-rate R)",
+        )

@@ -1,0 +1,232 @@
+"""The closed loop of one run: per control step θ̂ ← estimate(), (x_d, u_d) ← reference,
+u ← controller (on the measured x), the plant one RK4 step with u held (zero-order hold),
+then estimator.step(). Along the run: E(t), ρ(t), EB3 and EB_online (:mod:`arccm.online.bounds`),
+EB2 at the end; every per-step value goes to a :class:`Recorder`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..model.dynamics import rk4
+from ..online.bounds import eb3_step, energy_bound, rho
+from ..online.controller import make_controller
+from .results import Run
+
+
+@dataclass
+class RunSetup:
+    """What every run of one simulation shares (checked by :mod:`.options`)."""
+
+    metric: object
+    x0: np.ndarray
+    t_final: float
+    rate: float
+    degree: int
+    nodes: int | None
+    theta_true: np.ndarray
+    estimation_error: np.ndarray  # eᵢ of the metric's C1-R certificate
+    metric_idx: list[int]
+    X_lo: np.ndarray
+    X_hi: np.ndarray
+    say: object
+    solver_class: type
+    noise: float = 0.0
+    seed: int = 0
+    controller: str = "geodesic"
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.t_final * self.rate))
+
+
+class Recorder:
+    """Per-step values by name, one row per control step (K + 1 rows, NaN until written);
+    ``widths`` gives the vector-valued ones their length, every other name is a scalar."""
+
+    def __init__(self, steps: int, **widths: int):
+        self.rows, self.widths = steps + 1, widths
+        self.series: dict[str, np.ndarray] = {}
+
+    def __setitem__(self, key: tuple[str, int], value) -> None:
+        name, k = key
+        self[name][k] = value
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name not in self.series:
+            width = self.widths.get(name)
+            shape = (self.rows,) if width is None else (self.rows, width)
+            self.series[name] = np.full(shape, np.nan)
+        return self.series[name]
+
+
+class _Counts:
+    """The run's event counters."""
+
+    def __init__(self):
+        self.fallbacks = self.outside = self.geodesic_outside = self.outside_error = 0
+
+
+def run(name: str, estimator, reference, setup: RunSetup) -> Run:
+    """One closed-loop run of ``setup`` with this estimator and reference."""
+    metric, h, K = setup.metric, 1.0 / setup.rate, setup.steps
+    dyn = metric.dynamics
+    ctrl = make_controller(
+        setup.controller,
+        metric,
+        degree=setup.degree,
+        nodes=setup.nodes,
+        solver_class=setup.solver_class,
+    )
+    rng = np.random.default_rng([setup.seed, 0 if name == "adaptive" else 1])
+
+    def measure(xx):
+        return xx + rng.uniform(-setup.noise, setup.noise, metric.n) if setup.noise else xx
+
+    def plant(_, xx, uu):
+        return dyn.drift_point(xx, setup.theta_true) + dyn.B @ uu
+
+    n, m, p = metric.n, metric.m, metric.p
+    rec = Recorder(K, x=n, x_d=n, u=m, theta_hat=p, theta_hat_dot=p, set_lo=p, set_hi=p)
+    counts = _Counts()
+    t = np.arange(K + 1) * h
+    x = setup.x0.copy()
+    xm = measure(x)
+    if hasattr(estimator, "begin"):
+        estimator.begin(xm)
+    wall0, next_report = time.perf_counter(), 1.0
+    last = -1
+    for k in range(K + 1):
+        u = _control_step(k, t[k], x, xm, estimator, reference, ctrl, rec, counts, setup)
+        if u is None:  # the state, the reference or the geodesic diverged: stop
+            break
+        last = k
+        if k == K or not np.all(np.isfinite(u)):
+            break
+        x = rk4(lambda tt, xx, u=u: plant(tt, xx, u), t[k], x, h)
+        reference.advance(t[k], h, rec["theta_hat"][k])
+        xm = measure(x)
+        estimator.step(t[k], h, xm, u)
+        if t[k] + h >= next_report - 1e-12:
+            setup.say(
+                f"  {name}: t = {t[k] + h:5.2f} s / {setup.t_final:g} s, "
+                f"E = {rec['E'][k]:.3e}, {time.perf_counter() - wall0:5.1f} s wall"
+            )
+            next_report += 1.0
+    if last < K:
+        setup.say(f"  {name}: a value became non-finite at t = {t[last + 1]:.3f} s; the run stops")
+    return _finish(name, t, rec, counts, estimator, setup, time.perf_counter() - wall0)
+
+
+def _control_step(k, tk, x, xm, est, ref, ctrl, rec: Recorder, counts: _Counts, setup: RunSetup):
+    """Step k: θ̂, the reference, the control and every recorded value; None if a value
+    became non-finite (the state and the reference are still recorded)."""
+    metric = setup.metric
+    th, thd = est.estimate()
+    xd, ud = ref.output(tk, th, thd)
+    t0 = time.perf_counter()
+    try:
+        if not (np.isfinite(xm).all() and np.isfinite(xd).all() and np.isfinite(ud).all()):
+            raise ValueError("non-finite state or reference")
+        with np.errstate(all="ignore"):
+            u, geo = ctrl(xm, xd, ud, th)
+    except (ValueError, np.linalg.LinAlgError):
+        rec["x", k], rec["x_d", k] = x, xd
+        return None
+    rec["geodesic_ms", k] = 1e3 * (time.perf_counter() - t0)
+    rec["x", k], rec["x_d", k], rec["u", k] = x, xd, u
+    rec["theta_hat", k], rec["theta_hat_dot", k] = th, thd
+    online = getattr(est, "error_bound", None)
+    rec["bound", k] = online() if online is not None else est.a_priori_error
+    if hasattr(est, "set_lo"):
+        rec["set_lo", k], rec["set_hi", k] = est.set_lo, est.set_hi
+    rec["E", k], rec["residual", k], rec["iterations", k] = geo.energy, geo.residual, geo.iterations
+    rec["decrease", k] = ctrl.decrease
+    rec["rho", k] = float(rho(metric.lam, metric.mu, np.sum(np.abs(thd[setup.metric_idx]))))
+    counts.fallbacks += geo.fallback
+    counts.outside_error += bool(
+        np.any(np.abs(th - setup.theta_true) > setup.estimation_error + 1e-12)
+    )
+    counts.outside += bool(np.any(x < setup.X_lo) or np.any(x > setup.X_hi))
+    counts.geodesic_outside += bool(
+        np.any(geo.points < setup.X_lo) or np.any(geo.points > setup.X_hi)
+    )
+    _bounds_step(k, rec, setup, 1.0 / setup.rate)
+    return u
+
+
+def _bounds_step(k: int, rec: Recorder, setup: RunSetup, h: float) -> None:
+    """EB3 and EB_online over [t_{k-1}, t_k] from the recorded history: ρ of the step, |θ̃|²
+    (or the online bound²) at its ends and at the midpoint of the linear θ̂."""
+    E, gamma = rec["E"], setup.metric.gamma
+    if k == 0:
+        rec["EB3", 0] = rec["EB_online", 0] = E[0]
+        return
+    TH, B, R = rec["theta_hat"], rec["bound"], rec["rho"]
+
+    def err(v):
+        return float(np.sum((v - setup.theta_true) ** 2))
+
+    a, b = TH[k - 1], TH[k]
+    d = (err(a), err(0.5 * (a + b)), err(b))
+    rec["EB3", k] = eb3_step(rec["EB3"][k - 1], h, R[k - 1], *d, gamma)
+    o = (B[k - 1] ** 2, (0.5 * (B[k - 1] + B[k])) ** 2, B[k] ** 2)
+    rec["EB_online", k] = eb3_step(rec["EB_online"][k - 1], h, R[k - 1], *o, gamma)
+
+
+def _finish(name, t, rec: Recorder, counts: _Counts, est, setup: RunSetup, wall: float) -> Run:
+    """The Run: EB2 from E(0) and the estimator's declarations, and the run's warnings."""
+    metric, say = setup.metric, setup.say
+    rate_bound = est.rate_bound(setup.metric_idx)
+    E = rec["E"]
+    EB2 = energy_bound(t, E[0], metric.lam, metric.mu, metric.gamma, rate_bound, est.a_priori_error)
+    if counts.fallbacks:
+        say(f"  {name}: {counts.fallbacks} geodesic solve(s) fell back to the straight line")
+    if counts.outside or counts.geodesic_outside:
+        say(
+            f"  warning: {name}: the state left the certified domain X at {counts.outside} "
+            f"step(s), a geodesic at {counts.geodesic_outside} step(s); the bounds are not "
+            "certified there"
+        )
+    rigorous = metric.mode == "rigorous"
+    if counts.outside_error and rigorous:
+        say(
+            f"  warning: {name}: |theta_hat - theta_true| exceeded the certified estimation error "
+            f"at {counts.outside_error} step(s); C1-R and the energy bounds are not certified there"
+        )
+    has_set = hasattr(est, "set_lo")
+    return Run(
+        name=name,
+        t=t,
+        x=rec["x"],
+        x_d=rec["x_d"],
+        u=rec["u"],
+        theta_hat=rec["theta_hat"],
+        E=E,
+        EB2=EB2,
+        EB3=rec["EB3"],
+        rho=rec["rho"],
+        geodesic_ms=rec["geodesic_ms"],
+        residual=rec["residual"],
+        iterations=np.nan_to_num(rec["iterations"]).astype(int),
+        fallbacks=counts.fallbacks,
+        left_domain=counts.outside,
+        geodesic_left_domain=counts.geodesic_outside,
+        wall_s=wall,
+        outside_estimation_error=counts.outside_error if rigorous else 0,
+        EB_online=rec["EB_online"],
+        theta_hat_dot=rec["theta_hat_dot"],
+        theta_error_bound=rec["bound"],
+        rate_declared=rate_bound,
+        estimator=type(est).__name__,
+        set_lo=rec["set_lo"] if has_set else None,
+        set_hi=rec["set_hi"] if has_set else None,
+        set_empty=bool(getattr(est, "empty", False)),
+        controller=setup.controller,
+        decrease=rec["decrease"],
+        rate_scale=metric.lam,
+        series=rec.series,
+    )

@@ -1,0 +1,355 @@
+"""Everything a simulation checks before it runs: the run options (:func:`check_run_options`,
+which a campaign calls once before its cluster starts), the metric (:func:`check_metric`), θ*
+(:func:`theta_true_of`) and the initial state; :func:`prepare` turns them into the
+:class:`~arccm.simulation.engine.RunSetup` and the settings recorded in ``summary.json``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import ArccmError
+from ..limits import exceeded, limit
+from ..metric.contraction import ContractionMetric
+from ..online.geodesic import GeodesicSolver
+from ..online.reference import SpecReference
+from ..registry import CONTROLLERS, ESTIMATORS
+from .engine import RunSetup
+
+MAX_DEGREE, MAX_NODES = 40, 200  # beyond these one geodesic solve takes far longer than a step
+
+
+def _check_estimator(name: str, options: dict | None) -> None:
+    """A registered estimator, and only options it takes, each a finite number > 0."""
+    allowed = [o.name for o in ESTIMATORS.get(name).options]
+    options = options or {}
+    unknown = sorted(set(options) - set(allowed))
+    if options and not allowed:
+        raise ArccmError(f"the {name} estimator takes no options; got {sorted(options)}")
+    if unknown:
+        raise ArccmError(
+            f"estimator_options for {name}: unknown {unknown}; known: {sorted(allowed)}"
+        )
+    for k, v in options.items():
+        if (
+            isinstance(v, bool)
+            or not isinstance(v, int | float)
+            or not (math.isfinite(v) and v > 0)
+        ):
+            raise ArccmError(f"estimator option {k} = {v!r} must be a finite number > 0")
+
+
+def check_run_options(
+    metric,
+    *,
+    t_final,
+    rate,
+    estimator,
+    estimator_options,
+    noise,
+    seed,
+    controllers,
+    controller=None,
+) -> tuple[float, float, str]:
+    """Every run option checked before any work (a campaign calls this before its cluster
+    starts); returns (t_final, rate, controller) with the spec's defaults filled in."""
+    sim = metric.spec.simulation
+    controller = sim.controller if controller is None else controller
+    weak = metric.c2 == "weak"
+    if controller is None:  # what the metric supports: weak C2 only the min-norm feedback
+        controller = "min-norm" if weak else "geodesic"
+    CONTROLLERS.get(controller)
+    if weak and controller != "min-norm":
+        raise ArccmError(
+            f"the {controller} controller needs C2 in its strong form; this metric has weak C2 "
+            "(W depends on actuated states): use --controller min-norm"
+        )
+    if not (isinstance(noise, int | float) and math.isfinite(noise) and noise >= 0):
+        raise ArccmError(f"noise = {noise!r} must be a finite number >= 0")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ArccmError(f"seed = {seed!r} must be an integer >= 0")
+    t_final = sim.t_final if t_final is None else t_final
+    rate = sim.rate if rate is None else rate
+    for name, v in (("t_final", t_final), ("rate", rate)):
+        if (
+            isinstance(v, bool)
+            or not isinstance(v, int | float)
+            or not (math.isfinite(v) and v > 0)
+        ):
+            raise ArccmError(f"{name} = {v!r} must be a finite number > 0")
+    steps = t_final * rate
+    if not steps >= 1:
+        raise ArccmError(
+            f"t_final * rate = {steps:.3g}: fewer than one control step; raise --t-final or --rate"
+        )
+    if steps > limit("simulation_steps"):
+        raise ArccmError(exceeded("simulation_steps", steps, "t_final * rate"))
+    if not controllers or any(c not in ("adaptive", "frozen") for c in controllers):
+        raise ArccmError(
+            f"controllers = {tuple(controllers)!r}: give one or both of 'adaptive', 'frozen'"
+        )
+    chosen = sim.estimator if estimator is None else estimator
+    if isinstance(chosen, str):
+        _check_estimator(chosen, estimator_options)
+    return float(t_final), float(rate), controller
+
+
+def check_metric(metric: ContractionMetric, *, uncertified: bool = False, checked: bool = False):
+    """Refuse a metric that cannot be simulated honestly: W not positive definite (always), a
+    file that fails its digest or a failed spot check of its conditions (unless
+    ``uncertified``). The spot check is :func:`arccm.metric.verify.verify` at 500 samples and up to
+    1500 corner and face points (about 0.1 s), run once per metric object."""
+    if checked:
+        return
+    _check_positive_definite(metric)
+    report = metric.spot_check
+    if uncertified:
+        return
+    if not metric.certified:
+        raise ArccmError(
+            f"the metric is uncertified: {metric.uncertified}; run 'arccm verify' on it or "
+            "re-run 'arccm synthesize' (pass --uncertified to simulate it anyway)"
+        )
+    if not report.ok:
+        worst = max(
+            (c for c in report.conditions if c.claimed),
+            key=lambda c: max(c.max_eig, c.structured_max_eig),
+        )
+        raise ArccmError(
+            f"the metric fails a spot check of its conditions: {worst.name} has the largest "
+            f"eigenvalue {max(worst.max_eig, worst.structured_max_eig):.3g} > 0 at "
+            f"{worst.violations + worst.structured_violations} of "
+            f"{report.samples + report.structured_points} points; run 'arccm verify' on it (pass "
+            "--uncertified to simulate it anyway)"
+        )
+
+
+def _check_positive_definite(metric: ContractionMetric, samples: int = 4000) -> None:
+    """Refuse a metric whose W is not positive definite on X × Θ (corners and samples)."""
+    from ..metric.verify import sample_box, structured_points
+
+    spec = metric.spec
+    box = [spec.domain[s] for s in spec.states] + [spec.parameters[t] for t in spec.parameters]
+    lo, hi = np.array(box).T
+    rng = np.random.default_rng(0)
+    unit = np.vstack(
+        [structured_points(len(box), 4096, rng), sample_box(rng, [(0, 1)] * len(box), samples)]
+    )
+    pts = lo + (hi - lo) * unit
+    W = metric.W(pts[:, : spec.n], pts[:, spec.n :])
+    with np.errstate(all="ignore"):
+        finite = np.isfinite(W).all(axis=(1, 2))
+        ok = finite.all() and np.linalg.eigvalsh(W)[:, 0].min() > 0
+    if not ok:
+        raise ArccmError(
+            "the metric's W is not positive definite on X x Theta; it cannot define an energy "
+            "(run 'arccm verify' on it)"
+        )
+
+
+def theta_true_of(spec, value) -> np.ndarray:
+    """θ* as an array in spec order, from a dict, a sequence or the spec's [simulation]."""
+    if value is None:
+        value = spec.simulation.theta_true
+        if value is None and spec.p:
+            raise ArccmError(
+                f"{spec.source}: no theta_true: add [simulation] theta_true = {{...}} to the spec "
+                "or give --theta-true NAME=VALUE"
+            )
+    if isinstance(value, dict):
+        unknown = sorted(set(value) - set(spec.parameters))
+        missing = [t for t in spec.parameters if t not in value]
+        if unknown or missing:
+            raise ArccmError(
+                f"theta_true: unknown {unknown} / missing {missing}; give every parameter "
+                f"{list(spec.parameters)}"
+            )
+        value = [value[t] for t in spec.parameters]
+    arr = np.asarray(value if value is not None else [], dtype=float).reshape(-1)
+    if arr.shape != (spec.p,) or not np.all(np.isfinite(arr)):
+        raise ArccmError(f"theta_true must be {spec.p} finite numbers {list(spec.parameters)}")
+    for t, v in zip(spec.parameters, arr, strict=True):
+        lo, hi = spec.parameters[t]
+        if not lo <= v <= hi:
+            raise ArccmError(f"theta_true {t} = {v:g} lies outside Theta [{lo:g}, {hi:g}]")
+    return arr
+
+
+@dataclass
+class RunOptions:
+    """The arguments of :func:`arccm.simulate` (see there), filled from the spec by
+    :meth:`fill_from`; an unknown name is a ``TypeError``."""
+
+    reference: object = None
+    estimator: object = None
+    theta_true: object = None
+    x0: object = None
+    x_offset: object = None
+    t_final: float | None = None
+    rate: float | None = None
+    reference_initial: dict | None = None
+    x2d0: float | None = None
+    degree: int = 6
+    nodes: int | None = None
+    adapt_start: float | None = None
+    adapt_end: float | None = None
+    controllers: tuple = ("adaptive", "frozen")
+    progress: object = None
+    geodesic_solver: type = GeodesicSolver
+    check_domain: bool = True
+    estimator_options: dict | None = None
+    noise: float = 0.0
+    seed: int = 0
+    uncertified: bool = False
+    checked: bool = False
+    controller: str | None = None
+    window: tuple[float, float] = field(init=False, default=(0.0, 0.0))
+    given_estimator_options: dict | None = field(init=False, default=None)
+
+    def fill_from(self, spec) -> None:
+        """The spec's ``[simulation]`` and ``[reference]`` where an argument is not given."""
+        sim = spec.simulation
+        if self.x2d0 is not None:
+            self.reference_initial = {**(self.reference_initial or {}), "x2": self.x2d0}
+        if self.x0 is None and self.x_offset is None:
+            self.x0, self.x_offset = sim.x0, sim.x0_offset
+        self.window = (
+            sim.schedule[0] if self.adapt_start is None else self.adapt_start,
+            sim.schedule[1] if self.adapt_end is None else self.adapt_end,
+        )
+        if self.reference is None:
+            self.reference = SpecReference(spec)
+        self.given_estimator_options = self.estimator_options  # what check_run_options sees
+        if self.estimator_options is None:
+            self.estimator_options = sim.estimator_options
+        if self.estimator is None:
+            self.estimator = sim.estimator
+
+
+def prepare(metric: ContractionMetric, o: RunOptions, say) -> tuple[RunSetup, dict]:
+    """The run setup and the settings recorded in ``summary.json`` (every check names the
+    option it concerns)."""
+    spec = metric.spec
+    t_final, rate, controller = check_run_options(
+        metric,
+        t_final=o.t_final,
+        rate=o.rate,
+        estimator=o.estimator,
+        estimator_options=o.given_estimator_options,
+        noise=o.noise,
+        seed=o.seed,
+        controllers=o.controllers,
+        controller=o.controller,
+    )
+    _check_geodesic(o.degree, o.nodes)
+    check_metric(metric, uncertified=o.uncertified, checked=o.checked)
+    if o.uncertified and not o.checked and not (metric.certified and metric.spot_check.ok):
+        say(
+            "  warning: simulating an uncertified metric ("
+            + (metric.uncertified or "its spot check failed")
+            + "): the energy bounds are not certified"
+        )
+    theta_true = theta_true_of(spec, o.theta_true)
+    mid = _midpoint(spec)
+    err = np.array([metric.estimation_error[t] for t in spec.parameters])
+    if metric.mode == "rigorous" and np.any(np.abs(mid - theta_true) > err + 1e-12):
+        raise ArccmError(
+            f"|theta_hat(0) - theta_true| = {np.abs(mid - theta_true).round(4).tolist()} exceeds "
+            f"the estimation error {err.tolist()} the metric's C1-R certificate covers; choose "
+            "theta_true closer to the midpoint of Theta or synthesise with a larger estimation_error"
+        )
+    o.reference.reset(o.reference_initial)
+    xd0, _ = o.reference.output(0.0, mid, np.zeros_like(mid))
+    x0 = _initial_state(spec, o.x0, o.x_offset, xd0, o.check_domain, say)
+    settings = {
+        "t_final": t_final,
+        "rate_hz": rate,
+        "x0": x0.tolist(),
+        "reference_initial": o.reference_initial or {},
+        "geodesic_degree": o.degree,
+        "geodesic_nodes": o.nodes or o.degree + 2,
+        "theta_true": theta_true.tolist(),
+        "theta_hat0": mid.tolist(),
+        "estimator": o.estimator if isinstance(o.estimator, str) else type(o.estimator).__name__,
+        "estimator_options": o.estimator_options or {},
+        "noise": o.noise,
+        "seed": o.seed,
+        "controller": controller,
+        "integrator": "RK4, zero-order hold",
+        "metric_file": metric.record.get("source_file", ""),
+        "certified": metric.certified and metric.spot_check.ok,
+        "uncertified_reason": metric.uncertified
+        or (None if metric.spot_check.ok else "the spot check of its conditions failed"),
+    }
+    if settings["estimator"] == "schedule":
+        settings["adaptation_window"] = list(o.window)
+    setup = RunSetup(
+        metric=metric,
+        x0=x0,
+        t_final=t_final,
+        rate=rate,
+        degree=o.degree,
+        nodes=o.nodes,
+        theta_true=theta_true,
+        estimation_error=err,
+        metric_idx=[list(spec.parameters).index(t) for t in spec.metric_parameters],
+        X_lo=np.array([spec.domain[s][0] for s in spec.states]),
+        X_hi=np.array([spec.domain[s][1] for s in spec.states]),
+        say=say,
+        solver_class=o.geodesic_solver,
+        noise=float(o.noise),
+        seed=int(o.seed),
+        controller=controller,
+    )
+    return setup, settings
+
+
+def _midpoint(spec) -> np.ndarray:
+    """θ̂(0): the midpoint of Θ."""
+    return np.array([0.5 * (lo + hi) for lo, hi in spec.parameters.values()], dtype=float)
+
+
+def _check_geodesic(degree, nodes) -> None:
+    if isinstance(degree, bool) or not isinstance(degree, int) or not 2 <= degree <= MAX_DEGREE:
+        raise ArccmError(
+            f"degree = {degree!r}: the geodesic degree must be an integer in [2, {MAX_DEGREE}]"
+        )
+    if nodes is not None and (
+        isinstance(nodes, bool)
+        or not isinstance(nodes, int)
+        or not degree + 1 <= nodes <= MAX_NODES
+    ):
+        raise ArccmError(
+            f"nodes = {nodes!r}: need an integer in [degree + 1, {MAX_NODES}] = "
+            f"[{degree + 1}, {MAX_NODES}]"
+        )
+
+
+def _initial_state(spec, x0, x_offset, xd0, check_domain: bool, say) -> np.ndarray:
+    """x(0): given, or x_d(0) + offset; outside X an error (a warning without the check)."""
+    for name, v in (("x0", x0), ("x_offset", x_offset)):
+        if v is not None:
+            arr = np.asarray(v, dtype=float)
+            if arr.shape != (spec.n,) or not np.all(np.isfinite(arr)):
+                raise ArccmError(
+                    f"{name} must be {spec.n} finite numbers ({', '.join(spec.states)})"
+                )
+    if x0 is not None and x_offset is not None:
+        raise ArccmError("give x0 or x_offset, not both")
+    if x0 is None:
+        x0 = xd0 + (0.0 if x_offset is None else np.asarray(x_offset, dtype=float))
+    x0 = np.asarray(x0, dtype=float)
+    X_lo = np.array([spec.domain[s][0] for s in spec.states])
+    X_hi = np.array([spec.domain[s][1] for s in spec.states])
+    if np.any(x0 < X_lo) or np.any(x0 > X_hi):
+        message = (
+            f"initial state {x0.tolist()} is outside the certified domain X "
+            f"{[list(spec.domain[s]) for s in spec.states]}"
+        )
+        if check_domain:
+            raise ArccmError(message + "; choose --x0 inside it (or pass --no-domain-check)")
+        say(f"  warning: {message}; the bounds are not certified there")
+    return x0

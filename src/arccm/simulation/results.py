@@ -1,0 +1,236 @@
+"""What a simulation returns: one :class:`Run` per controller and the :class:`SimulationResult`.
+
+The figures of a run are described once, in :data:`RUN_FIGURES` (key, label, format, how it
+is computed): ``summary.json``, the printed table and a campaign's ``runs.csv`` all read it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..metric.contraction import ContractionMetric
+
+RTOL, ATOL = 1e-3, 1e-9  # E may exceed a bound by this much before it counts (ZOH, quadrature)
+
+
+@dataclass
+class Run:
+    """One controller's trajectory, sampled at every control step (K + 1 samples)."""
+
+    name: str
+    t: np.ndarray
+    x: np.ndarray
+    x_d: np.ndarray
+    u: np.ndarray
+    theta_hat: np.ndarray
+    E: np.ndarray
+    EB2: np.ndarray
+    EB3: np.ndarray
+    rho: np.ndarray
+    geodesic_ms: np.ndarray
+    residual: np.ndarray
+    iterations: np.ndarray
+    fallbacks: int
+    left_domain: int
+    geodesic_left_domain: int
+    wall_s: float
+    outside_estimation_error: int = 0  # steps with |θ̂ᵢ − θ*ᵢ| > eᵢ (C1-R does not cover them)
+    EB_online: np.ndarray | None = None  # Ė_b = −ρE_b + γ·(online bound on |θ̃|)²
+    theta_hat_dot: np.ndarray | None = None
+    theta_error_bound: np.ndarray | None = None
+    rate_declared: float = 0.0
+    estimator: str = ""
+    set_lo: np.ndarray | None = None  # set membership: the consistent box over time
+    set_hi: np.ndarray | None = None
+    set_empty: bool = False  # a measurement contradicted the declared error bound
+    controller: str = "geodesic"
+    # Ė + 2λE under the model at θ̂ (first variation, θ̂ held) at each step: ≤ 0 is the nominal
+    # decrease E ≤ E(0)e^{−2λt}; the min-norm controller imposes it
+    decrease: np.ndarray | None = None
+    rate_scale: float = 0.0  # λ of the metric (for the tolerance of decrease_violations)
+    #: every per-step value the loop recorded, by name (arccm.simulation.engine.Recorder)
+    series: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+
+    def decrease_violations(self) -> int:
+        """Steps where Ė > −2λE under the model beyond rounding (RTOL·2λE + ATOL)."""
+        if self.decrease is None:
+            return 0
+        ok = self.decrease <= RTOL * 2.0 * self.rate_scale * self.E + ATOL
+        return int(np.sum(~ok & np.isfinite(self.decrease)))
+
+    def bound_ratio(self, bound: np.ndarray) -> float:
+        """max E/bound over t > 0 (at t = 0 both bounds equal E(0) by construction)."""
+        return float(np.max(self.E[1:] / np.maximum(bound[1:], 1e-300)))
+
+    def violations(self, bound: np.ndarray) -> int:
+        return int(np.sum(self.E > bound * (1 + RTOL) + ATOL))
+
+    @property
+    def ok(self) -> bool:
+        """Every energy bound held, θ̂ stayed within the certified error, the min-norm law kept
+        its decrease, and every value stayed finite."""
+        return (
+            self.violations(self.EB2) == 0
+            and self.violations(self.EB3) == 0
+            and self.violations(self.EB_online) == 0
+            and self.outside_estimation_error == 0
+            and (self.controller != "min-norm" or self.decrease_violations() == 0)
+            and bool(np.isfinite(self.E).all())
+            and bool(np.isfinite(self.x).all())
+            and bool(np.isfinite(self.u).all())
+        )
+
+
+def _rate_used(run: Run, result: SimulationResult) -> float:
+    idx = result.metric_idx
+    return float(np.max(np.sum(np.abs(run.theta_hat_dot[:, idx]), axis=1))) if idx else 0.0
+
+
+def _decrease_excess(run: Run, result: SimulationResult) -> float | None:
+    if run.decrease is None or not np.isfinite(run.decrease).any():
+        return None
+    return float(np.nanmax(run.decrease / np.maximum(run.E, 1e-300)))
+
+
+@dataclass(frozen=True)
+class Figure:
+    """One figure of a run: its ``summary.json`` key, its label in the printed table (None:
+    not printed), the table's format, and how it is computed from the run."""
+
+    key: str
+    label: str | None
+    fmt: str
+    of: object  # (run, result) -> value
+    overall: bool = False  # also in summary.json's top level, as {run name: value}
+
+
+def _ms(run: Run) -> np.ndarray:
+    return run.geodesic_ms
+
+
+#: every figure of a run, in the order of summary.json and the printed table
+RUN_FIGURES = (
+    Figure("wall_s", "wall time [s]", "{:.2f}", lambda r, s: r.wall_s),
+    Figure(
+        "geodesic_ms_median",
+        "geodesic median [ms]",
+        "{:.3f}",
+        lambda r, s: float(np.median(_ms(r))),
+        True,
+    ),
+    Figure(
+        "geodesic_ms_p99",
+        "geodesic p99 [ms]",
+        "{:.3f}",
+        lambda r, s: float(np.percentile(_ms(r), 99)),
+        True,
+    ),
+    Figure(
+        "geodesic_ms_warm_median",
+        None,
+        "{:.3f}",
+        lambda r, s: float(np.median(_ms(r)[1:])) if _ms(r).size > 1 else float(_ms(r)[0]),
+    ),
+    Figure("geodesic_fallbacks", "fallbacks", "{:d}", lambda r, s: r.fallbacks, True),
+    Figure(
+        "geodesic_residual_median",
+        "optimality residual (median)",
+        "{:.1e}",
+        lambda r, s: float(np.median(r.residual)),
+    ),
+    Figure("geodesic_residual_max", None, "{:.1e}", lambda r, s: float(np.max(r.residual))),
+    Figure("geodesic_iterations_mean", None, "{:.2f}", lambda r, s: float(np.mean(r.iterations))),
+    Figure("max_E_over_EB2", "max E / EB2", "{:.4f}", lambda r, s: r.bound_ratio(r.EB2), True),
+    Figure("max_E_over_EB3", "max E / EB3", "{:.4f}", lambda r, s: r.bound_ratio(r.EB3), True),
+    Figure("EB2_violations", None, "{:d}", lambda r, s: r.violations(r.EB2)),
+    Figure("EB3_violations", None, "{:d}", lambda r, s: r.violations(r.EB3)),
+    Figure(
+        "max_E_over_EB_online",
+        "max E / EB_online",
+        "{:.4f}",
+        lambda r, s: r.bound_ratio(r.EB_online),
+        True,
+    ),
+    Figure("EB_online_violations", None, "{:d}", lambda r, s: r.violations(r.EB_online)),
+    Figure(
+        "final_theta_error",
+        "final |theta_hat - theta*|",
+        "{:.4g}",
+        lambda r, s: float(np.linalg.norm(r.theta_hat[-1] - s.theta_true)),
+    ),
+    Figure("initial_energy", "E(0)", "{:.4g}", lambda r, s: float(r.E[0])),
+    Figure("final_energy", "E(t_final)", "{:.4g}", lambda r, s: float(r.E[-1]), True),
+    Figure("estimator", None, "{}", lambda r, s: r.estimator),
+    Figure("max_rate_used", None, "{:.4g}", _rate_used),
+    Figure("rate_declared", None, "{:.4g}", lambda r, s: r.rate_declared),
+    Figure("set_empty", None, "{}", lambda r, s: r.set_empty),
+    Figure("controller", "controller", "{}", lambda r, s: r.controller),
+    Figure(
+        "nominal_decrease_violations",
+        "nominal decrease violations",
+        "{:d}",
+        lambda r, s: r.decrease_violations(),
+    ),
+    Figure("max_nominal_decrease_excess", None, "{:.3g}", _decrease_excess),
+    Figure("peak_abs_u", "peak |u|", "{:.4g}", lambda r, s: float(np.max(np.abs(r.u))), True),
+    Figure("rms_u", "rms u", "{:.4g}", lambda r, s: float(np.sqrt(np.mean(r.u**2))), True),
+    Figure("steps_outside_estimation_error", None, "{:d}", lambda r, s: r.outside_estimation_error),
+    Figure("steps_outside_domain", None, "{:d}", lambda r, s: r.left_domain),
+    Figure("geodesics_outside_domain", None, "{:d}", lambda r, s: r.geodesic_left_domain),
+)
+
+
+@dataclass
+class SimulationResult:
+    """Both runs plus settings; ``.plot()`` draws the paper's figures."""
+
+    runs: dict[str, Run]
+    metric: ContractionMetric
+    settings: dict = field(default_factory=dict)
+
+    @property
+    def theta_true(self) -> np.ndarray:
+        return np.array(self.settings["theta_true"], dtype=float)
+
+    @property
+    def metric_idx(self) -> list[int]:
+        params = list(self.metric.spec.parameters)
+        return [params.index(t) for t in self.metric.spec.metric_parameters]
+
+    def __getitem__(self, name: str) -> Run:
+        return self.runs[name]
+
+    @property
+    def ok(self) -> bool:
+        return all(r.ok for r in self.runs.values())
+
+    def summary(self) -> dict:
+        """summary.json: the metric's figures, then every run's :data:`RUN_FIGURES`."""
+        m = self.metric
+        out = {
+            "lam": m.lam,
+            "mu": m.mu,
+            "gamma": m.gamma,
+            "alpha": m.gamma**0.5,
+            "mode": m.mode,
+            "matched_damping": m.matched_damping,
+            "lam_convention": "distance rate; energy decays at 2*lam",
+            "tolerance": {"rtol": RTOL, "atol": ATOL},
+            "ok": self.ok,
+        }
+        for name, run in self.runs.items():
+            out[name] = {f.key: f.of(run, self) for f in RUN_FIGURES}
+        out["wall_s"] = sum(r.wall_s for r in self.runs.values())
+        for f in RUN_FIGURES:
+            if f.overall:
+                out[f.key] = {name: out[name][f.key] for name in self.runs}
+        out["settings"] = self.settings
+        return out
+
+    def plot(self):
+        """(energy figure, states figure) as matplotlib Figures."""
+        from .figures import energy_figure, states_figure
+
+        return energy_figure(self), states_figure(self)

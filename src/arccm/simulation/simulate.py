@@ -1,0 +1,146 @@
+"""Closed-loop simulation of a spec's scenario: the adaptive controller and the frozen baseline.
+
+:func:`simulate` checks its options (:mod:`.options`), builds each run's estimator and runs the
+loop (:mod:`.engine`: fixed-step RK4 at the control rate, zero-order hold on u, the plant at θ*,
+the reference from the current model θ̂(t)); the result is :mod:`.results`, writing it
+:mod:`.outputs`.
+"""
+
+from __future__ import annotations
+
+import sys
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ArccmError
+from ..metric.contraction import ContractionMetric
+from ..online.bounds import rho
+from ..online.estimators import RunContext, make_estimator
+from ..online.geodesic import GeodesicSolver
+from . import engine
+from .options import RunOptions, prepare
+from .results import ATOL, RTOL, Run, SimulationResult
+
+__all__ = ["ATOL", "RTOL", "Run", "SimulationResult", "packaged_metric_path", "simulate"]
+PACKAGED_METRIC = "gessow_lopez_metric.json"
+
+
+def simulate(
+    metric: ContractionMetric,
+    *,
+    reference=None,
+    estimator=None,
+    theta_true=None,
+    x0=None,
+    x_offset=None,
+    t_final: float | None = None,
+    rate: float | None = None,
+    reference_initial: dict | None = None,
+    x2d0: float | None = None,
+    degree: int = 6,
+    nodes: int | None = None,
+    adapt_start: float | None = None,
+    adapt_end: float | None = None,
+    controllers=("adaptive", "frozen"),
+    progress=None,
+    geodesic_solver=GeodesicSolver,
+    check_domain: bool = True,
+    estimator_options: dict | None = None,
+    noise: float = 0.0,
+    seed: int = 0,
+    uncertified: bool = False,
+    checked: bool = False,
+    controller: str | None = None,
+) -> SimulationResult:
+    """Simulate the adaptive controller and the frozen baseline on the spec's scenario.
+
+    Parameters
+    ----------
+    metric : ContractionMetric
+    reference : Reference, optional
+        x_d, u_d for the current model (:class:`arccm.online.reference.Reference`); default the
+        spec's ``[reference]``.
+    estimator : str or Estimator, optional
+        θ̂(t) of the adaptive run: "schedule" (from the midpoint of Θ, linear to θ* on the
+        ``schedule`` window), "frozen", "gradient" (:class:`arccm.online.estimators.Gradient`), or any
+        object of the :class:`arccm.online.estimators.Estimator` protocol; default ``[simulation]
+        estimator``.
+    estimator_options : dict, optional
+        For "gradient": ``gain``, ``tau``, ``rate`` (default ``[simulation.estimator_options]``).
+    noise, seed : float, int
+        Measurement noise uniform in [−noise, noise] per state on the x the controller and the
+        estimator see, seeded by ``seed``.
+    theta_true : dict or sequence, optional
+        θ* of the plant (default ``[simulation] theta_true``).
+    x0, x_offset : sequence, optional
+        Initial state, or x_d(0) + offset (default ``[simulation] x0`` / ``x0_offset``).
+    t_final, rate : float, optional
+        Seconds simulated and control rate in Hz (RK4 with zero-order hold on u).
+    reference_initial : dict, optional
+        x_d(0) of integrated reference states by name (``x2d0`` is ``{"x2": x2d0}``).
+    degree, nodes : int
+        Chebyshev degree of the geodesic and its quadrature nodes (default degree + 2).
+    adapt_start, adapt_end : float, optional
+        Override the schedule's window.
+    progress : callable, optional
+        Receives lines of text (default: stderr).
+    check_domain : bool
+        False lets x(0) lie outside X (a warning instead of an error).
+    uncertified : bool
+        Run a metric whose file fails its digest or whose spot check fails (refused
+        otherwise); the summary says so.
+    checked : bool
+        The caller has already run :func:`check_metric` on this metric (a campaign does it
+        once for all runs).
+    controller : str, optional
+        The feedback law (:mod:`arccm.online.controller`): "geodesic" (u = u_d + ∫K γ_s ds) or
+        "min-norm" (the pointwise min-norm feedback); default ``[simulation] controller``.
+    """
+    o = RunOptions(**{k: v for k, v in locals().items() if k != "metric"})
+    say = progress or (lambda s: print(s, file=sys.stderr, flush=True))
+    o.fill_from(metric.spec)
+    setup, settings = prepare(metric, o, say)
+    say(
+        f"arccm simulate: lam = {metric.lam:g}, mu = {metric.mu:g}, gamma = {metric.gamma:.4g} "
+        f"(mode {metric.mode}), {setup.controller} controller; {setup.t_final:g} s at "
+        f"{setup.rate:g} Hz, x(0) = {setup.x0.round(4).tolist()}"
+    )
+    context = RunContext(
+        dynamics=metric.dynamics,
+        theta0=np.array(settings["theta_hat0"], dtype=float),
+        box=[metric.spec.parameters[t] for t in metric.spec.parameters],
+        metric_indices=setup.metric_idx,
+        theta_true=setup.theta_true,
+        window=o.window,
+        noise=setup.noise,
+        default_rate=metric.lam / metric.mu if metric.mu else 1.0,
+    )
+    runs = {}
+    for name in o.controllers:
+        if name == "frozen":
+            est = make_estimator("frozen", context)
+        elif isinstance(o.estimator, str):
+            est = make_estimator(o.estimator, context, o.estimator_options)
+        else:
+            est = o.estimator
+        _check_rate(metric, est, setup.metric_idx)
+        o.reference.reset(o.reference_initial)
+        runs[name] = engine.run(name, est, o.reference, setup)
+    return SimulationResult(runs, metric, settings)
+
+
+def _check_rate(metric, est, metric_idx) -> None:
+    """ρ̄ = 2λ − μ·r > 0 with the estimator's declared rate r (EB2 needs it)."""
+    rb = float(rho(metric.lam, metric.mu, est.rate_bound(metric_idx)))
+    if rb <= 0:
+        raise ArccmError(
+            f"rho_bar = 2*lam - mu*r = {rb:.4g} <= 0 with the estimator's declared rate "
+            f"r = {est.rate_bound(metric_idx):g}: the adaptation is too fast for this metric; "
+            "lower the rate bound"
+        )
+
+
+def packaged_metric_path() -> Path:
+    return Path(str(resources.files("arccm") / "data" / PACKAGED_METRIC))

@@ -1,0 +1,122 @@
+"""A solve in a forked child process: prompt interruption, no orphaned solver, progress and
+memory reports during long solves, and the memory estimate that refuses a solve too big."""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import signal
+import time
+
+from ..errors import ArccmError
+from .conic import svec_size
+
+
+def kkt_memory(block_sizes) -> float:
+    """Bytes an interior-point solve needs for PSD blocks of these sides: each block of side N
+    is a dense N(N+1)/2-square block of the KKT system; 7× that (factor, workspace) matches the
+    peak memory measured with Clarabel on the example (3.3 GB and 8.8 GB runs)."""
+    return 7.0 * 8.0 * sum(float(svec_size(n)) ** 2 for n in block_sizes)
+
+
+def available_memory() -> float:
+    """MemAvailable from /proc/meminfo in bytes (0 when unknown)."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 0.0
+
+
+def _die_with_parent(parent: int) -> None:
+    """In the solver child: be killed by the kernel when the parent dies (Linux
+    PR_SET_PDEATHSIG), so a SIGKILLed arccm leaves no solver behind."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        pass  # not Linux: the parent still kills the child on every signal it handles
+    if os.getppid() != parent:  # the parent died before prctl took effect
+        os._exit(1)
+
+
+#: seconds between two progress lines of a running solve
+HEARTBEAT_S = 30.0
+
+
+def _resident_gb(pid: int) -> float | None:
+    """Resident memory of process ``pid`` in GB (Linux /proc; None elsewhere)."""
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            for line in fh:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 2**20
+    except OSError:
+        return None
+    return None
+
+
+def run_interruptible(solve, progress=None):
+    """Run ``solve()`` in a forked child so that Ctrl-C reaches the caller within 0.2 s.
+
+    Solvers keep the interpreter lock during their set-up, so a thread would not do: the
+    child ignores SIGINT (and dies with its parent, :func:`_die_with_parent`), the parent
+    polls; on KeyboardInterrupt, SIGTERM or SIGHUP (:class:`arccm.errors.Interrupted`) the
+    child is killed and the exception propagates (nothing is written after it). Without
+    ``fork``, or in a daemonic process (a Dask worker, which may not have children), it runs
+    in-process. ``progress`` gets a line with the elapsed time and the solver's memory every
+    HEARTBEAT_S seconds.
+    """
+    if "fork" not in multiprocessing.get_all_start_methods() or (
+        multiprocessing.current_process().daemon
+    ):
+        return solve()
+    ctx = multiprocessing.get_context("fork")
+    receive, send = ctx.Pipe(duplex=False)
+    parent = os.getpid()
+
+    def child():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        signal.signal(signal.SIGHUP, signal.SIG_DFL)
+        _die_with_parent(parent)
+        try:
+            send.send(("ok", solve()))
+        except BaseException as exc:  # noqa: BLE001 - handed to the parent
+            send.send(("error", exc))
+
+    worker = ctx.Process(target=child, name="arccm-solver", daemon=True)
+    worker.start()
+    t0 = next_beat = time.perf_counter()
+    next_beat += HEARTBEAT_S
+    try:
+        while not receive.poll(0.2):
+            if progress is not None and time.perf_counter() >= next_beat:
+                gb = _resident_gb(worker.pid)
+                progress(
+                    f"  solver running: {time.perf_counter() - t0:.0f} s"
+                    + (f", {gb:.2f} GB resident" if gb is not None else "")
+                )
+                next_beat += HEARTBEAT_S
+            if not worker.is_alive():
+                raise ArccmError(
+                    f"the solver process died (exit code {worker.exitcode}"
+                    + (", most likely out of memory" if worker.exitcode in (-6, -9) else "")
+                    + "); lower [metric] degree or the number of vertex variables"
+                )
+        kind, value = receive.recv()
+    except BaseException:
+        worker.kill()
+        worker.join(5)  # reap it: no zombie is left behind
+        raise
+    finally:
+        send.close()
+    worker.join()
+    if kind == "error":
+        raise value
+    return value

@@ -1,0 +1,415 @@
+"""The synthesis driver: checks the options, runs the (λ, μ) search on a formulation and
+returns the accepted metric with its certified figures (:func:`synthesize`)."""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import ArccmError, SynthesisFailed, printable
+from ..limits import check as check_limit
+from ..metric.contraction import ContractionMetric
+from ..model.options import PARAMETERS_AS, check_rates
+from ..model.spec import SystemSpec
+from ..registry import MODES, SOLVERS
+from .acceptance import certified_bounds, judge
+from .base import Formulation, Parameters, Program
+from .search import search
+
+
+@dataclass
+class SynthesisResult:
+    """What a synthesis did: the (λ, μ) search, solver figures, certificate check, timings."""
+
+    lam: float
+    mu: float
+    gamma: float
+    damping: float
+    status: str
+    search: list[dict] = field(default_factory=list)
+    solver: dict = field(default_factory=dict)
+    sos_certificate: dict = field(default_factory=dict)
+    problem: dict = field(default_factory=dict)
+    timings: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return {
+            "status": self.status,
+            "search": self.search,
+            "solver": self.solver,
+            "sos_certificate": self.sos_certificate,
+            "problem": self.problem,
+            "timings": self.timings,
+        }
+
+    def __repr__(self) -> str:
+        c = self.sos_certificate
+        return (
+            f"SynthesisResult(lam={self.lam:g}, mu={self.mu:g}, gamma={self.gamma:.5g}, "
+            f"c={self.damping:.4g}, certified {c.get('certified')}/{c.get('constraints')}, "
+            f"{self.timings.get('total_s', 0):.1f} s)"
+        )
+
+
+# Solver tolerances: the margins are relative (a few % of the scale they protect, e.g. 3e-4 at
+# w_lo = 0.01), and the certificate check needs deficits below them. Clarabel at 1e-7 gives
+# deficits of about 5e-5 on the example (1e-6: 1e-3, rejected; 1e-8: 4e-7 but 70 % more
+# iterations); a solve that misses by at most 100x is repeated at 1e-8, then at 1e-9.
+# (arccm.registry.SOLVERS: each solver's "defaults" and "tighter" settings)
+NEAR_MISS = 100.0  # deficits within this factor of the margins: solve again, tighter
+
+
+def formulation(
+    spec: SystemSpec, mode=None, parameters_as=None, grid=None, lam=None
+) -> Formulation:
+    """The formulation object for ``spec`` (arguments override the spec; ``lam``, a number or
+    the search interval, sets the default surrogate tolerance)."""
+    mode = mode or spec.synthesis.mode
+    parameters_as = parameters_as or spec.metric.parameters_as
+    formulation_class = MODES.get(mode).load()
+    if parameters_as not in PARAMETERS_AS:
+        raise ArccmError(f"parameters_as {parameters_as!r} is not one of {list(PARAMETERS_AS)}")
+    grid = spec.metric.grid if grid is None else grid
+    if isinstance(grid, bool) or not isinstance(grid, int | float) or not np.isfinite(grid):
+        raise ArccmError(
+            f"grid = {grid!r}: need an integer of at least 2 points per metric parameter"
+        )
+    if parameters_as == "grid" and spec.metric_parameters and (int(grid) != grid or grid < 2):
+        raise ArccmError(
+            f"grid = {grid!r}: need an integer of at least 2 points per metric parameter"
+        )
+    if parameters_as == "grid":
+        check_limit("grid_points", int(grid) ** len(spec.metric_parameters), "grid points")
+    spec = spec.input_coordinates  # B acting on more than m rows: formulate in z = T x
+    return formulation_class(spec, Parameters(spec, parameters_as, int(grid)), lam=lam)
+
+
+def synthesize(
+    spec: SystemSpec,
+    *,
+    lam=None,
+    mu=None,
+    grid: int | None = None,
+    mode: str | None = None,
+    parameters_as: str | None = None,
+    solver: str | None = None,
+    adaptation_rate: float | None = None,
+    verbose: bool = False,
+    progress=None,
+    solver_options: dict | None = None,
+):
+    """Synthesise an aRCCM for ``spec``; returns ``(ContractionMetric, SynthesisResult)``.
+
+    Parameters
+    ----------
+    spec : SystemSpec
+        From :func:`arccm.load_spec` or :func:`arccm.parse_spec`.
+    lam, mu : float or [low, high], optional
+        Override the spec. With an interval, λ is bisected for fixed μ (largest accepted),
+        μ for fixed λ (smallest accepted); with both, ρ̄ = 2λ − μ·r is maximised.
+    grid : int, optional
+        Points per metric parameter when ``parameters_as = "grid"``.
+    mode : {"rigorous", "paper"}, optional
+        C1-R (the condition the energy bound needs) or the paper's C1.
+    parameters_as : {"continuous", "grid"}, optional
+        Metric parameters as SOS indeterminates on Θ, or on a grid.
+    solver : {"clarabel", "scs"}, optional
+    adaptation_rate : float, optional
+        r = max Σ|θ̂̇ᵢ| for the joint (λ, μ) search (overrides the spec).
+    progress : callable, optional
+        Receives lines of text (default: print to stderr).
+    solver_options : dict, optional
+        Passed to the backend (e.g. Clarabel settings).
+
+    Raises
+    ------
+    ArccmError
+        When no accepted solve exists (every certificate must check).
+    """
+    t_start = time.perf_counter()
+    say = progress or (lambda s: print(s, file=sys.stderr, flush=True))
+    opts = spec.synthesis
+    lam = opts.lam if lam is None else lam
+    mu = opts.mu if mu is None else mu
+    solver = solver or opts.solver
+    rate = opts.adaptation_rate if adaptation_rate is None else adaptation_rate
+    check_rates(lam, mu, rate, spec.source)
+    if rate is not None and not (isinstance(rate, int | float) and np.isfinite(rate) and rate >= 0):
+        raise ArccmError(f"{spec.source}: adaptation_rate = {rate!r} must be a number >= 0")
+    SOLVERS.get(solver)
+    if not spec.metric_parameters:
+        mu = 0.0  # no metric parameter: C3 is void
+    form = formulation(spec, mode, parameters_as, grid, lam)
+    _announce(spec, form, say)
+    session = _Session(spec, form, solver, solver_options, verbose, say)
+    lam, mu = search(
+        lambda lv, mv: session.attempt(lv, mv)[2].accepted,
+        lam,
+        mu,
+        opts.bisection_steps,
+        rate,
+        say,
+        spec.source,
+    )
+    mu = float(mu if not isinstance(mu, list) else mu[1])
+    program, res, verdict = session.attempt(float(lam), mu, final=True)
+    if not verdict.accepted:
+        raise SynthesisFailed(
+            f"{spec.source}: synthesis at lam = {lam:g}, mu = {mu:g} ({form.mode} mode) is not "
+            f"certified: {verdict.reason}; lower lam, raise mu, enlarge the degree or shrink the domain"
+        )
+    program, res, verdict = _refine_damping(session, float(lam), mu, (program, res, verdict))
+    gamma = 1.0 / verdict.beta if verdict.beta is not None else 0.0
+    z_of_x = spec.input_coordinates.transformed_by  # z = T x, or None
+    w_lo, w_hi = certified_bounds(verdict, program, opts.w_lo, None if z_of_x is None else z_of_x.T)
+    result = _result(
+        spec,
+        form,
+        program,
+        res,
+        verdict,
+        lam,
+        mu,
+        gamma,
+        session.steps,
+        solver,
+        t_start,
+        (w_lo, w_hi),
+    )
+    say(
+        f"  SOS certificates: {verdict.certified}/{len(verdict.certificates)} checked, each "
+        f"within its margin (worst deficit {result.sos_certificate['worst_deficit']:.2e}); "
+        f"gamma = {gamma:.5g}, c = {verdict.damping:.4g}"
+    )
+    return _metric(spec, form, program, res, verdict, result), result
+
+
+def _announce(spec, form, say) -> None:
+    say(
+        f"arccm synthesize: {printable(spec.name)}: mode {form.mode}, metric parameters "
+        f"{form.metric_params or 'none'} {form.parameters.how}"
+        + (f" ({len(form.parameters.points)} points)" if form.parameters.how == "grid" else "")
+        + f", W degree {spec.metric.degree}/{spec.metric.parameter_degree}"
+    )
+    if spec.p and form.DDt is None:
+        say(
+            f"  note: the parameters act only on actuated rows: gamma is limited by gamma_min = "
+            f"{spec.synthesis.gamma_min:g} alone, and the controller's gain on them grows like "
+            "1/gamma; raise gamma_min to trade the bound for a lower gain"
+        )
+
+
+class _Session:
+    """The solves of one synthesis: formulate at (λ, μ), solve, judge every certificate (with
+    the retry policy of :meth:`_tighten`), and record the step."""
+
+    def __init__(self, spec, form, solver, solver_options, verbose, say):
+        self.spec, self.form, self.solver, self.verbose, self.say = (
+            spec,
+            form,
+            solver,
+            verbose,
+            say,
+        )
+        self.solver_settings = SOLVERS.get(solver).settings
+        self.settings = {**self.solver_settings.get("defaults", {}), **(solver_options or {})}
+        self.steps: list[dict] = []
+
+    def attempt(self, lv, mv, final=False, bound=None):
+        """(program, result, verdict) of one solve at (λ, μ); ``bound`` caps the objective
+        (the damping refinement)."""
+        t0 = time.perf_counter()
+        quiet = not (final or not self.steps)
+        program = self.form.program(
+            lv, mv, self.spec.synthesis, progress=None if quiet else self.say, bound=bound
+        )
+        t_form = time.perf_counter() - t0
+        res = self._solve(program, self.settings)
+        verdict = judge(program, res)
+        res, verdict = self._tighten(program, res, verdict)
+        if final and res.output.x is None and not res.status.startswith("infeasible"):
+            verdict.reason += _diagnosis(program.sos.best_margin(self.solver, **self.settings))
+        self._record(lv, mv, program, res, verdict, bound, t_form)
+        return program, res, verdict
+
+    def _solve(self, program, settings):
+        try:
+            return program.sos.solve(
+                self.solver, verbose=self.verbose, progress=self.say, **settings
+            )
+        except (MemoryError, ArccmError) as exc:
+            form, spec = self.form, self.spec
+            hint = (
+                f"; with {len(form.remainders)} surrogate remainders at their vertices, "
+                '[metric] remainders = "dominated" needs far fewer constraints'
+                if form.remainders and spec.metric.remainders == "vertices"
+                else ""
+            )
+            raise ArccmError(f"{spec.source}: {exc}{hint}") from None
+
+    def _tighten(self, program, res, verdict):
+        """The retry policy: a near miss (every failed certificate within NEAR_MISS of its
+        margin) is solved again at the solver's next tighter tolerance, while that helps."""
+        for tighter in self.solver_settings.get("tighter", []):
+            fails = [c for c in verdict.certificates if not c["certified"]]
+            if not fails or not all(
+                not c["unboxed"] and c["deficit"] <= NEAR_MISS * c["margin"] for c in fails
+            ):
+                break
+            self.say(f"  {verdict.reason}; solving again at tolerance {tighter['tol_feas']:g}")
+            spent, worst = res.output.solve_time, max(c["deficit"] for c in fails)
+            res = self._solve(program, {**self.settings, **tighter})
+            res.output.solve_time += spent
+            verdict = judge(program, res)
+            still = [c["deficit"] for c in verdict.certificates if not c["certified"]]
+            if still and max(still) > 0.5 * worst:
+                break  # the tighter solve did not get closer: no third one
+        return res, verdict
+
+    def _record(self, lv, mv, program, res, verdict, bound, t_form) -> None:
+        objective = (
+            f"min c, {program.objective} within {bound:.6g}"
+            if bound
+            else {"gamma": "max beta", "condition": "min w_hi"}[program.objective]
+        )
+        self.steps.append(
+            {
+                "lam": lv,
+                "mu": mv,
+                "objective": objective,
+                "status": res.status,
+                "accepted": verdict.accepted,
+                "reason": verdict.reason,
+                "iterations": res.output.iterations,
+                "formulate_s": round(t_form, 3),
+                "build_s": round(res.build_time, 3),
+                "solve_s": round(res.output.solve_time, 3),
+            }
+        )
+        self.say(
+            f"  step {len(self.steps)}: lam={lv:.4g} mu={mv:.4g} -> {res.status}, "
+            f"{'accepted' if verdict.accepted else 'rejected'}: {verdict.reason} "
+            f"({res.output.iterations} it, formulate {t_form:.1f} s, solve "
+            f"{res.output.solve_time:.1f} s)"
+        )
+
+
+def _refine_damping(session: _Session, lam: float, mu: float, first):
+    """The second stage: the smallest matched damping c whose objective stays within
+    ``damping_slack`` of the first solve's; the first solve stands if this one fails."""
+    program, res, verdict = first
+    opts = session.spec.synthesis
+    if isinstance(program.damping, float) or opts.damping_slack <= 0:
+        return first
+    slack = 1.0 + opts.damping_slack
+    if program.objective == "gamma":
+        bound, what = verdict.beta / slack, f"gamma <= {slack / verdict.beta:.5g}"
+    else:
+        bound, what = verdict.w_hi * slack, f"w_hi <= {verdict.w_hi * slack:.5g}"
+    session.say(f"  smallest matched damping c with {what} (best + {100 * opts.damping_slack:g} %)")
+    second = session.attempt(lam, mu, final=True, bound=bound)
+    if second[2].accepted:
+        return second
+    session.say(f"  kept the first solve: {second[2].reason}")
+    return first
+
+
+def _metric(spec, form, program, res, verdict, result: SynthesisResult) -> ContractionMetric:
+    """The metric file's content: W's coefficients (back in x if the spec changed input
+    coordinates), the certified figures and the record of the synthesis."""
+    Wn = res.value(program.W)
+    coef = Wn.coefficients()
+    keep = np.abs(coef).max(axis=(1, 2)) > 0
+    exps, coef = Wn.exps[keep][:, : spec.n + spec.p], coef[keep]
+    if spec.coordinates is not None:  # W_x(x) = T⁻¹ W_z(T x) T⁻ᵀ
+        exps, coef = spec.coordinates.metric_to_x(exps, coef, spec.n, spec.p)
+    w_lo, w_hi = result.solver["certified_bounds"].values()
+    return ContractionMetric(
+        spec,
+        exps,
+        coef,
+        lam=result.lam,
+        mu=result.mu,
+        gamma=result.gamma,
+        w_lo=w_lo,
+        w_hi=w_hi,
+        mode=form.mode,
+        matched_damping=verdict.damping,
+        record={
+            "degrees": {
+                "W_states": spec.metric.degree,
+                "W_parameters": spec.metric.parameter_degree,
+            },
+            "parameters_as": form.parameters.how,
+            **form.record(),
+            "certificate_basis": form.certificate_basis(),
+            **result.to_dict(),
+        },
+    )
+
+
+def _diagnosis(margin) -> str:
+    """What a phase-one solve says about a failed one (SOSProgram.best_margin)."""
+    if margin is None:
+        return "; a phase-one solve failed too"
+    if margin < 0:
+        return (
+            f"; a phase-one solve finds the program infeasible at these degrees (best margin "
+            f"{margin:.2e} < 0)"
+        )
+    return (
+        f"; a phase-one solve finds the program feasible (margin {margin:.2e}): the failure is "
+        "numerical — try --solver scs, or another surrogate or multiplier degree"
+    )
+
+
+def _result(
+    spec, form, program: Program, res, verdict, lam, mu, gamma, steps, solver, t_start, bounds
+):
+    certs = verdict.certificates
+    deficits = np.array([c["deficit"] for c in certs])
+    prog = program.sos
+    return SynthesisResult(
+        lam=float(lam),
+        mu=float(mu),
+        gamma=gamma,
+        damping=float(verdict.damping),
+        status=res.status,
+        search=steps,
+        solver={
+            "name": solver,
+            "status": res.status,
+            "raw_status": res.output.raw_status,
+            "iterations": res.output.iterations,
+            "objective": program.objective,
+            "objective_beta": verdict.beta,
+            "condition_bound": bounds[1] / bounds[0],
+            "certified_bounds": {"w_lo": bounds[0], "w_hi": bounds[1]},
+            "imposed_bounds": {"w_lo": spec.synthesis.w_lo, "w_hi": verdict.w_hi},
+        },
+        sos_certificate={
+            "constraints": len(certs),
+            "certified": verdict.certified,
+            "margin": spec.synthesis.margin,
+            "margins": program.margins,
+            "worst_deficit": float(deficits.max()) if deficits.size else 0.0,
+            "min_gram_eig": float(min((c["min_gram_eig"] for c in certs), default=0.0)),
+            "max_residual": float(max((c["max_residual"] for c in certs), default=0.0)),
+            "meaning": "each SOS constraint P - margin*I = Gram + residual on the unit box of its "
+            "variables; certified when sum_blocks N*max(0,-eig_min) + sum|residual| <= its margin",
+        },
+        problem={
+            **prog.size(),
+            "constraints": len(prog.constraints),
+            "grid_points": len(form.parameters.points) if form.parameters.how == "grid" else 0,
+            "decision_variables": prog.ndec,
+        },
+        timings={
+            "total_s": round(time.perf_counter() - t_start, 3),
+            "final_solve_s": round(res.output.solve_time, 3),
+            "final_build_s": round(res.build_time, 3),
+        },
+    )
