@@ -6,7 +6,8 @@ Online: :func:`load_metric`, then :func:`simulate` (or use :class:`ArccmControll
 
 from .metric.contraction import ContractionMetric, load_metric
 from .metric.verify import VerificationReport, verify
-from .model.spec import load_spec, parse_spec
+from .model.spec import SystemSpec, load_spec, parse_spec
+from .model.system import System
 from .online.controller import ArccmController
 from .online.geodesic import GeodesicSolver
 from .simulation.simulate import SimulationResult, simulate
@@ -19,6 +20,8 @@ __all__ = [
     "GeodesicSolver",
     "SimulationResult",
     "SynthesisResult",
+    "System",
+    "SystemSpec",
     "VerificationReport",
     "load_metric",
     "load_spec",

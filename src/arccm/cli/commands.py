@@ -12,6 +12,11 @@ from ..errors import ArccmError, printable
 from ..limits import exceeded, limit
 
 
+def print_line(line: str) -> None:
+    """A progress line of the CLI: stderr, at once."""
+    print(line, file=sys.stderr, flush=True)
+
+
 def cmd_synthesize(args) -> int:
     from ..files import check_output_file
     from ..metric.verify import verify
@@ -41,8 +46,8 @@ def cmd_synthesize(args) -> int:
         parameters_as=args.parameters_as,
         solver=args.solver,
         adaptation_rate=args.adaptation_rate,
-        verbose=args.solver_log,
-        progress=None if not args.quiet else (lambda s: None),
+        solver_log=args.solver_log,
+        progress=print_line if not args.quiet else (lambda s: None),
     )
     _save(metric, args.output)  # before the closing check: a failed check loses no solve
     report = verify(metric, samples=args.samples, seed=args.seed)
@@ -93,7 +98,7 @@ def _sweep(args) -> int:
         scheduler=args.scheduler,
         samples=args.samples,
         seed=args.seed,
-        progress=None if not args.quiet else (lambda s: None),
+        progress=print_line if not args.quiet else (lambda s: None),
     )
     print(f"{'lam':>8} {'status':>14} {'gamma':>10} {'cond':>10} {'tube':>10} {'c':>8} {'s':>7}")
     for r in rows:
@@ -199,6 +204,7 @@ def cmd_simulate(args) -> int:
         check_domain=not args.no_domain_check,
         uncertified=args.uncertified,
         controller=args.controller,
+        progress=print_line,
     )
     written = write_outputs(result, out, figures=not args.no_figures)
     print(format_table(result.summary()))
@@ -237,7 +243,13 @@ def cmd_campaign(args) -> int:
         controller=args.controller,
     )
     records = run_campaign(
-        metric, settings, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume
+        metric,
+        settings,
+        out,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        resume=args.resume,
+        progress=print_line,
     )
     summary = write_outputs(records, settings, out)
     print(

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..display import html_table
 from ..errors import ArccmError
 from ..files import write_json_atomic
 from ..model.dynamics import Dynamics
@@ -31,7 +32,27 @@ class ContractionMetric:
     """W_θ(x), Y_θ(x), M_θ(x) of an aRCCM, evaluated for one point or a batch.
 
     ``x`` is (n,) or (N, n); ``theta`` is the full parameter vector (p,) or (N, p), in the
-    spec's order. Batched calls return arrays with a leading N axis.
+    spec's order. Batched calls return arrays with a leading N axis. Made by
+    :func:`arccm.synthesize` or :func:`arccm.load_metric`.
+
+    Parameters
+    ----------
+    spec : SystemSpec
+        The system.
+    exps : array_like, shape (T, n + p)
+        Exponents of W's monomials in (x, θ).
+    coefficients : array_like, shape (T, n, n)
+        W's symmetric matrix coefficient of each monomial.
+    lam, mu, gamma : float
+        The certified rate λ (distance rate; E decays at 2λ), C3's μ and γ = 1/β.
+    w_lo, w_hi : float
+        The certified bounds w_lo I ⪯ W ⪯ w_hi I.
+    mode : {"rigorous", "paper"}
+        The condition certified: C1-R or the paper's C1.
+    matched_damping : float
+        c of Y's matched rows (C1's matched block is −cI).
+    record : dict, optional
+        The synthesis record (written to the file).
     """
 
     def __init__(
@@ -102,6 +123,21 @@ class ContractionMetric:
             f"{len(self.exps)} monomials)"
         )
 
+    def _repr_html_(self) -> str:
+        rows = [
+            ("system", self.spec.name),
+            ("mode", self.mode),
+            ("C2", self.c2),
+            ("lam (distance rate)", f"{self.lam:g}"),
+            ("mu", f"{self.mu:g}"),
+            ("gamma", f"{self.gamma:.5g}"),
+            ("condition bound w_hi/w_lo", f"{self.w_hi / self.w_lo:.4g}"),
+            ("matched damping c", f"{self.matched_damping:.4g}"),
+            ("monomials of W", len(self.exps)),
+            ("certified", "yes" if self.certified else f"no: {self.uncertified}"),
+        ]
+        return html_table("ContractionMetric", rows)
+
     @property
     def estimation_error(self) -> dict[str, float]:
         """eᵢ with |θ̂ᵢ − ϑᵢ| ≤ eᵢ covered by the C1-R certificate (default: Θ's full widths)."""
@@ -126,7 +162,13 @@ class ContractionMetric:
     def at(self, theta) -> FrozenMetric:
         """W_θ(x) for one fixed θ (e.g. the current estimate θ̂), fast for few points.
 
-        Thread-safe: the cache is one immutable tuple, replaced whole."""
+        Thread-safe: the cache is one immutable tuple, replaced whole.
+
+        Parameters
+        ----------
+        theta : array_like, shape (p,)
+            The full parameter vector.
+        """
         th = self._theta(theta)
         cached = self._frozen
         if cached is not None and np.array_equal(cached[0], th):
@@ -206,19 +248,43 @@ class ContractionMetric:
         return np.einsum("nt,tij->nij", monomial_values(pts, exps), coef)
 
     def W(self, x, theta):
-        """Dual metric W_θ(x): (n, n) or (N, n, n)."""
+        """Dual metric W_θ(x): (n, n) or (N, n, n).
+
+        Parameters
+        ----------
+        x : array_like, shape (n,) or (N, n)
+            One state or a batch.
+        theta : array_like, shape (p,) or (N, p)
+            The full parameter vector(s), in the spec's order.
+        """
         pts, single = self._points(x, theta)
         out = self._eval(self.exps, self.coefficients, pts)
         return out[0] if single else out
 
     def dW_dx(self, x, theta):
-        """∂W/∂x_k stacked on axis −3: (n, n, n) or (N, n, n, n)."""
+        """∂W/∂x_k stacked on axis −3: (n, n, n) or (N, n, n, n).
+
+        Parameters
+        ----------
+        x : array_like, shape (n,) or (N, n)
+            One state or a batch.
+        theta : array_like, shape (p,) or (N, p)
+            The full parameter vector(s), in the spec's order.
+        """
         pts, single = self._points(x, theta)
         out = np.stack([self._eval(self._dexps[k], self._dcoef[k], pts) for k in range(self.n)], 1)
         return out[0] if single else out
 
     def dW_dtheta(self, x, theta):
-        """∂W/∂θ_i stacked on axis −3: (p, n, n) or (N, p, n, n)."""
+        """∂W/∂θ_i stacked on axis −3: (p, n, n) or (N, p, n, n).
+
+        Parameters
+        ----------
+        x : array_like, shape (n,) or (N, n)
+            One state or a batch.
+        theta : array_like, shape (p,) or (N, p)
+            The full parameter vector(s), in the spec's order.
+        """
         pts, single = self._points(x, theta)
         out = (
             np.stack(
@@ -234,11 +300,29 @@ class ContractionMetric:
         return out[0] if single else out
 
     def M(self, x, theta):
-        """Metric M_θ(x) = W_θ(x)⁻¹."""
+        """Metric M_θ(x) = W_θ(x)⁻¹.
+
+        Parameters
+        ----------
+        x : array_like, shape (n,) or (N, n)
+            One state or a batch.
+        theta : array_like, shape (p,) or (N, p)
+            The full parameter vector(s), in the spec's order.
+        """
         return np.linalg.inv(self.W(x, theta))
 
     def c1_terms(self, x, theta, W=None, dW=None):
-        """−∂_{F_θ(x,0)}W + He(A_θ W) + 2λW + (1/γ) D Dᵀ (C1 without the B Y terms): (N, n, n)."""
+        """−∂_{F_θ(x,0)}W + He(A_θ W) + 2λW + (1/γ) D Dᵀ (C1 without the B Y terms): (N, n, n).
+
+        Parameters
+        ----------
+        x : array_like, shape (n,) or (N, n)
+            One state or a batch.
+        theta : array_like, shape (p,) or (N, p)
+            The full parameter vector(s), in the spec's order.
+        W, dW : ndarray, optional
+            W and ∂W/∂x at these points when already known (a geodesic's nodes).
+        """
         pts, _ = self._points(x, theta)
         xs, th = pts[:, : self.n], pts[:, self.n :]
         W = self._eval(self.exps, self.coefficients, pts) if W is None else W
@@ -249,7 +333,15 @@ class ContractionMetric:
         return c1_terms(W, A @ W, dW_F, self.lam, DDt, lambda X: np.swapaxes(X, 1, 2))
 
     def Y(self, x, theta):
-        """Controller matrix Y_θ(x) (m, n) or (N, m, n), including the cancellation terms."""
+        """Controller matrix Y_θ(x) (m, n) or (N, m, n), including the cancellation terms.
+
+        Parameters
+        ----------
+        x : array_like, shape (n,) or (N, n)
+            One state or a batch.
+        theta : array_like, shape (p,) or (N, p)
+            The full parameter vector(s), in the spec's order.
+        """
         x_arr = np.asarray(x, dtype=float)
         single = x_arr.ndim == 1
         Q = self.c1_terms(x, theta)
@@ -258,7 +350,13 @@ class ContractionMetric:
 
     def y_from_terms(self, Q):
         """Y = −B_R⁻¹ (Z + (c/2)[0 I]), Z the actuated rows R of Q with its (R, R) block halved:
-        He(B Y) then cancels rows and columns R of Q and leaves −cI there."""
+        He(B Y) then cancels rows and columns R of Q and leaves −cI there.
+
+        Parameters
+        ----------
+        Q : ndarray, shape (N, n, n)
+            :meth:`c1_terms` at N points.
+        """
         if self.c2 == "weak":
             raise ArccmError(
                 "this metric has C2 in its weak form: it defines no Y (no geodesic feedback); "
@@ -280,12 +378,26 @@ class ContractionMetric:
         return file_format.to_dict(self)
 
     def save(self, path: str | Path) -> None:
-        """Write the coefficient file atomically (temp file + rename)."""
+        """Write the coefficient file atomically (temp file + rename).
+
+        Parameters
+        ----------
+        path : str or Path
+            The file to write (replaced whole, or left as it was).
+        """
         write_json_atomic(path, self.to_dict())
 
     @classmethod
     def from_dict(cls, data: dict, source: str = "metric") -> ContractionMetric:
-        """The metric of a coefficient file's content, checked field by field."""
+        """The metric of a coefficient file's content, checked field by field.
+
+        Parameters
+        ----------
+        data : dict
+            The file's JSON content.
+        source : str
+            What the error messages call it (a file name).
+        """
         spec, exps, coef, fields, uncertified = file_format.read(data, source)
         metric = cls(spec, exps, coef, **fields)
         metric.uncertified = uncertified
@@ -357,5 +469,21 @@ def load_metric(path: str | Path) -> ContractionMetric:
 
     A file whose content does not match its digest loads with ``metric.certified`` False
     (``metric.uncertified`` says why): ``verify`` runs on it, ``simulate`` refuses it unless
-    told ``uncertified=True``."""
+    told ``uncertified=True``.
+
+    Parameters
+    ----------
+    path : str or Path
+        The coefficient file.
+
+    Returns
+    -------
+    ContractionMetric
+
+    Raises
+    ------
+    MetricFileError
+        The file is missing, not JSON, or not a metric file arccm wrote (the message names the
+        field).
+    """
     return ContractionMetric.from_dict(file_format.read_json(path), str(path))

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..display import html_table
 from ..errors import ArccmError
 from ..limits import check as check_limit
 from .contraction import ContractionMetric
@@ -47,6 +48,27 @@ class Condition:
 
 @dataclass
 class VerificationReport:
+    """What :func:`verify` found: each condition's largest eigenvalue and its violations at
+    random and at corner/face points; ``ok`` when every claimed condition holds everywhere.
+
+    Attributes
+    ----------
+    samples, seed : int
+        Random points checked and their seed.
+    conditions : list of Condition
+        C1 (or C1-R), C2, C3, bounds: largest eigenvalue and violations, claimed or reported.
+    realised_lam, realised_mu : float
+        The largest λ and smallest μ the checked points support.
+    seconds : float
+        Time taken.
+    structured_points : int
+        Corner and face points checked.
+    tol : float
+        An eigenvalue above this counts as a violation.
+    notes : list of str
+        What the table adds below the conditions.
+    """
+
     samples: int
     seed: int
     conditions: list[Condition]
@@ -68,7 +90,43 @@ class VerificationReport:
             and np.isfinite(self.realised_lam)
         )
 
+    def __repr__(self) -> str:
+        worst = max(
+            (c for c in self.conditions if c.claimed),
+            key=lambda c: max(c.max_eig, c.structured_max_eig),
+            default=None,
+        )
+        tail = (
+            ""
+            if worst is None
+            else f", worst {worst.name} max eig {max(worst.max_eig, worst.structured_max_eig):.3g}"
+        )
+        return (
+            f"VerificationReport({'PASS' if self.ok else 'FAIL'}, {self.samples} samples + "
+            f"{self.structured_points} corner/face points{tail}, {self.seconds:.2f} s)"
+        )
+
+    def _repr_html_(self) -> str:
+        rows = [
+            (
+                c.name,
+                f"{c.max_eig:.4e}",
+                c.violations,
+                f"{c.structured_max_eig:.4e}",
+                c.structured_violations,
+                "yes" if c.claimed else "no",
+            )
+            for c in self.conditions
+        ]
+        title = (
+            f"VerificationReport: {'PASS' if self.ok else 'FAIL'} ({self.samples} samples, "
+            f"{self.structured_points} corner/face points)"
+        )
+        header = ("condition", "max eig", "violations", "corner max", "violations", "claimed")
+        return html_table(title, rows, header)
+
     def to_dict(self) -> dict:
+        """The report as the metric file records it (``verification``)."""
         return {
             "samples": self.samples,
             "structured_points": self.structured_points,
@@ -88,6 +146,13 @@ class VerificationReport:
         }
 
     def table(self, metric: ContractionMetric) -> str:
+        """The printed table (``arccm verify``).
+
+        Parameters
+        ----------
+        metric : ContractionMetric
+            The metric checked (for its claimed λ, μ and mode).
+        """
         lines = [
             f"verify: {self.samples} samples (seed {self.seed}) uniform in X x Theta x vartheta-box "
             f"and {self.structured_points} corner/face points, mode '{metric.mode}', {self.seconds:.2f} s",
@@ -263,7 +328,25 @@ def verify(
 ) -> VerificationReport:
     """Check C1, C1-R, C3 and the bounds at random and structured points (module docstring).
 
-    C1-R is claimed for rigorous-mode metrics and reported for paper-mode ones.
+    C1-R is claimed for rigorous-mode metrics and reported for paper-mode ones. The check is
+    independent of the synthesis: the true non-polynomial functions, its own Jacobian.
+
+    Parameters
+    ----------
+    metric : ContractionMetric
+        The metric to check.
+    samples : int
+        Random points of X × Θ (× the ϑ-box for C1-R).
+    seed : int
+        Their seed.
+    chunk : int
+        Points evaluated at once (capped by memory).
+    max_structured : int
+        Corner and face points at most.
+
+    Returns
+    -------
+    VerificationReport
     """
     for name, v, low in (("samples", samples, 1), ("seed", seed, 0), ("chunk", chunk, 1)):
         if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < low:

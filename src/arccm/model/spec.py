@@ -19,6 +19,7 @@ import sympy
 
 from ..errors import SpecError
 from ..limits import exceeded, limit, read_bounded
+from . import toml_text
 from .coordinates import Coordinates
 from .expressions import CONSTANTS, FUNCTIONS, ExpressionError, parse
 from .options import MetricOptions, SynthesisOptions, check_options, is_number, read_options
@@ -27,7 +28,36 @@ from .surrogates import find as find_surrogates
 
 @dataclass
 class SystemSpec:
-    """A parsed, validated system spec."""
+    """A parsed, validated system spec (from :func:`load_spec`, :func:`parse_spec` or
+    :func:`arccm.System`).
+
+    Attributes
+    ----------
+    name, source : str
+        The system's name and where it came from (a file name, or ``System('name')``).
+    states, inputs : list of str
+        The state and input names, in order.
+    parameters : dict
+        ``{name: (low, high)}``: Θ.
+    dynamics : dict
+        ``{state: expression text}`` as given.
+    domain : dict
+        ``{state: (low, high)}``: X.
+    metric, synthesis : MetricOptions, SynthesisOptions
+        The ``[metric]`` and ``[synthesis]`` options (docs/spec.md).
+    raw : dict
+        The spec's data as read (what :meth:`to_toml` writes).
+    warnings : list of str
+        What reading it noticed (printed by the CLI).
+    reference, simulation : ReferenceSpec, SimulationOptions
+        The ``[reference]`` and ``[simulation]`` sections.
+    f, D, B : sympy.Matrix
+        ẋ = f(x) + D(x)θ + B u.
+    coordinates : Coordinates or None
+        z = T x when B acts on more than m rows.
+    transformed_by : Coordinates or None
+        On a spec already in z: the change it came from.
+    """
 
     name: str
     source: str
@@ -86,12 +116,28 @@ class SystemSpec:
         given = self.synthesis.estimation_error or {}
         return {t: min(given.get(t, hi - lo), hi - lo) for t, (lo, hi) in self.parameters.items()}
 
+    def to_toml(self) -> str:
+        """The spec as TOML text: ``load_spec`` of it gives this system back."""
+        return toml_text.dumps(self.raw)
+
     def drift(self, theta) -> sympy.Matrix:
-        """F_θ(x) = f(x) + D(x)θ for these θ (symbols or expressions, one per parameter)."""
+        """F_θ(x) = f(x) + D(x)θ for these θ.
+
+        Parameters
+        ----------
+        theta : sequence of sympy expressions
+            One per parameter (symbols, or expressions such as θ̂ + δ).
+        """
         return self.f + self.D * sympy.Matrix(list(theta)) if self.p else self.f
 
     def uncertain_term(self, theta) -> sympy.Matrix:
-        """D(x)θ for these θ (a zero column without parameters)."""
+        """D(x)θ for these θ (a zero column without parameters).
+
+        Parameters
+        ----------
+        theta : sequence of sympy expressions
+            One per parameter.
+        """
         return self.D * sympy.Matrix(list(theta)) if self.p else sympy.zeros(self.n, 1)
 
     @property
@@ -110,7 +156,22 @@ class SystemSpec:
 
 
 def load_spec(path: str | Path) -> SystemSpec:
-    """Read and validate a spec file."""
+    """Read and validate a spec file.
+
+    Parameters
+    ----------
+    path : str or Path
+        A TOML spec (docs/spec.md).
+
+    Returns
+    -------
+    SystemSpec
+
+    Raises
+    ------
+    SpecError
+        One line naming the file, the field and the fix.
+    """
     path = Path(path)
     source = path.name
     try:
@@ -134,7 +195,19 @@ def load_spec(path: str | Path) -> SystemSpec:
 
 
 def parse_spec(data: dict, source: str = "spec") -> SystemSpec:
-    """Validate a spec given as a dict (the TOML document) and extract f, D, B."""
+    """Validate a spec given as a dict (the TOML document) and extract f, D, B.
+
+    Parameters
+    ----------
+    data : dict
+        The spec's content, as ``tomllib`` reads it.
+    source : str
+        What the error messages call it.
+
+    Returns
+    -------
+    SystemSpec
+    """
     known = {
         "name",
         "states",

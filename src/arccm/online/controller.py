@@ -23,6 +23,19 @@ class ArccmController:
 
     With m_q = W(γ_q)⁻¹ γ_s,q from the geodesic, K γ_s = Y m_q, so
     u = u_d + Σ_q w_q Y_θ̂(γ_q) m_q.
+
+    Parameters
+    ----------
+    metric : ContractionMetric
+        The metric (C2 in its strong form: it defines Y).
+    degree : int
+        Chebyshev degree of the geodesic.
+    nodes : int, optional
+        Gauss–Legendre nodes of its quadrature (default ``degree + 2``).
+    tol : float
+        Optimality tolerance of the geodesic solve.
+    solver_class : type
+        The geodesic solver (default :class:`arccm.GeodesicSolver`).
     """
 
     name = "geodesic"
@@ -40,12 +53,36 @@ class ArccmController:
         self.decrease = np.nan  # Ė_model + 2λE of the last step (≤ 0: the nominal rate)
 
     def feedback(self, geo: Geodesic, theta_hat) -> np.ndarray:
-        """∫₀¹ K_θ̂(γ) γ_s ds by the geodesic's quadrature."""
+        """∫₀¹ K_θ̂(γ) γ_s ds by the geodesic's quadrature.
+
+        Parameters
+        ----------
+        geo : Geodesic
+            A solved geodesic from x_d to x.
+        theta_hat : array_like, shape (p,)
+            The current estimate θ̂.
+        """
         Q = self.metric.c1_terms(geo.points, theta_hat, W=geo.W, dW=geo.dW)
         Y = self.metric.y_from_terms(Q)
         return np.einsum("q,qmn,qn->m", geo.weights, Y, geo.m)
 
     def __call__(self, x, x_d, u_d, theta_hat) -> tuple[np.ndarray, Geodesic]:
+        """The control u and the geodesic it used (warm-started from the previous call).
+
+        Parameters
+        ----------
+        x, x_d : array_like, shape (n,)
+            The (measured) state and the reference state.
+        u_d : array_like, shape (m,)
+            The reference input.
+        theta_hat : array_like, shape (p,)
+            The current estimate θ̂.
+
+        Returns
+        -------
+        u : ndarray, shape (m,)
+        geodesic : Geodesic
+        """
         geo = self.geodesic.solve(self.metric.at(theta_hat), x_d, x)
         k = self.feedback(geo, theta_hat)
         a, b = first_variation(self.metric, geo, x, x_d, u_d, theta_hat)

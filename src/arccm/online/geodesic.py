@@ -41,6 +41,22 @@ class GeodesicSolver:
     """Minimum-energy curves for a dual metric ``metric`` with ``metric.W_dW(points)``.
 
     ``metric.W_dW`` maps (Q, n) points to W (Q, n, n) and ∂W/∂x (Q, n, n, n) (axis 1 = x_k).
+    The curve is a Chebyshev polynomial with fixed ends; its energy E = ∫₀¹ γ_sᵀ M γ_s ds is
+    minimised by BFGS, warm-started from the previous solve.
+
+    Parameters
+    ----------
+    n : int
+        The state dimension.
+    degree : int
+        Chebyshev degree of the curve.
+    nodes : int, optional
+        Gauss–Legendre nodes (default ``degree + 2``: exact for polynomial integrands of
+        degree 2·degree + 3).
+    tol : float
+        Tolerance on the gradient of E.
+    max_iter : int
+        BFGS iterations before the solve gives up (and falls back to the straight line).
     """
 
     def __init__(
@@ -101,7 +117,23 @@ class GeodesicSolver:
         return E, grad, (g_pts, g_s, m, speed, W, dW)
 
     def solve(self, metric, x_d, x, warm: bool = True) -> Geodesic:
-        """Geodesic from x_d to x; warm-starts from the previous call unless ``warm=False``."""
+        """Geodesic from x_d to x; warm-starts from the previous call unless ``warm=False``.
+
+        Parameters
+        ----------
+        metric : FrozenMetric
+            W at a fixed θ (``ContractionMetric.at(theta)``).
+        x_d, x : array_like, shape (n,)
+            The ends of the curve.
+        warm : bool
+            Start from the previous solution (extrapolated).
+
+        Returns
+        -------
+        Geodesic
+            Its coefficients, energy, node values and diagnostics (``fallback`` when the
+            straight line was used).
+        """
         x_d = np.asarray(x_d, dtype=float)
         x = np.asarray(x, dtype=float)
         c_line = self._line(x_d, x)

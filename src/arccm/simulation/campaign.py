@@ -23,7 +23,6 @@ import itertools
 import json
 import math
 import shlex
-import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -34,6 +33,7 @@ from ..cluster import dask_client
 from ..errors import ArccmError
 from ..files import write_atomic, write_json_atomic
 from ..limits import exceeded, limit
+from ..progress import bar, lines
 from .campaign_folder import (
     CAMPAIGN_FIGURES,
     Lock,
@@ -187,6 +187,7 @@ def run_campaign(
     serial: bool = False,
     run_function=None,
     progress=None,
+    verbose: bool = True,
 ) -> list[dict]:
     """Run (or finish, with ``resume``) a campaign; returns every record in run order.
 
@@ -196,7 +197,8 @@ def run_campaign(
     """
     from .options import check_metric, check_run_options
 
-    say = progress or (lambda s: print(s, file=sys.stderr, flush=True))
+    say = lines(progress, verbose)
+    runs_bar = bar(settings.runs, "campaign", "run", progress, verbose)
     fn = run_function or run_one
     if settings.runs > limit("campaign_runs"):
         raise ArccmError(exceeded("campaign_runs", settings.runs, "--runs"))
@@ -236,7 +238,10 @@ def run_campaign(
             write_json_atomic(manifest_path, expected)
             fresh = True
         try:
-            records = _resume_and_run(fn, metric, settings, path, workers, scheduler, serial, say)
+            with runs_bar:
+                records = _resume_and_run(
+                    fn, metric, settings, path, (workers, scheduler, serial), say, runs_bar
+                )
         except BaseException:
             if fresh and not path.exists():  # nothing ran (e.g. no scheduler): leave no trace
                 manifest_path.unlink()
@@ -244,7 +249,7 @@ def run_campaign(
     return records
 
 
-def _resume_and_run(fn, metric, settings, path, workers, scheduler, serial, say) -> list[dict]:
+def _resume_and_run(fn, metric, settings, path, where, say, runs_bar) -> list[dict]:
     """Read what runs.csv holds (repairing it), run the rest; every record in run order."""
     done = read_runs(path, settings.runs, say)
     beyond = sorted(i for i in done if i >= settings.runs)
@@ -262,13 +267,16 @@ def _resume_and_run(fn, metric, settings, path, workers, scheduler, serial, say)
         f"arccm campaign: {settings.runs} runs, {len(done)} recorded, {len(todo)} to go"
         + (f" ({len(lost)} lost before, run again)" if lost else "")
     )
-    records = _execute(fn, metric, settings, todo, path, workers, scheduler, serial, say)
+    runs_bar.update(len(done))
+    records = _execute(fn, metric, settings, todo, path, where, say, runs_bar)
     every = {**{i: r for i, (r, _) in done.items()}, **{r["run"]: r for r in records}}
     return [every[i] for i in sorted(every)]
 
 
-def _execute(fn, metric, settings, todo, path, workers, scheduler, serial, say) -> list[dict]:
-    """Run ``todo`` (serially or on Dask), appending each record to runs.csv as it arrives."""
+def _execute(fn, metric, settings, todo, path, where, say, runs_bar) -> list[dict]:
+    """Run ``todo`` (serially or on Dask, ``where`` = (workers, scheduler, serial)), appending
+    each record to runs.csv as it arrives."""
+    workers, scheduler, serial = where
     records = []
     t0 = time.perf_counter()
     failures = 0
@@ -280,6 +288,7 @@ def _execute(fn, metric, settings, todo, path, workers, scheduler, serial, say) 
         failures += rec["status"] != "ok"
         k = len(records)
         eta = (time.perf_counter() - t0) / k * (len(todo) - k)
+        runs_bar.update(1)
         say(f"  {k}/{len(todo)} runs done, {failures} not ok, ETA {eta:5.0f} s")
 
     if serial or not todo:

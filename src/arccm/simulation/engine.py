@@ -14,6 +14,7 @@ import numpy as np
 from ..model.dynamics import rk4
 from ..online.bounds import eb3_step, energy_bound, rho
 from ..online.controller import make_controller
+from ..progress import bar
 from .results import Run
 
 
@@ -37,6 +38,7 @@ class RunSetup:
     noise: float = 0.0
     seed: int = 0
     controller: str = "geodesic"
+    show_bar: bool = False  # a progress bar over the simulated time (arccm.progress)
 
     @property
     def steps(self) -> int:
@@ -99,6 +101,7 @@ def run(name: str, estimator, reference, setup: RunSetup) -> Run:
         estimator.begin(xm)
     wall0, next_report = time.perf_counter(), 1.0
     last = -1
+    progress_bar = bar(setup.t_final, f"simulate {name}", "s", verbose=setup.show_bar)
     for k in range(K + 1):
         u = _control_step(k, t[k], x, xm, estimator, reference, ctrl, rec, counts, setup)
         if u is None:  # the state, the reference or the geodesic diverged: stop
@@ -116,6 +119,9 @@ def run(name: str, estimator, reference, setup: RunSetup) -> Run:
                 f"E = {rec['E'][k]:.3e}, {time.perf_counter() - wall0:5.1f} s wall"
             )
             next_report += 1.0
+            progress_bar.update(1.0)
+    progress_bar.update(max(0.0, t[max(last, 0)] - (next_report - 1.0)))
+    progress_bar.close()
     if last < K:
         setup.say(f"  {name}: a value became non-finite at t = {t[last + 1]:.3f} s; the run stops")
     return _finish(name, t, rec, counts, estimator, setup, time.perf_counter() - wall0)
@@ -229,4 +235,5 @@ def _finish(name, t, rec: Recorder, counts: _Counts, est, setup: RunSetup, wall:
         decrease=rec["decrease"],
         rate_scale=metric.lam,
         series=rec.series,
+        names=metric.spec,
     )

@@ -206,6 +206,7 @@ class RunOptions:
     uncertified: bool = False
     checked: bool = False
     controller: str | None = None
+    verbose: bool = True
     window: tuple[float, float] = field(init=False, default=(0.0, 0.0))
     given_estimator_options: dict | None = field(init=False, default=None)
 
@@ -303,6 +304,7 @@ def prepare(metric: ContractionMetric, o: RunOptions, say) -> tuple[RunSetup, di
         noise=float(o.noise),
         seed=int(o.seed),
         controller=controller,
+        show_bar=o.verbose and o.progress is None,
     )
     return setup, settings
 

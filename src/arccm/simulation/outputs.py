@@ -10,42 +10,9 @@ from pathlib import Path
 import numpy as np
 
 from ..files import staged, write_atomic
-from .results import RUN_FIGURES
+from .results import RUN_FIGURES, run_columns
 
 FIGURES = ("energy.png", "energy.pdf", "states.png", "estimates.png")
-
-
-#: a run's series in a trajectory file: these before its state columns, EXTRA_SERIES (any
-#: per-step value the loop records, by its name in Run.series) after
-ENERGY_SERIES = ("E", "EB2", "EB3", "EB_online")
-EXTRA_SERIES = ("rho", "decrease")  # decrease: Ė + 2λE under the model at θ̂ (≤ 0: nominal)
-
-
-def _series_column(series: str, run: str, several: bool) -> str:
-    """A series' column: unsuffixed in a one-run file; in a file of several runs, suffixed with
-    the run's name — but the adaptive run's ``EB_online`` keeps the name of version 0.1."""
-    if not several or (run == "adaptive" and series == "EB_online"):
-        return series
-    return f"{series}_{run}"
-
-
-def run_columns(run, spec, several: bool = False) -> dict[str, np.ndarray]:
-    """One run's columns, named after the spec (``x1``, ``x1_d``, ``u``, ``theta1_hat``; the
-    frozen run's with suffix ``_frozen`` in a file of several runs)."""
-    suffix = f"_{run.name}" if several and run.name != "adaptive" else ""
-    cols = {_series_column(s, run.name, several): getattr(run, s) for s in ENERGY_SERIES}
-    for i, s in enumerate(spec.states):
-        cols[f"{s}{suffix}"] = run.x[:, i]
-        cols[f"{s}_d{suffix}"] = run.x_d[:, i]
-    for j, u in enumerate(spec.inputs):
-        cols[f"{u}{suffix}"] = run.u[:, j]
-    for i, t in enumerate(spec.parameters):
-        cols[f"{t}_hat{suffix}"] = run.theta_hat[:, i]
-        if run.set_lo is not None:
-            cols[f"{t}_lo{suffix}"] = run.set_lo[:, i]
-            cols[f"{t}_hi{suffix}"] = run.set_hi[:, i]
-    cols.update({_series_column(s, run.name, several): run.series[s] for s in EXTRA_SERIES})
-    return cols
 
 
 def trajectory_columns(result, aliases: bool = True) -> dict[str, np.ndarray]:

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..display import html_table
 from ..metric.contraction import ContractionMetric
 
 RTOL, ATOL = 1e-3, 1e-9  # E may exceed a bound by this much before it counts (ZOH, quadrature)
@@ -52,6 +53,21 @@ class Run:
     rate_scale: float = 0.0  # λ of the metric (for the tolerance of decrease_violations)
     #: every per-step value the loop recorded, by name (arccm.simulation.engine.Recorder)
     series: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    #: the spec's names (states, inputs, parameters) for the columns of to_dict()
+    names: object = field(default=None, repr=False)
+
+    def __repr__(self) -> str:
+        return (
+            f"Run({self.name!r}, {self.controller} controller, {self.estimator} estimator, "
+            f"{self.t.size} steps to t = {self.t[-1]:g} s, E(0) = {self.E[0]:.4g}, "
+            f"E(end) = {self.E[-1]:.4g}, {'ok' if self.ok else 'NOT ok'})"
+        )
+
+    def to_dict(self) -> dict[str, np.ndarray]:
+        """The run's per-step columns by name — ``t``, ``E``, ``EB2``, ``EB3``, ``EB_online``,
+        the states, ``<state>_d``, the inputs, ``<parameter>_hat``, ``rho``, ``decrease`` —
+        as in a one-run trajectory file: ``pandas.DataFrame(run.to_dict())``."""
+        return {"t": self.t, **run_columns(self, self.names)}
 
     def decrease_violations(self) -> int:
         """Steps where Ė > −2λE under the model beyond rounding (RTOL·2λE + ATOL)."""
@@ -81,6 +97,40 @@ class Run:
             and bool(np.isfinite(self.x).all())
             and bool(np.isfinite(self.u).all())
         )
+
+
+#: a run's series in a trajectory file: these before its state columns, EXTRA_SERIES (any
+#: per-step value the loop records, by its name in Run.series) after
+ENERGY_SERIES = ("E", "EB2", "EB3", "EB_online")
+EXTRA_SERIES = ("rho", "decrease")  # decrease: Ė + 2λE under the model at θ̂ (≤ 0: nominal)
+
+
+def _series_column(series: str, run: str, several: bool) -> str:
+    """A series' column: unsuffixed in a one-run file; in a file of several runs, suffixed with
+    the run's name — but the adaptive run's ``EB_online`` keeps the name of version 0.1."""
+    if not several or (run == "adaptive" and series == "EB_online"):
+        return series
+    return f"{series}_{run}"
+
+
+def run_columns(run, spec, several: bool = False) -> dict[str, np.ndarray]:
+    """One run's columns, named after the spec (``x1``, ``x1_d``, ``u``, ``theta1_hat``; the
+    frozen run's with suffix ``_frozen`` in a file of several runs). ``spec`` is anything with
+    the spec's ``states``, ``inputs`` and ``parameters``."""
+    suffix = f"_{run.name}" if several and run.name != "adaptive" else ""
+    cols = {_series_column(s, run.name, several): getattr(run, s) for s in ENERGY_SERIES}
+    for i, s in enumerate(spec.states):
+        cols[f"{s}{suffix}"] = run.x[:, i]
+        cols[f"{s}_d{suffix}"] = run.x_d[:, i]
+    for j, u in enumerate(spec.inputs):
+        cols[f"{u}{suffix}"] = run.u[:, j]
+    for i, t in enumerate(spec.parameters):
+        cols[f"{t}_hat{suffix}"] = run.theta_hat[:, i]
+        if run.set_lo is not None:
+            cols[f"{t}_lo{suffix}"] = run.set_lo[:, i]
+            cols[f"{t}_hi{suffix}"] = run.set_hi[:, i]
+    cols.update({_series_column(s, run.name, several): run.series[s] for s in EXTRA_SERIES})
+    return cols
 
 
 def _rate_used(run: Run, result: SimulationResult) -> float:
@@ -184,7 +234,17 @@ RUN_FIGURES = (
 
 @dataclass
 class SimulationResult:
-    """Both runs plus settings; ``.plot()`` draws the paper's figures."""
+    """Both runs plus settings; ``.plot()`` draws the paper's figures.
+
+    Attributes
+    ----------
+    runs : dict of str to Run
+        ``"adaptive"`` and/or ``"frozen"``.
+    metric : ContractionMetric
+        The metric simulated.
+    settings : dict
+        The run options, as ``summary.json`` records them.
+    """
 
     runs: dict[str, Run]
     metric: ContractionMetric
@@ -229,8 +289,39 @@ class SimulationResult:
         out["settings"] = self.settings
         return out
 
+    def __repr__(self) -> str:
+        runs = ", ".join(
+            f"{name}: max E/EB2 = {r.bound_ratio(r.EB2):.3f}" for name, r in self.runs.items()
+        )
+        return (
+            f"SimulationResult({self.metric.spec.name!r}, {runs}, {'ok' if self.ok else 'NOT ok'})"
+        )
+
+    def _repr_html_(self) -> str:
+        labelled = [f for f in RUN_FIGURES if f.label is not None]
+        rows = [
+            (f.label, *(f.fmt.format(f.of(r, self)) for r in self.runs.values())) for f in labelled
+        ]
+        title = f"SimulationResult: {self.metric.spec.name} ({'ok' if self.ok else 'NOT ok'})"
+        return html_table(title, rows, ("", *self.runs))
+
+    def to_records(self) -> list[dict]:
+        """One record per run and step (``run`` plus :meth:`Run.to_dict`'s columns):
+        ``pandas.DataFrame(result.to_records())``."""
+        out = []
+        for name, run in self.runs.items():
+            cols = run.to_dict()
+            keys = list(cols)
+            for k in range(run.t.size):
+                out.append({"run": name, **{key: _scalar(cols[key][k]) for key in keys}})
+        return out
+
     def plot(self):
         """(energy figure, states figure) as matplotlib Figures."""
         from .figures import energy_figure, states_figure
 
         return energy_figure(self), states_figure(self)
+
+
+def _scalar(v):
+    return float(v) if np.ndim(v) == 0 else v

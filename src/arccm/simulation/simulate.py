@@ -8,7 +8,6 @@ the reference from the current model θ̂(t)); the result is :mod:`.results`, wr
 
 from __future__ import annotations
 
-import sys
 from importlib import resources
 from pathlib import Path
 
@@ -19,6 +18,7 @@ from ..metric.contraction import ContractionMetric
 from ..online.bounds import rho
 from ..online.estimators import RunContext, make_estimator
 from ..online.geodesic import GeodesicSolver
+from ..progress import lines
 from . import engine
 from .options import RunOptions, prepare
 from .results import ATOL, RTOL, Run, SimulationResult
@@ -53,6 +53,7 @@ def simulate(
     uncertified: bool = False,
     checked: bool = False,
     controller: str | None = None,
+    verbose: bool = True,
 ) -> SimulationResult:
     """Simulate the adaptive controller and the frozen baseline on the spec's scenario.
 
@@ -79,13 +80,19 @@ def simulate(
     t_final, rate : float, optional
         Seconds simulated and control rate in Hz (RK4 with zero-order hold on u).
     reference_initial : dict, optional
-        x_d(0) of integrated reference states by name (``x2d0`` is ``{"x2": x2d0}``).
+        x_d(0) of integrated reference states by name.
+    x2d0 : float, optional
+        Shorthand for ``reference_initial={"x2": x2d0}`` (the paper's example).
     degree, nodes : int
         Chebyshev degree of the geodesic and its quadrature nodes (default degree + 2).
     adapt_start, adapt_end : float, optional
         Override the schedule's window.
+    controllers : tuple of str
+        The runs: ``"adaptive"`` (the estimator's θ̂) and/or ``"frozen"`` (θ̂ at the midpoint).
     progress : callable, optional
-        Receives lines of text (default: stderr).
+        Receives the progress lines (default: the ``arccm`` logger and a progress bar).
+    geodesic_solver : type
+        The geodesic solver class (default :class:`arccm.GeodesicSolver`).
     check_domain : bool
         False lets x(0) lie outside X (a warning instead of an error).
     uncertified : bool
@@ -97,9 +104,16 @@ def simulate(
     controller : str, optional
         The feedback law (:mod:`arccm.online.controller`): "geodesic" (u = u_d + ∫K γ_s ds) or
         "min-norm" (the pointwise min-norm feedback); default ``[simulation] controller``.
+    verbose : bool
+        Progress bars and INFO lines; False: silent (warnings still reach the logger).
+
+    Returns
+    -------
+    SimulationResult
+        One :class:`Run` per controller; ``.summary()``, ``.plot()``, ``.to_records()``.
     """
     o = RunOptions(**{k: v for k, v in locals().items() if k != "metric"})
-    say = progress or (lambda s: print(s, file=sys.stderr, flush=True))
+    say = lines(progress, verbose)
     o.fill_from(metric.spec)
     setup, settings = prepare(metric, o, say)
     say(

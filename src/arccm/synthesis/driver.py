@@ -3,17 +3,18 @@ returns the accepted metric with its certified figures (:func:`synthesize`)."""
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..display import html_table
 from ..errors import ArccmError, SynthesisFailed, printable
 from ..limits import check as check_limit
 from ..metric.contraction import ContractionMetric
 from ..model.options import PARAMETERS_AS, check_rates
 from ..model.spec import SystemSpec
+from ..progress import bar, lines
 from ..registry import MODES, SOLVERS
 from .acceptance import certified_bounds, judge
 from .base import Formulation, Parameters, Program
@@ -22,7 +23,28 @@ from .search import search
 
 @dataclass
 class SynthesisResult:
-    """What a synthesis did: the (λ, μ) search, solver figures, certificate check, timings."""
+    """What a synthesis did: the (λ, μ) search, solver figures, certificate check, timings.
+
+    Attributes
+    ----------
+    lam, mu, gamma : float
+        The certified λ, μ and γ of the accepted solve.
+    damping : float
+        The matched damping c.
+    status : str
+        The final solve's status ("optimal", ...).
+    search : list of dict
+        One record per solve: λ, μ, objective, status, accepted and why, iterations, times.
+    solver : dict
+        The final solve: solver name, status, iterations, the certified bounds and the
+        condition bound they give.
+    sos_certificate : dict
+        The check of every SOS certificate (constraints, certified, worst deficit, margins).
+    problem : dict
+        The program's size (PSD blocks, rows, decision variables).
+    timings : dict
+        Seconds: total, final solve and build.
+    """
 
     lam: float
     mu: float
@@ -36,6 +58,8 @@ class SynthesisResult:
     timings: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
+        """The record written to the metric file (everything but λ, μ, γ, c, which the file
+        holds at its top level)."""
         return {
             "status": self.status,
             "search": self.search,
@@ -52,6 +76,20 @@ class SynthesisResult:
             f"c={self.damping:.4g}, certified {c.get('certified')}/{c.get('constraints')}, "
             f"{self.timings.get('total_s', 0):.1f} s)"
         )
+
+    def _repr_html_(self) -> str:
+        c = self.sos_certificate
+        rows = [
+            ("lam", f"{self.lam:g}"),
+            ("mu", f"{self.mu:g}"),
+            ("gamma", f"{self.gamma:.5g}"),
+            ("condition bound", f"{self.solver.get('condition_bound', float('nan')):.4g}"),
+            ("matched damping c", f"{self.damping:.4g}"),
+            ("SOS certificates", f"{c.get('certified')}/{c.get('constraints')} checked"),
+            ("solves", len(self.search)),
+            ("time [s]", f"{self.timings.get('total_s', 0):.1f}"),
+        ]
+        return html_table(f"SynthesisResult ({self.status})", rows)
 
 
 # Solver tolerances: the margins are relative (a few % of the scale they protect, e.g. 3e-4 at
@@ -97,9 +135,10 @@ def synthesize(
     parameters_as: str | None = None,
     solver: str | None = None,
     adaptation_rate: float | None = None,
-    verbose: bool = False,
+    verbose: bool = True,
     progress=None,
     solver_options: dict | None = None,
+    solver_log: bool = False,
 ):
     """Synthesise an aRCCM for ``spec``; returns ``(ContractionMetric, SynthesisResult)``.
 
@@ -119,10 +158,21 @@ def synthesize(
     solver : {"clarabel", "scs"}, optional
     adaptation_rate : float, optional
         r = max Σ|θ̂̇ᵢ| for the joint (λ, μ) search (overrides the spec).
+    verbose : bool
+        A progress bar over the solves and INFO lines on the ``arccm`` logger; False: silent.
     progress : callable, optional
-        Receives lines of text (default: print to stderr).
+        Receives the progress lines instead (the CLI prints them).
     solver_options : dict, optional
         Passed to the backend (e.g. Clarabel settings).
+    solver_log : bool
+        Print the solver's own iteration log.
+
+    Returns
+    -------
+    metric : ContractionMetric
+        The certified metric (``metric.save(path)`` writes the coefficient file).
+    result : SynthesisResult
+        What the synthesis did.
 
     Raises
     ------
@@ -130,7 +180,7 @@ def synthesize(
         When no accepted solve exists (every certificate must check).
     """
     t_start = time.perf_counter()
-    say = progress or (lambda s: print(s, file=sys.stderr, flush=True))
+    say = lines(progress, verbose)
     opts = spec.synthesis
     lam = opts.lam if lam is None else lam
     mu = opts.mu if mu is None else mu
@@ -144,24 +194,13 @@ def synthesize(
         mu = 0.0  # no metric parameter: C3 is void
     form = formulation(spec, mode, parameters_as, grid, lam)
     _announce(spec, form, say)
-    session = _Session(spec, form, solver, solver_options, verbose, say)
-    lam, mu = search(
-        lambda lv, mv: session.attempt(lv, mv)[2].accepted,
-        lam,
-        mu,
-        opts.bisection_steps,
-        rate,
-        say,
-        spec.source,
-    )
-    mu = float(mu if not isinstance(mu, list) else mu[1])
-    program, res, verdict = session.attempt(float(lam), mu, final=True)
-    if not verdict.accepted:
-        raise SynthesisFailed(
-            f"{spec.source}: synthesis at lam = {lam:g}, mu = {mu:g} ({form.mode} mode) is not "
-            f"certified: {verdict.reason}; lower lam, raise mu, enlarge the degree or shrink the domain"
-        )
-    program, res, verdict = _refine_damping(session, float(lam), mu, (program, res, verdict))
+    searched = isinstance(lam, list) or isinstance(mu, list)
+    solves = (opts.bisection_steps + 2 if searched else 1) + (opts.damping_slack > 0)
+    session = _Session(spec, form, solver, solver_options, solver_log, say)
+    session.bar = bar(solves, "synthesize", "solve", progress, verbose)
+    with session.bar:
+        program, res, verdict, lam, mu = _search_and_solve(session, lam, mu, rate)
+        program, res, verdict = _refine_damping(session, lam, mu, (program, res, verdict))
     gamma = 1.0 / verdict.beta if verdict.beta is not None else 0.0
     z_of_x = spec.input_coordinates.transformed_by  # z = T x, or None
     w_lo, w_hi = certified_bounds(verdict, program, opts.w_lo, None if z_of_x is None else z_of_x.T)
@@ -185,6 +224,30 @@ def synthesize(
         f"gamma = {gamma:.5g}, c = {verdict.damping:.4g}"
     )
     return _metric(spec, form, program, res, verdict, result), result
+
+
+def _search_and_solve(session, lam, mu, rate):
+    """The (λ, μ) search, then the final solve at its result; a rejected final solve is a
+    :class:`SynthesisFailed`."""
+    spec, opts = session.spec, session.spec.synthesis
+    lam, mu = search(
+        lambda lv, mv: session.attempt(lv, mv)[2].accepted,
+        lam,
+        mu,
+        opts.bisection_steps,
+        rate,
+        session.say,
+        spec.source,
+    )
+    lam, mu = float(lam), float(mu if not isinstance(mu, list) else mu[1])
+    program, res, verdict = session.attempt(lam, mu, final=True)
+    if not verdict.accepted:
+        raise SynthesisFailed(
+            f"{spec.source}: synthesis at lam = {lam:g}, mu = {mu:g} ({session.form.mode} mode) "
+            f"is not certified: {verdict.reason}; lower lam, raise mu, enlarge the degree or "
+            "shrink the domain"
+        )
+    return program, res, verdict, lam, mu
 
 
 def _announce(spec, form, say) -> None:
@@ -217,6 +280,7 @@ class _Session:
         self.solver_settings = SOLVERS.get(solver).settings
         self.settings = {**self.solver_settings.get("defaults", {}), **(solver_options or {})}
         self.steps: list[dict] = []
+        self.bar = bar(0, "", "", progress=say)  # replaced by synthesize's bar
 
     def attempt(self, lv, mv, final=False, bound=None):
         """(program, result, verdict) of one solve at (λ, μ); ``bound`` caps the objective
@@ -289,6 +353,8 @@ class _Session:
                 "solve_s": round(res.output.solve_time, 3),
             }
         )
+        self.bar.update(1)
+        self.bar.set_postfix_str(f"lam={lv:.4g} {'accepted' if verdict.accepted else 'rejected'}")
         self.say(
             f"  step {len(self.steps)}: lam={lv:.4g} mu={mv:.4g} -> {res.status}, "
             f"{'accepted' if verdict.accepted else 'rejected'}: {verdict.reason} "

@@ -16,7 +16,6 @@ import copy
 import csv
 import io
 import math
-import sys
 import time
 from pathlib import Path
 
@@ -26,6 +25,7 @@ from ..cluster import dask_client
 from ..errors import ArccmError, printable
 from ..files import staged
 from ..limits import exceeded, limit
+from ..progress import lines
 
 COLUMNS = (
     "lam",
@@ -107,10 +107,19 @@ def best(rows: list[dict]) -> dict | None:
 
 
 def run_sweep(
-    spec, lams, out: Path, *, workers=None, scheduler=None, samples=100_000, seed=0, progress=None
+    spec,
+    lams,
+    out: Path,
+    *,
+    workers=None,
+    scheduler=None,
+    samples=100_000,
+    seed=0,
+    progress=None,
+    verbose: bool = True,
 ) -> list[dict]:
     """Solve every λ, write the metrics, the table and the figure; returns the rows."""
-    say = progress or (lambda s: print(s, file=sys.stderr, flush=True))
+    say = lines(progress, verbose)
     raw, source = spec.raw, spec.source
     say(
         f"arccm synthesize: {printable(spec.name)}: lam sweep over {len(lams)} values "

@@ -1,0 +1,151 @@
+"""Systems defined in Python: :func:`System` builds the same :class:`SystemSpec` a spec file
+gives, from strings or sympy expressions.
+
+A sympy expression is accepted when it is built from numbers, symbols, ``+ − * / **``, ``pi``
+and the functions a spec file may call (:data:`arccm.model.expressions.FUNCTIONS`); it is then
+printed as text and read by the same parser as a file, so the symbols must be the declared
+states, inputs and parameters (and ``t`` in a reference). Anything else — an ``Abs``, an
+undefined function, ``I``, ``oo`` — is a :class:`SpecError` naming the section and the key.
+"""
+
+from __future__ import annotations
+
+import numbers
+
+import sympy
+from sympy.printing.str import StrPrinter
+
+from ..errors import SpecError
+from .expressions import FUNCTIONS
+from .spec import SystemSpec, parse_spec
+
+_FUNCTION_CLASSES = tuple(f for f in FUNCTIONS.values() if isinstance(f, type))  # sqrt is a Pow
+_ALLOWED = (
+    sympy.Symbol,
+    sympy.Integer,
+    sympy.Rational,
+    sympy.Float,
+    sympy.Add,
+    sympy.Mul,
+    sympy.Pow,
+    type(sympy.pi),
+    type(sympy.E),
+)
+
+
+class _Printer(StrPrinter):
+    """Spec text: floats written to round-trip, e as exp(1)."""
+
+    def _print_Float(self, expr):
+        return repr(float(expr))
+
+    def _print_Exp1(self, expr):
+        return "exp(1)"
+
+
+#: sections whose values are expressions (a sympy number stays an expression there)
+_EXPRESSIONS = ("dynamics", "reference")
+
+
+def _text(value, source: str, field: str, key: str):
+    """A spec value from a string, a number or a sympy expression (checked)."""
+    if isinstance(value, str | bool) or value is None:
+        return value
+    if isinstance(value, numbers.Number) and not isinstance(value, sympy.Basic):
+        return float(value) if not isinstance(value, int) else value
+    if isinstance(value, sympy.Basic):
+        for node in sympy.preorder_traversal(value):
+            if not isinstance(node, _ALLOWED) and not isinstance(node, _FUNCTION_CLASSES):
+                raise SpecError(
+                    source,
+                    field,
+                    f"{key} holds {type(node).__name__} ({node}), which a spec cannot express; "
+                    f"use numbers, symbols, + - * / **, pi and {sorted(FUNCTIONS)}",
+                )
+        if value.is_number and field not in _EXPRESSIONS:
+            return float(value)
+        return _Printer().doprint(value)
+    if isinstance(value, list | tuple):
+        return [_text(v, source, field, key) for v in value]
+    if isinstance(value, dict):
+        return {_name(k): _text(v, source, field, f"{key}.{k}") for k, v in value.items()}
+    if hasattr(value, "tolist"):  # numpy scalars and arrays
+        return _text(value.tolist(), source, field, key)
+    raise SpecError(source, field, f"{key} = {value!r} is not a string, number or sympy expression")
+
+
+def _name(k) -> str:
+    return k.name if isinstance(k, sympy.Symbol) else k
+
+
+def System(
+    name: str,
+    states,
+    inputs,
+    parameters: dict | None = None,
+    dynamics: dict | None = None,
+    domain: dict | None = None,
+    metric: dict | None = None,
+    synthesis: dict | None = None,
+    reference: dict | None = None,
+    simulation: dict | None = None,
+) -> SystemSpec:
+    """A system spec from Python: the content of a spec file, section by section.
+
+    Parameters
+    ----------
+    name : str
+        The system's name.
+    states, inputs : list of str or sympy.Symbol
+        The state and input names, in order.
+    parameters : dict, optional
+        ``{name: (low, high)}``: the uncertain parameters θ and the box Θ.
+    dynamics : dict
+        ``{state: expression}``: ẋᵢ as a string or a sympy expression in the states, inputs
+        and parameters (affine in θ and u, constant B).
+    domain : dict
+        ``{state: (low, high)}``: the box X.
+    metric, synthesis, simulation : dict, optional
+        The ``[metric]``, ``[synthesis]`` and ``[simulation]`` options (docs/spec.md).
+    reference : dict, optional
+        ``{state or input: expression in t or number}`` (the spec's ``[reference]``).
+
+    Returns
+    -------
+    SystemSpec
+        Equivalent to the spec file :meth:`SystemSpec.to_toml` writes; accepted wherever a
+        spec is (:func:`arccm.synthesize`, ...).
+
+    Raises
+    ------
+    SpecError
+        For anything a spec file would be refused for, and for a sympy expression outside the
+        language of spec files.
+    """
+    source = f"System({name!r})"
+    data: dict = {
+        "name": name,
+        "states": [_name(s) for s in states],
+        "inputs": [_name(u) for u in inputs],
+    }
+    sections = {
+        "parameters": parameters,
+        "dynamics": dynamics,
+        "domain": domain,
+        "metric": metric,
+        "synthesis": synthesis,
+        "reference": reference,
+        "simulation": simulation,
+    }
+    for section, table in sections.items():
+        if table is None:
+            continue
+        if not isinstance(table, dict):
+            raise SpecError(source, section, "must be a dict")
+        data[section] = {
+            _name(k): _text(v, source, section, str(_name(k))) for k, v in table.items()
+        }
+    for state, rhs in (data.get("dynamics") or {}).items():
+        if isinstance(rhs, int | float) and not isinstance(rhs, bool):
+            data["dynamics"][state] = repr(rhs)  # a constant right-hand side, as text
+    return parse_spec(data, source)

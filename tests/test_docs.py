@@ -1,0 +1,85 @@
+"""The documentation is checked against the code: the README's Python block runs, the API
+reference builds without a warning, the file-format table matches what arccm writes and reads,
+and the tutorial notebooks execute on a fresh kernel."""
+
+import importlib.util
+import json
+import os
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _script(name):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_readme_python_block_runs(tmp_path, monkeypatch):
+    """The quick start's Python block, as printed, synthesises, verifies and simulates."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    blocks = re.findall(r"```python\n(.*?)```", (ROOT / "README.md").read_text(), re.S)
+    assert len(blocks) == 1
+    monkeypatch.chdir(tmp_path)
+    namespace = {}
+    exec(compile(blocks[0], "README.md", "exec"), namespace)  # noqa: S102 - our own README
+    assert namespace["report"].ok and namespace["sim"].ok
+    assert namespace["system"].to_toml().startswith('name = "quickstart"')
+
+
+def test_the_api_reference_builds_without_warnings(tmp_path):
+    problems = _script("api_docs").build(tmp_path)
+    assert problems == []
+    page = (tmp_path / "arccm.html").read_text()
+    for name in ("synthesize", "simulate", "System", "ContractionMetric", "verify"):
+        assert name in page
+    assert (tmp_path / "arccm" / "online" / "estimators.html").exists()
+
+
+def test_the_file_format_table_matches_the_files_and_the_reader():
+    from arccm.metric.file_format import REQUIRED
+    from arccm.simulation.simulate import packaged_metric_path
+
+    text = (ROOT / "docs" / "file-format.md").read_text()
+    rows = dict(re.findall(r"^\| `(\w+)` \| [^|]+ \| (yes|no) \|", text, re.M))
+    assert {k for k, req in rows.items() if req == "yes"} == set(REQUIRED)
+    files = [packaged_metric_path(), *sorted((ROOT / "examples").glob("*.metric.json"))]
+    for path in files:
+        keys = set(json.loads(Path(path).read_text()))
+        assert keys <= set(rows), f"{path.name}: undocumented keys {sorted(keys - set(rows))}"
+
+
+@pytest.mark.parametrize("name", ["quickstart", "pvtol"])
+def test_the_notebooks_run_on_a_fresh_kernel(name):
+    """Executed as a user would open them (cwd examples/); a cell that raises fails the test."""
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    path = ROOT / "examples" / f"{name}.ipynb"
+    nb = nbformat.read(path, as_version=4)
+    assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code"), "strip outputs"
+    env = {"MPLBACKEND": "Agg"}
+    old = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        client = nbclient.NotebookClient(
+            nb,
+            timeout=600,
+            kernel_name="python3",
+            resources={"metadata": {"path": str(path.parent)}},
+        )
+        client.execute()
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    errors = [o for c in nb.cells for o in c.get("outputs", []) if o.get("output_type") == "error"]
+    assert not errors
