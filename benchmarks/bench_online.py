@@ -1,4 +1,5 @@
-"""Online speed: warm geodesic solves and the 10 s closed-loop run, against a scipy baseline.
+"""Online speed: warm geodesic solves and the 10 s closed-loop run, against a scipy baseline,
+and the compiled backend (the generated C controller, arccm.codegen) beside the Python one.
 
 The baseline is the straightforward implementation: the same Chebyshev energy and analytic
 gradient, minimised by scipy.optimize.minimize(method="BFGS") warm-started from the previous
@@ -84,7 +85,12 @@ def simulation_table(metric, t_final, rate):
     rows = {}
     for name, cls in (("arccm", GeodesicSolver), ("scipy-BFGS", ScipyBFGSGeodesic)):
         r = simulate(
-            metric, t_final=t_final, rate=rate, progress=lambda s: None, geodesic_solver=cls
+            metric,
+            t_final=t_final,
+            rate=rate,
+            progress=lambda s: None,
+            geodesic_solver=cls,
+            backend="python",
         )
         s = r.summary()
         rows[name] = s["wall_s"]
@@ -123,6 +129,46 @@ def estimator_table(metric, steps=5000):
     print(f"estimator / geodesic: {100 * e / g:.1f} %")
 
 
+def backend_table(metric, t_final, rate, steps=2000):
+    """Per-step cost of the two backends in one run: the controller call alone (a tracking
+    sequence, warm-started), then the whole closed loop (plant, reference, estimator, bounds)."""
+    from arccm.codegen.compiled import CompiledController, compiler, supported_controller
+    from arccm.online.controller import make_controller
+
+    if compiler() is None:
+        print("\nbackends: no C compiler here; only the python backend runs")
+        return
+    name = supported_controller(metric)
+    spec = metric.spec
+    X = np.array([spec.domain[s] for s in spec.states])
+    th = np.array([np.mean(spec.parameters[t]) for t in spec.parameters])
+    centre, half = X.mean(axis=1), 0.3 * (X[:, 1] - X[:, 0]) / 2
+    path = [centre + half * np.sin(1e-3 * k + np.arange(spec.n)) for k in range(steps)]
+    u_d = np.zeros(spec.m)
+    per = {}
+    for backend, ctrl in (
+        ("python", make_controller(name, metric)),
+        ("compiled", CompiledController(metric, name)),
+    ):
+        times = []
+        for k in range(steps):
+            t0 = time.perf_counter()
+            ctrl(path[k], centre, u_d, th)
+            times.append(time.perf_counter() - t0)
+        per[backend] = 1e6 * np.median(times)
+    loop = {}
+    for backend in ("python", "compiled"):
+        r = simulate(metric, t_final=t_final, rate=rate, verbose=False, backend=backend)
+        loop[backend] = 1e6 * r.summary()["adaptive"]["wall_s"] / (t_final * rate)
+    print(f"\nbackends ({name} controller): median per step, microseconds")
+    print(f"{'':<28} {'python':>10} {'compiled':>10} {'ratio':>7}")
+    for label, d in (("controller call", per), ("closed loop (adaptive run)", loop)):
+        print(
+            f"{label:<28} {d['python']:>10.1f} {d['compiled']:>10.1f} "
+            f"{d['python'] / d['compiled']:>6.1f}x"
+        )
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("metric", nargs="?", default=str(packaged_metric_path()))
@@ -134,6 +180,7 @@ def main():
     geodesic_table(metric, args.degrees)
     estimator_table(metric)
     simulation_table(metric, args.t_final, args.rate)
+    backend_table(metric, args.t_final, args.rate)
 
 
 if __name__ == "__main__":

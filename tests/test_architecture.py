@@ -16,9 +16,10 @@ ALLOWED = {
     "metric": {"model", "sos"},
     "synthesis": {"model", "sos", "metric"},
     "online": {"model", "metric"},
-    "simulation": {"model", "metric", "online"},
-    "cli": {"model", "sos", "metric", "synthesis", "online", "simulation", "package"},
-    "package": {"model", "sos", "metric", "synthesis", "online", "simulation", "cli"},
+    "codegen": {"model", "metric", "online"},
+    "simulation": {"model", "metric", "online", "codegen"},
+    "cli": {"model", "sos", "metric", "synthesis", "online", "codegen", "simulation", "package"},
+    "package": {"model", "sos", "metric", "synthesis", "online", "codegen", "simulation", "cli"},
 }
 
 

@@ -173,3 +173,21 @@ def test_simulate_and_campaign_files_share_one_column_rule(short_run):
         )
         assert np.array_equal(both[twin], values, equal_nan=True), name
     assert np.array_equal(both["E_frozen"], short_run["frozen"].E)
+
+
+def test_the_backend_defaults_to_compiled_only_where_a_compiler_exists(monkeypatch):
+    """Without a C compiler the default is python and asking for compiled is a clear error."""
+    import arccm.codegen.compiled as compiled
+    from arccm.errors import ArccmError
+    from arccm.online.geodesic import GeodesicSolver
+    from arccm.simulation.options import resolve_backend
+
+    monkeypatch.setattr(compiled, "compiler", lambda: None)
+    assert resolve_backend(None) == "python"
+    with pytest.raises(ArccmError, match="needs a C compiler"):
+        resolve_backend("compiled")
+    monkeypatch.setattr(compiled, "compiler", lambda: "cc")
+    assert resolve_backend(None) == "compiled"
+    assert resolve_backend(None, type("Mine", (GeodesicSolver,), {})) == "python"
+    with pytest.raises(ArccmError, match="not one of"):
+        resolve_backend("fortran")

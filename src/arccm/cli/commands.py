@@ -205,6 +205,7 @@ def cmd_simulate(args) -> int:
         uncertified=args.uncertified,
         controller=args.controller,
         progress=print_line,
+        backend=args.backend,
     )
     written = write_outputs(result, out, figures=not args.no_figures)
     print(format_table(result.summary()))
@@ -241,6 +242,7 @@ def cmd_campaign(args) -> int:
         trajectories=str((out / "trajectories").resolve()) if args.keep_trajectories else None,
         uncertified=args.uncertified,
         controller=args.controller,
+        backend=args.backend,
     )
     records = run_campaign(
         metric,
@@ -271,3 +273,20 @@ def cmd_campaign(args) -> int:
         print(f"    replay: {replay_command(path, settings, r, metric.spec)}")
     print(f"wrote {out}/: runs.csv, summary.json, campaign.png")
     return 1 if bad else 0
+
+
+def cmd_export(args) -> int:
+    from ..codegen.compiled import compiler, export_c
+    from ..metric.contraction import load_metric
+
+    metric = load_metric(args.metric)
+    if not metric.certified:
+        raise ArccmError(
+            f"{args.metric}: the metric is uncertified ({metric.uncertified}); re-run "
+            "'arccm synthesize' before exporting its controller"
+        )
+    written = export_c(metric, Path(args.out), args.controller)
+    print(f"wrote {', '.join(str(p) for p in written)} ({metric.spec.name}, C99)")
+    if compiler() is None:
+        print("arccm: note: no C compiler found here to check them", file=sys.stderr)
+    return 0

@@ -209,6 +209,27 @@ def _simulate_arguments(ap) -> None:
         action="store_true",
         help="run a metric whose file fails its digest or spot check (the summary says so)",
     )
+    _backend_argument(ap)
+
+
+def _backend_argument(ap) -> None:
+    ap.add_argument(
+        "--backend",
+        choices=["compiled", "python"],
+        help="the controller's implementation: the generated C code, compiled once per metric "
+        "(default where a C compiler exists), or the Python one",
+    )
+
+
+def _export_arguments(ap) -> None:
+    ap.add_argument("metric", help="coefficient file written by 'arccm synthesize'")
+    ap.add_argument("--lang", choices=["c"], default="c", help="the language generated")
+    ap.add_argument("-o", "--out", required=True, help="folder for arccm_controller.h and .c")
+    ap.add_argument(
+        "--controller",
+        choices=CONTROLLERS.names(),
+        help="the feedback law (default: the one the metric supports)",
+    )
 
 
 def _campaign_arguments(ap) -> None:
@@ -247,6 +268,7 @@ def _campaign_arguments(ap) -> None:
         action="store_true",
         help="also write each run's trajectory to OUT/trajectories/run_<i>.csv",
     )
+    _backend_argument(ap)
 
 
 #: the subcommands: name, help, its arguments, what runs it
@@ -274,5 +296,11 @@ COMMANDS = (
         "Monte Carlo over Theta and initial states on a Dask cluster",
         _campaign_arguments,
         commands.cmd_campaign,
+    ),
+    (
+        "export",
+        "the metric's controller as dependency-free C (arccm_controller.h/.c)",
+        _export_arguments,
+        commands.cmd_export,
     ),
 )

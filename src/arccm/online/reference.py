@@ -38,19 +38,10 @@ class SpecReference:
                 f"{spec.source}: the spec has no [reference]; add one (x_d per state) or pass "
                 "reference= to arccm.simulate"
             )
-        from ..model.dynamics import Dynamics
-
         self.spec, ref = spec, spec.reference
-        self.dyn = Dynamics(spec)
         th = [sympy.Symbol(t) for t in spec.parameters]
-        args = [TIME, *th]
         self.pre = [spec.states.index(s) for s in ref.prescribed]
-        exprs = list(ref.prescribed.values())
-        self._e = _vector(exprs, args)
-        self._e_t = _vector([sympy.diff(e, TIME) for e in exprs], args)
-        self._e_th = [_vector([sympy.diff(e, t) for e in exprs], args) for t in th]
         self.given = [spec.inputs.index(u) for u in ref.given_inputs]
-        self._u = _vector(list(ref.given_inputs.values()), args)
         self.integ = [spec.states.index(s) for s in ref.integrated]
         self.solved = [spec.inputs.index(u) for u in ref.solved_inputs]
         self.solved_rows = [spec.states.index(s) for s in ref.solved_rows]
@@ -59,8 +50,57 @@ class SpecReference:
             if self.solved
             else None
         )
-        self.B = self.dyn.B
+        self.B = np.array(spec.B, dtype=float)
+        self._rhs = self._integrated_rhs(spec, th)
+        self._out = self._output_terms(spec, th)
         self.reset()
+
+    def _output_terms(self, spec, th):
+        """One function of (t, z, θ̂) giving, stacked: the prescribed x_d, the given u_d, ∂_t and
+        each ∂_θ̂ᵢ of the prescribed states, and F at the solved rows (one call per step)."""
+        ref = spec.reference
+        x = sympy.symbols(spec.states)
+        z = [sympy.Dummy(f"z{i}") for i in self.integ]
+        exprs = list(ref.prescribed.values())
+        sub = {x[i]: z[k] for k, i in enumerate(self.integ)}
+        sub.update({x[spec.states.index(s)]: e for s, e in ref.prescribed.items()})
+        F = spec.drift(th)
+        parts = [
+            exprs,
+            list(ref.given_inputs.values()),
+            [sympy.diff(e, TIME) for e in exprs],
+            *([sympy.diff(e, v) for e in exprs] for v in th),
+            [F[r].xreplace(sub) for r in self.solved_rows] if self.solved else [],
+        ]
+        sizes = [len(q) for q in parts]
+        flat = [e for q in parts for e in q]
+        fn = sympy.lambdify([TIME, *z, *th], flat, modules="numpy") if flat else None
+        cuts = np.cumsum(sizes)[:-1]
+
+        def terms(tt, zz, thh):
+            values = np.array(fn(tt, *zz, *thh), dtype=float) if fn else np.zeros(0)
+            return np.split(np.broadcast_to(values, (sum(sizes),)), cuts)
+
+        return terms
+
+    def _integrated_rhs(self, spec, th):
+        """ż of the integrated states as one function of (t, z, θ̂): their rows of F + B u with
+        the prescribed states and the given inputs substituted (one call per RK4 stage)."""
+        if not self.integ:
+            return None
+        ref = spec.reference
+        x = sympy.symbols(spec.states)
+        z = [sympy.Dummy(f"z{i}") for i in self.integ]
+        sub = {x[i]: z[k] for k, i in enumerate(self.integ)}
+        sub.update({x[spec.states.index(s)]: e for s, e in ref.prescribed.items()})
+        u = {spec.inputs.index(name): e for name, e in ref.given_inputs.items()}
+        F = spec.drift(th)
+        rows = [
+            F[i].xreplace(sub) + sum(spec.B[i, j] * u[j] for j in u if spec.B[i, j] != 0)
+            for i in self.integ
+        ]
+        fn = sympy.lambdify([TIME, *z, *th], rows, modules="numpy")
+        return lambda tt, zz, thh: np.array(fn(tt, *zz, *thh), dtype=float)
 
     def reset(self, initial: dict | None = None) -> None:
         values = dict(self.spec.reference.integrated)
@@ -72,28 +112,21 @@ class SpecReference:
             values[k] = float(v)
         self.z = np.array([values[self.spec.states[i]] for i in self.integ], dtype=float)
 
-    def _state(self, t, theta_hat, z):
-        x = np.empty(self.spec.n)
-        x[self.pre] = self._e(t, *theta_hat)
-        x[self.integ] = z
-        return x
-
-    def _given_u(self, t, theta_hat):
-        u = np.zeros(self.spec.m)
-        u[self.given] = self._u(t, *theta_hat)
-        return u
-
     def output(self, t, theta_hat, theta_hat_dot):
         th = np.asarray(theta_hat, dtype=float)
-        x = self._state(t, th, self.z)
-        u = self._given_u(t, th)
+        p = self.spec.p
+        pre, given, e_t, *rest = self._out(t, self.z, th)
+        e_th, F_solved = rest[:p], rest[p]
+        x = np.empty(self.spec.n)
+        x[self.pre] = pre
+        x[self.integ] = self.z
+        u = np.zeros(self.spec.m)
+        u[self.given] = given
         if self.solved:
-            F = self.dyn.drift_point(x, th) + self.B @ u
-            xdot = self._e_t(t, *th) + sum(
-                thd * d(t, *th) for thd, d in zip(theta_hat_dot, self._e_th, strict=True)
-            )
+            xdot = e_t + sum(thd * d for thd, d in zip(theta_hat_dot, e_th, strict=True))
             rows = dict(zip(self.pre, xdot, strict=True))
-            need = np.array([rows[r] - F[r] for r in self.solved_rows])
+            Bu = self.B @ u
+            need = np.array([rows[r] - F_solved[k] - Bu[r] for k, r in enumerate(self.solved_rows)])
             u[self.solved] = self._solve @ need
         return x, u
 
@@ -101,17 +134,4 @@ class SpecReference:
         if not self.integ:
             return
         th = np.asarray(theta_hat, dtype=float)
-
-        def f(tt, z):
-            x = self._state(tt, th, z)
-            return (self.dyn.drift_point(x, th) + self.B @ self._given_u(tt, th))[self.integ]
-
-        self.z = rk4(f, t, self.z, h)
-
-
-def _vector(exprs, args):
-    """f(t, *θ) -> array of the expressions' values."""
-    if not exprs:
-        return lambda *a: np.zeros(0)
-    fn = sympy.lambdify(args, exprs, modules="numpy")
-    return lambda *a: np.array(fn(*a), dtype=float)
+        self.z = rk4(lambda tt, z: self._rhs(tt, z, th), t, self.z, h)

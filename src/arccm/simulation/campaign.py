@@ -62,6 +62,7 @@ class Settings:
     trajectories: str | None = None  # a folder: each run's trajectory as run_<i>.csv
     uncertified: bool = False  # run a metric that is not certified (simulate's --uncertified)
     controller: str | None = None  # the feedback law (default: the spec's [simulation] one)
+    backend: str | None = None  # the controller's: compiled or python (default: compiled if cc)
 
 
 def sample(spec, settings: Settings, i: int) -> dict:
@@ -106,6 +107,7 @@ def run_one(metric, settings: Settings, i: int) -> dict:
             uncertified=settings.uncertified,
             checked=True,
             controller=settings.controller,
+            backend=settings.backend,
         )
         a = result.summary()["adaptive"]
         run = result["adaptive"]
@@ -173,6 +175,8 @@ def replay_command(metric_path, settings: Settings, rec: dict, spec) -> str:
         parts += ["--uncertified"]
     if settings.controller:
         parts += ["--controller", settings.controller]
+    if settings.backend:
+        parts += ["--backend", settings.backend]
     return shlex.join(parts)
 
 
@@ -195,7 +199,8 @@ def run_campaign(
     :func:`run_one` (e.g. to inject a failure in a test). Every option and the metric are
     checked before a cluster starts.
     """
-    from .options import check_metric, check_run_options
+    from ..codegen.compiled import build
+    from .options import check_metric, check_run_options, resolve_backend
 
     say = lines(progress, verbose)
     runs_bar = bar(settings.runs, "campaign", "run", progress, verbose)
@@ -206,7 +211,7 @@ def run_campaign(
         raise ArccmError(exceeded("workers", workers, "--workers"))
     if not (math.isfinite(settings.x0_radius) and settings.x0_radius >= 0):
         raise ArccmError(f"x0_radius = {settings.x0_radius!r} must be a finite number >= 0")
-    check_run_options(
+    *_, controller = check_run_options(
         metric,
         t_final=settings.t_final,
         rate=settings.rate,
@@ -218,6 +223,8 @@ def run_campaign(
         controller=settings.controller,
     )
     check_metric(metric, uncertified=settings.uncertified)
+    if resolve_backend(settings.backend) == "compiled":
+        build(metric, controller)  # once, into the cache every worker loads it from
     out.mkdir(parents=True, exist_ok=True)
     path, manifest_path = out / "runs.csv", out / "campaign.json"
     expected = manifest(metric, settings)

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..codegen.compiled import CompiledController
 from ..model.dynamics import rk4
 from ..online.bounds import eb3_step, energy_bound, rho
 from ..online.controller import make_controller
@@ -39,6 +40,7 @@ class RunSetup:
     seed: int = 0
     controller: str = "geodesic"
     show_bar: bool = False  # a progress bar over the simulated time (arccm.progress)
+    backend: str = "python"  # the controller's: "python" or "compiled" (arccm.codegen)
 
     @property
     def steps(self) -> int:
@@ -76,13 +78,16 @@ def run(name: str, estimator, reference, setup: RunSetup) -> Run:
     """One closed-loop run of ``setup`` with this estimator and reference."""
     metric, h, K = setup.metric, 1.0 / setup.rate, setup.steps
     dyn = metric.dynamics
-    ctrl = make_controller(
-        setup.controller,
-        metric,
-        degree=setup.degree,
-        nodes=setup.nodes,
-        solver_class=setup.solver_class,
-    )
+    if setup.backend == "compiled":  # the generated C controller (arccm.codegen)
+        ctrl = CompiledController(metric, setup.controller, setup.degree, setup.nodes)
+    else:
+        ctrl = make_controller(
+            setup.controller,
+            metric,
+            degree=setup.degree,
+            nodes=setup.nodes,
+            solver_class=setup.solver_class,
+        )
     rng = np.random.default_rng([setup.seed, 0 if name == "adaptive" else 1])
 
     def measure(xx):
@@ -109,7 +114,10 @@ def run(name: str, estimator, reference, setup: RunSetup) -> Run:
         last = k
         if k == K or not np.all(np.isfinite(u)):
             break
-        x = rk4(lambda tt, xx, u=u: plant(tt, xx, u), t[k], x, h)
+        if setup.backend == "compiled":
+            x = ctrl.plant_step(x, u, setup.theta_true, h)
+        else:
+            x = rk4(lambda tt, xx, u=u: plant(tt, xx, u), t[k], x, h)
         reference.advance(t[k], h, rec["theta_hat"][k])
         xm = measure(x)
         estimator.step(t[k], h, xm, u)

@@ -207,6 +207,7 @@ class RunOptions:
     checked: bool = False
     controller: str | None = None
     verbose: bool = True
+    backend: str | None = None
     window: tuple[float, float] = field(init=False, default=(0.0, 0.0))
     given_estimator_options: dict | None = field(init=False, default=None)
 
@@ -280,6 +281,7 @@ def prepare(metric: ContractionMetric, o: RunOptions, say) -> tuple[RunSetup, di
         "seed": o.seed,
         "controller": controller,
         "integrator": "RK4, zero-order hold",
+        "backend": resolve_backend(o.backend, o.geodesic_solver),
         "metric_file": metric.record.get("source_file", ""),
         "certified": metric.certified and metric.spot_check.ok,
         "uncertified_reason": metric.uncertified
@@ -305,8 +307,28 @@ def prepare(metric: ContractionMetric, o: RunOptions, say) -> tuple[RunSetup, di
         seed=int(o.seed),
         controller=controller,
         show_bar=o.verbose and o.progress is None,
+        backend=settings["backend"],
     )
     return setup, settings
+
+
+BACKENDS = ("compiled", "python")
+
+
+def resolve_backend(backend: str | None, solver_class=GeodesicSolver) -> str:
+    """The controller's backend: as asked, or compiled where a C compiler exists (and the
+    geodesic solver is arccm's own), python otherwise."""
+    from ..codegen.compiled import compiler
+
+    if backend is None:
+        return "compiled" if compiler() and solver_class is GeodesicSolver else "python"
+    if backend not in BACKENDS:
+        raise ArccmError(f"backend {backend!r} is not one of {list(BACKENDS)}")
+    if backend == "compiled" and compiler() is None:
+        raise ArccmError("--backend compiled needs a C compiler (cc, gcc or clang, or $CC)")
+    if backend == "compiled" and solver_class is not GeodesicSolver:
+        raise ArccmError("a custom geodesic_solver runs in the python backend only")
+    return backend
 
 
 def _midpoint(spec) -> np.ndarray:

@@ -279,6 +279,7 @@ class SimulationResult:
             "lam_convention": "distance rate; energy decays at 2*lam",
             "tolerance": {"rtol": RTOL, "atol": ATOL},
             "ok": self.ok,
+            "backend": self.settings.get("backend", "python"),
         }
         for name, run in self.runs.items():
             out[name] = {f.key: f.of(run, self) for f in RUN_FIGURES}

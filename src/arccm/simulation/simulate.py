@@ -54,6 +54,7 @@ def simulate(
     checked: bool = False,
     controller: str | None = None,
     verbose: bool = True,
+    backend: str | None = None,
 ) -> SimulationResult:
     """Simulate the adaptive controller and the frozen baseline on the spec's scenario.
 
@@ -106,6 +107,10 @@ def simulate(
         "min-norm" (the pointwise min-norm feedback); default ``[simulation] controller``.
     verbose : bool
         Progress bars and INFO lines; False: silent (warnings still reach the logger).
+    backend : {"compiled", "python"}, optional
+        The controller's implementation: the generated C code (:mod:`arccm.codegen`, compiled
+        once per metric and cached) or the Python one; default compiled where a C compiler
+        exists. ``summary.json`` records which ran.
 
     Returns
     -------

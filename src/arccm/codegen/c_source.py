@@ -1,0 +1,230 @@
+"""The controller of a metric file as dependency-free C99 (``arccm export METRIC --lang c``).
+
+The generated ``arccm_controller.c`` evaluates W_θ(x) from the file's coefficients, the true
+dynamics F, A = ∂F/∂x and D from the embedded spec (sympy's C printer), solves the geodesic
+exactly as :class:`arccm.GeodesicSolver` does (Chebyshev curve, Gauss–Legendre nodes, BFGS with
+the same line search, warm start with linear extrapolation, fallback to the straight line),
+and applies the feedback the metric supports: the geodesic integral u = u_d + Σ_q w_q Y(γ_q) m_q
+(strong C2) or the pointwise min-norm law (weak C2). It includes only ``<math.h>`` and
+``<string.h>``, and allocates nothing: contexts come from a fixed pool.
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+
+import numpy as np
+import sympy
+
+from ..metric.file_format import digest
+from ..online.geodesic import GeodesicSolver
+from ..version import __version__
+
+POOL = 8  # contexts arccm_new can hand out at once
+#: arccm_control's status bits (0: the geodesic converged)
+STATUS = {
+    "ARCCM_NOT_CONVERGED": 1,  # BFGS stopped early; the curve still beats the straight line
+    "ARCCM_FALLBACK": 2,  # the straight line was used (the solve failed or did not beat it)
+    "ARCCM_OUTSIDE": 4,  # x, x_d or theta_hat lies outside X x Theta (not certified there)
+    "ARCCM_NOT_FINITE": 8,  # a non-finite input or result; u is u_d
+}
+
+
+def _array(name: str, values, ctype: str = "double") -> str:
+    flat = np.asarray(values, dtype=float if ctype == "double" else int).ravel()
+    size = max(flat.size, 1)
+    body = ", ".join(repr(float(v)) if ctype == "double" else str(int(v)) for v in flat) or "0"
+    return f"static const {ctype} {name}[{size}] = {{{body}}};"
+
+
+def _dynamics(spec) -> str:
+    """F_θ(x) (n), A_θ(x) = ∂F/∂x (n×n, row-major) and D(x) (n×p) as one C function."""
+    x, th = spec.symbols
+    F = spec.drift(th)
+    A = F.jacobian(sympy.Matrix(x))
+    D = spec.D if spec.p else sympy.zeros(spec.n, 0)
+    exprs = list(F) + list(A) + list(D)
+    names = {s: sympy.Symbol(f"x[{i}]") for i, s in enumerate(x)}
+    names.update({t: sympy.Symbol(f"th[{j}]") for j, t in enumerate(th)})
+    # C99 has no sech: 1/cosh
+    exprs = [sympy.sympify(e).replace(sympy.sech, lambda a: 1 / sympy.cosh(a)) for e in exprs]
+    exprs = [e.xreplace(names) for e in exprs]
+    temps, reduced = sympy.cse(exprs, symbols=sympy.numbered_symbols("t"))
+    lines = [f"    const double {t} = {sympy.ccode(e, standard='c99')};" for t, e in temps]
+    n, p = spec.n, spec.p
+    targets = [f"F[{i}]" for i in range(n)]
+    targets += [f"A[{i * n + j}]" for i in range(n) for j in range(n)]
+    targets += [f"D[{i * p + j}]" for i in range(n) for j in range(p)]
+    lines += [
+        f"    {t} = {sympy.ccode(e, standard='c99')};"
+        for t, e in zip(targets, reduced, strict=True)
+    ]
+    body = "\n".join(lines)
+    return (
+        "/* F = f(x) + D(x) th, A = dF/dx, D(x): the spec's true dynamics */\n"
+        "static void dynamics(const double *x, const double *th, double *F, double *A, "
+        "double *D) {\n    (void)th; (void)D;\n" + body + "\n}\n"
+    )
+
+
+def _drift(spec) -> str:
+    """F_θ(x) alone (the plant's right-hand side without u)."""
+    x, th = spec.symbols
+    names = {s: sympy.Symbol(f"x[{i}]") for i, s in enumerate(x)}
+    names.update({t: sympy.Symbol(f"th[{j}]") for j, t in enumerate(th)})
+    exprs = [
+        sympy.sympify(e).replace(sympy.sech, lambda a: 1 / sympy.cosh(a)).xreplace(names)
+        for e in spec.drift(th)
+    ]
+    temps, reduced = sympy.cse(exprs, symbols=sympy.numbered_symbols("t"))
+    lines = [f"    const double {t} = {sympy.ccode(e, standard='c99')};" for t, e in temps]
+    lines += [f"    F[{i}] = {sympy.ccode(e, standard='c99')};" for i, e in enumerate(reduced)]
+    return (
+        "static void drift(const double *x, const double *th, double *F) {\n    (void)th;\n"
+        + "\n".join(lines)
+        + "\n}\n"
+    )
+
+
+def _metric_tables(metric) -> str:
+    """W's monomials and coefficients, grouped for the frozen evaluation at one θ."""
+    n, p = metric.n, metric.p
+    exps = np.asarray(metric.exps)
+    x_exps, index = np.unique(exps[:, :n], axis=0, return_inverse=True)
+    used = [j for j in range(n) if x_exps[:, j].any()]
+    return "\n".join(
+        [
+            f"#define T_TERMS {len(exps)}",
+            f"#define TX_TERMS {len(x_exps)}",
+            f"#define MAXDEG {int(exps.max()) if exps.size else 0}",
+            _array("W_COEF", metric.coefficients.reshape(len(exps), n * n)),
+            _array("TH_EXP", exps[:, n:] if p else np.zeros((len(exps), 1)), "int"),
+            _array("X_EXP", x_exps, "int"),
+            _array("TERM_X", index.ravel(), "int"),
+            f"#define NUSED {len(used)}",
+            _array("USED", used or [0], "int"),  # the states W depends on
+        ]
+    )
+
+
+def _geodesic_tables(solver: GeodesicSolver) -> str:
+    return "\n".join(
+        [
+            f"#define DEG {solver.N}",
+            f"#define QN {solver.w.size}",
+            f"#define NZC {solver.Z.shape[1]}",
+            _array("WQ", solver.w),
+            _array("CHV", solver.cheb_values),
+            _array("CHS", solver.cheb_slopes),
+            _array("VZ", solver.values_Z),
+            _array("SZ", solver.slopes_Z),
+            _array("ZM", solver.Z),
+        ]
+    )
+
+
+def _controller_tables(metric, controller: str) -> str:
+    spec = metric.spec
+    coords = spec.coordinates
+    lines = [
+        f"#define LAM {metric.lam!r}",
+        f"#define BETA {metric.beta!r}",
+        f"#define DAMPING {metric.matched_damping!r}",
+        f"#define MIN_NORM {1 if controller == 'min-norm' else 0}",
+        f"#define HAS_Y {0 if metric.c2 == 'weak' else 1}",
+        f"#define TRANSFORM {0 if coords is None else 1}",
+        _array("BMAT", metric.dynamics.B),
+    ]
+    if metric.c2 != "weak":  # Y exists (strong C2): the geodesic feedback
+        lines += [_array("ACT", metric.actuated, "int"), _array("BR_INV", metric._B_R_inv)]
+    if coords is not None:
+        lines += [_array("TMAT", coords.T), _array("TINVT", coords.T_inv.T)]
+    lines += [
+        _array("X_LO", [spec.domain[s][0] for s in spec.states]),
+        _array("X_HI", [spec.domain[s][1] for s in spec.states]),
+        _array("TH_LO", [spec.parameters[t][0] for t in spec.parameters] or [0.0]),
+        _array("TH_HI", [spec.parameters[t][1] for t in spec.parameters] or [0.0]),
+    ]
+    return "\n".join(lines)
+
+
+def header(metric, controller: str) -> str:
+    """arccm_controller.h: the interface (the names are a contract)."""
+    spec = metric.spec
+    status = "\n".join(f"#define {k} {v}" for k, v in STATUS.items())
+    return f"""/* arccm_controller.h: the {controller} controller of an arccm metric, generated by
+ * arccm {__version__} (arccm export). C99; the .c includes only <math.h> and <string.h>.
+ *   system:  {spec.name}
+ *   metric:  sha256 {digest(metric.to_dict())}
+ *   states:  {", ".join(spec.states)}
+ *   inputs:  {", ".join(spec.inputs)}
+ *   params:  {", ".join(spec.parameters) or "(none)"}
+ * Arrays are row-major; theta is the full parameter vector in the spec's order.
+ */
+#ifndef ARCCM_CONTROLLER_H
+#define ARCCM_CONTROLLER_H
+
+#define ARCCM_SYSTEM "{spec.name}"
+#define ARCCM_VERSION "{__version__}"
+#define ARCCM_METRIC_SHA256 "{digest(metric.to_dict())}"
+#define ARCCM_CONTROLLER "{controller}"
+
+/* arccm_control's status: 0 when the geodesic converged, else an OR of these bits */
+{status}
+
+typedef struct arccm_ctx arccm_ctx;
+int arccm_dims(int *n, int *m, int *p);             /* states, inputs, parameters */
+arccm_ctx *arccm_new(void);                           /* NULL on failure */
+void arccm_free(arccm_ctx *ctx);
+int arccm_W(const double *x, const double *theta, double *W);      /* n*n, row-major */
+int arccm_control(arccm_ctx *ctx, const double *x, const double *x_d, const double *u_d,
+                  const double *theta_hat, double *u, double *energy);  /* 0 = converged */
+
+/* arccm_control with diagnostics: info[0] iterations, info[1] optimality residual,
+ * info[2] Edot + 2 lam E under the model at theta_hat (<= 0: the nominal decrease),
+ * info[3] 1 if a geodesic node left X; nodes (QN*n, may be NULL) the curve's node points */
+int arccm_control_info(arccm_ctx *ctx, const double *x, const double *x_d, const double *u_d,
+                       const double *theta_hat, double *u, double *energy, double *info,
+                       double *nodes);
+/* one RK4 step of the true plant xdot = F_theta(x) + B u with u held (for simulations) */
+int arccm_plant_rk4(const double *x, const double *u, const double *theta, double h,
+                    double *x_next);
+/* forget the warm start (the next solve starts from the straight line) */
+void arccm_reset(arccm_ctx *ctx);
+int arccm_nodes(void);                                /* quadrature nodes of the geodesic */
+
+#endif
+"""
+
+
+def source(metric, controller: str, solver: GeodesicSolver | None = None) -> str:
+    """arccm_controller.c for ``metric`` with the given feedback law."""
+    solver = solver or GeodesicSolver(metric.n)
+    n, m, p = metric.n, metric.m, metric.p
+    parts = [
+        "/* arccm_controller.c: generated by arccm export; see arccm_controller.h */",
+        "#include <math.h>",
+        "#include <string.h>",
+        '#include "arccm_controller.h"',
+        "",
+        f"#define N {n}",
+        f"#define M {m}",
+        f"#define P {p}",
+        f"#define PP {max(p, 1)}",
+        f"#define POOL {POOL}",
+        f"#define TOL {solver.tol!r}",
+        f"#define MAX_ITER {solver.max_iter}",
+        _metric_tables(metric),
+        _geodesic_tables(solver),
+        _controller_tables(metric, controller),
+        "",
+        _dynamics(metric.spec),
+        _drift(metric.spec),
+        _runtime(),
+    ]
+    return "\n".join(parts)
+
+
+def _runtime() -> str:
+    """runtime.c: the same algorithm as arccm.online.geodesic and arccm.online.controller."""
+    return (resources.files("arccm.codegen") / "runtime.c").read_text()

@@ -1,0 +1,454 @@
+/* The runtime of arccm's generated controller, appended to the per-metric tables that
+ * c_source.py writes (N, M, P, the metric's monomials, the geodesic's quadrature, ...): the
+ * same algorithm as arccm.online.geodesic and arccm.online.controller. Not compiled alone. */
+#define NZ (N * NZC)
+
+#define NZ1 (NZ > 0 ? NZ : 1)
+
+typedef struct {
+    double pts[QN][N], vel[QN][N], m[QN][N], speed[QN], W[QN][N * N], dW[QN][N * N * N];
+} nodes_t;
+
+/* a controller's state: the warm start and every scratch array (nothing is allocated, and
+ * two contexts never share memory, so each may run in its own thread) */
+struct arccm_ctx {
+    int used, have_z, have_prev, have_H;
+    double z[NZ1], z_prev[NZ1], H[NZ1 * NZ1];
+    double g[NZ1], gn[NZ1], p[NZ1], zn[NZ1], sv[NZ1], yv[NZ1], Hy[NZ1], zt[NZ1], z0[NZ1];
+    nodes_t nd, nn;
+};
+static arccm_ctx POOL_CTX[POOL];
+
+int arccm_dims(int *n, int *m, int *p) {
+    if (n) *n = N;
+    if (m) *m = M;
+    if (p) *p = P;
+    return 0;
+}
+int arccm_nodes(void) { return QN; }
+
+arccm_ctx *arccm_new(void) {
+    for (int i = 0; i < POOL; i++)
+        if (!POOL_CTX[i].used) {
+            memset(&POOL_CTX[i], 0, sizeof(arccm_ctx));
+            POOL_CTX[i].used = 1;
+            return &POOL_CTX[i];
+        }
+    return NULL;
+}
+void arccm_free(arccm_ctx *ctx) { if (ctx) ctx->used = 0; }
+void arccm_reset(arccm_ctx *ctx) { if (ctx) ctx->have_z = ctx->have_prev = ctx->have_H = 0; }
+
+static double ipow(double v, int e) {
+    double r = 1.0;
+    while (e-- > 0) r *= v;
+    return r;
+}
+
+/* W(x) = sum_t x^a_t C_t(theta): the coefficients collapsed onto the x-monomials */
+static void freeze(const double *th, double *C) {
+    memset(C, 0, sizeof(double) * TX_TERMS * N * N);
+    for (int t = 0; t < T_TERMS; t++) {
+        double w = 1.0;
+        for (int j = 0; j < P; j++) w *= ipow(th[j], TH_EXP[t * PP + j]);
+        const double *c = W_COEF + t * N * N;
+        double *o = C + TERM_X[t] * N * N;
+        for (int k = 0; k < N * N; k++) o[k] += w * c[k];
+    }
+}
+
+/* W (n*n) and, if dW != NULL, dW/dx_k (n*n each, k-major; only the states W depends on,
+ * USED, are written: the others are zero and never read) at x for frozen coefficients C */
+static void eval_W(const double *C, const double *x, double *W, double *dW) {
+    double pw[N][MAXDEG + 1];
+    for (int j = 0; j < N; j++) {
+        pw[j][0] = 1.0;
+        for (int e = 1; e <= MAXDEG; e++) pw[j][e] = pw[j][e - 1] * x[j];
+    }
+    memset(W, 0, sizeof(double) * N * N);
+    if (dW)
+        for (int u = 0; u < NUSED; u++) memset(dW + USED[u] * N * N, 0, sizeof(double) * N * N);
+    for (int t = 0; t < TX_TERMS; t++) {
+        const int *a = X_EXP + t * N;
+        double mono = 1.0;
+        for (int j = 0; j < N; j++) mono *= pw[j][a[j]];
+        const double *c = C + t * N * N;
+        for (int k = 0; k < N * N; k++) W[k] += mono * c[k];
+        if (!dW) continue;
+        for (int u = 0; u < NUSED; u++) {
+            int d = USED[u];
+            if (a[d] == 0) continue;
+            double md = (double)a[d];
+            for (int j = 0; j < N; j++) md *= pw[j][j == d ? a[j] - 1 : a[j]];
+            double *o = dW + d * N * N;
+            for (int k = 0; k < N * N; k++) o[k] += md * c[k];
+        }
+    }
+}
+
+/* solve S y = b for symmetric S (n x n) by Gaussian elimination with partial pivoting */
+static int solve_n(const double *S, const double *b, double *y) {
+    double a[N][N + 1];
+    for (int i = 0; i < N; i++) {
+        for (int j = 0; j < N; j++) a[i][j] = S[i * N + j];
+        a[i][N] = b[i];
+    }
+    for (int c = 0; c < N; c++) {
+        int piv = c;
+        for (int r = c + 1; r < N; r++) if (fabs(a[r][c]) > fabs(a[piv][c])) piv = r;
+        if (a[piv][c] == 0.0 || !isfinite(a[piv][c])) return 1;
+        if (piv != c) for (int j = 0; j <= N; j++) { double t = a[c][j]; a[c][j] = a[piv][j]; a[piv][j] = t; }
+        for (int r = c + 1; r < N; r++) {
+            double f = a[r][c] / a[c][c];
+            for (int j = c; j <= N; j++) a[r][j] -= f * a[c][j];
+        }
+    }
+    for (int i = N - 1; i >= 0; i--) {
+        double s = a[i][N];
+        for (int j = i + 1; j < N; j++) s -= a[i][j] * y[j];
+        y[i] = s / a[i][i];
+    }
+    return 0;
+}
+
+/* E, dE/dz and the node quantities of the curve c_line + z Z^T */
+static int evaluate(const double *C, const double *cl, const double *z, double *E, double *g,
+                    nodes_t *nd) {
+    double Et = 0.0;
+    for (int q = 0; q < QN; q++) {
+        for (int i = 0; i < N; i++) {
+            double pv = 0.0, sv = 0.0;
+            for (int k = 0; k <= DEG; k++) {
+                pv += cl[i * (DEG + 1) + k] * CHV[q * (DEG + 1) + k];
+                sv += cl[i * (DEG + 1) + k] * CHS[q * (DEG + 1) + k];
+            }
+            for (int k = 0; k < NZC; k++) {
+                pv += z[i * NZC + k] * VZ[q * NZC + k];
+                sv += z[i * NZC + k] * SZ[q * NZC + k];
+            }
+            nd->pts[q][i] = pv;
+            nd->vel[q][i] = sv;
+        }
+        eval_W(C, nd->pts[q], nd->W[q], nd->dW[q]);
+        if (solve_n(nd->W[q], nd->vel[q], nd->m[q])) return 1;
+        double sp = 0.0;
+        for (int i = 0; i < N; i++) sp += nd->vel[q][i] * nd->m[q][i];
+        nd->speed[q] = sp;
+        Et += WQ[q] * sp;
+    }
+    *E = Et;
+    if (!g) return 0;
+    memset(g, 0, sizeof(double) * NZ1);
+    for (int q = 0; q < QN; q++) {
+        double quad[N];
+        for (int i = 0; i < N; i++) quad[i] = 0.0;
+        for (int u = 0; u < NUSED; u++) {
+            int i = USED[u];
+            double s = 0.0;
+            for (int a = 0; a < N; a++)
+                for (int b = 0; b < N; b++)
+                    s += nd->m[q][a] * nd->dW[q][i * N * N + a * N + b] * nd->m[q][b];
+            quad[i] = s;
+        }
+        for (int i = 0; i < N; i++)
+            for (int k = 0; k < NZC; k++)
+                g[i * NZC + k] += 2.0 * WQ[q] * nd->m[q][i] * SZ[q * NZC + k]
+                                  - WQ[q] * quad[i] * VZ[q * NZC + k];
+    }
+    return 0;
+}
+
+static double dot(const double *a, const double *b, int n) {
+    double s = 0.0;
+    for (int i = 0; i < n; i++) s += a[i] * b[i];
+    return s;
+}
+
+/* the geodesic from x_d to x (arccm.online.geodesic.GeodesicSolver.solve) */
+static int geodesic(arccm_ctx *ctx, const double *C, const double *x_d, const double *x,
+                    double *cl, double *E, nodes_t *nd, int *iters, int *status) {
+    double *g = ctx->g, *gn = ctx->gn, *p = ctx->p, *zn = ctx->zn, *sv = ctx->sv;
+    double *yv = ctx->yv, *Hy = ctx->Hy, *z = ctx->zt;
+    nodes_t *nnp = &ctx->nn;
+    memset(cl, 0, sizeof(double) * N * (DEG + 1));
+    for (int i = 0; i < N; i++) {
+        cl[i * (DEG + 1)] = 0.5 * (x[i] + x_d[i]);
+        cl[i * (DEG + 1) + 1] = 0.5 * (x[i] - x_d[i]);
+    }
+    for (int k = 0; k < NZ; k++)
+        z[k] = ctx->have_z ? (ctx->have_prev ? 2.0 * ctx->z[k] - ctx->z_prev[k] : ctx->z[k]) : 0.0;
+    int have_H = ctx->have_H, it = 0, converged = 0, ok = 1;
+    double *H = ctx->H;
+    double En;
+    if (evaluate(C, cl, z, E, g, nd)) ok = 0;
+    if (ok) {
+        double scale = *E > 1e-300 ? *E : 1e-300;
+        if (!have_H && NZ) {
+            double ms = 0.0;
+            for (int q = 0; q < QN; q++) ms += fabs(nd->speed[q]);
+            ms /= QN;
+            double h0 = 0.5 / (ms > 1e-12 ? ms : 1e-12);
+            memset(H, 0, sizeof(double) * NZ * NZ);
+            for (int k = 0; k < NZ; k++) H[k * NZ + k] = h0;
+        }
+        while (NZ && it < MAX_ITER) {
+            if (sqrt(dot(g, g, NZ)) <= TOL * sqrt(scale)) { converged = 1; break; }
+            for (int i = 0; i < NZ; i++) p[i] = -dot(H + i * NZ, g, NZ);
+            double slope = dot(g, p, NZ);
+            if (slope >= 0) {
+                double hmax = 0.0;
+                for (int k = 0; k < NZ * NZ; k++) if (fabs(H[k]) > hmax) hmax = fabs(H[k]);
+                memset(H, 0, sizeof(double) * NZ * NZ);
+                for (int k = 0; k < NZ; k++) H[k * NZ + k] = hmax;
+                for (int i = 0; i < NZ; i++) p[i] = -hmax * g[i];
+                slope = dot(g, p, NZ);
+            }
+            if (-slope <= 1e-13 * *E) { converged = 1; break; }
+            double step = 1.0;
+            int bad = 0;
+            for (;;) {
+                for (int k = 0; k < NZ; k++) zn[k] = z[k] + step * p[k];
+                bad = evaluate(C, cl, zn, &En, gn, nnp);
+                if (bad) break;
+                if (En <= *E + 1e-4 * step * slope || step < 1e-8) break;
+                step *= 0.5;
+            }
+            if (bad) { ok = 0; break; }
+            if (step < 1e-8) break;
+            for (int k = 0; k < NZ; k++) { sv[k] = zn[k] - z[k]; yv[k] = gn[k] - g[k]; }
+            double sy = dot(sv, yv, NZ);
+            if (sy > 1e-16 * sqrt(dot(sv, sv, NZ)) * sqrt(dot(yv, yv, NZ))) {
+                double rho = 1.0 / sy;
+                for (int i = 0; i < NZ; i++) Hy[i] = dot(H + i * NZ, yv, NZ);
+                double c1 = (sy + dot(yv, Hy, NZ)) * rho * rho;
+                for (int i = 0; i < NZ; i++)
+                    for (int j = 0; j < NZ; j++)
+                        H[i * NZ + j] += c1 * sv[i] * sv[j] - rho * (Hy[i] * sv[j] + sv[i] * Hy[j]);
+            }
+            memcpy(z, zn, sizeof(double) * NZ);
+            memcpy(g, gn, sizeof(double) * NZ);
+            memcpy(nd, nnp, sizeof(nodes_t));
+            *E = En;
+            it++;
+        }
+        ok = ok && isfinite(*E) && *E >= 0;
+        for (int q = 0; ok && q < QN; q++) ok = nd->speed[q] > 0;
+        if (ok && !converged && NZ) {
+            double El;
+            memset(ctx->z0, 0, sizeof ctx->z0);
+            ok = !evaluate(C, cl, ctx->z0, &El, NULL, nnp) && *E <= El;
+        }
+    }
+    if (!ok) {
+        memset(z, 0, sizeof(double) * NZ1);
+        if (evaluate(C, cl, z, E, NULL, nd)) { *status |= ARCCM_NOT_FINITE; }
+        arccm_reset(ctx);
+        *status |= ARCCM_FALLBACK;
+    } else {
+        if (ctx->have_z) { memcpy(ctx->z_prev, ctx->z, sizeof(ctx->z)); ctx->have_prev = 1; }
+        memcpy(ctx->z, z, sizeof(ctx->z));
+        ctx->have_z = 1;
+        ctx->have_H = NZ > 0;
+        if (!converged && NZ) *status |= ARCCM_NOT_CONVERGED;
+    }
+    for (int i = 0; i < N; i++)
+        for (int k = 0; k < NZC; k++)
+            for (int j = 0; j <= DEG; j++) cl[i * (DEG + 1) + j] += z[i * NZC + k] * ZM[j * NZC + k];
+    *iters = it;
+    return 0;
+}
+
+/* Edot = a + b.k for u = u_d + k under the model at theta_hat (first_variation) */
+static void first_variation(const double *C, const double *coef, const double *x,
+                            const double *x_d, const double *u_d, const double *th, double *a,
+                            double *b) {
+    double v1[N], v0[N], W[N * N], m1[N], m0[N], F[N], A[N * N], D[N * PP], f1[N], f0[N];
+    for (int i = 0; i < N; i++) {
+        v1[i] = v0[i] = 0.0;
+        for (int k = 0; k <= DEG; k++) {
+            double k2 = (double)k * k;
+            v1[i] += 2.0 * k2 * coef[i * (DEG + 1) + k];
+            v0[i] += 2.0 * (k % 2 == 1 ? 1.0 : -1.0) * k2 * coef[i * (DEG + 1) + k];
+        }
+    }
+    eval_W(C, x_d, W, NULL);
+    solve_n(W, v0, m0);
+    eval_W(C, x, W, NULL);
+    solve_n(W, v1, m1);
+    dynamics(x, th, F, A, D);
+    for (int i = 0; i < N; i++) {
+        f1[i] = F[i];
+        for (int j = 0; j < M; j++) f1[i] += BMAT[i * M + j] * u_d[j];
+    }
+    dynamics(x_d, th, F, A, D);
+    for (int i = 0; i < N; i++) {
+        f0[i] = F[i];
+        for (int j = 0; j < M; j++) f0[i] += BMAT[i * M + j] * u_d[j];
+    }
+    *a = 2.0 * dot(m1, f1, N) - 2.0 * dot(m0, f0, N);
+    for (int j = 0; j < M; j++) {
+        b[j] = 0.0;
+        for (int i = 0; i < N; i++) b[j] += 2.0 * BMAT[i * M + j] * m1[i];
+    }
+}
+
+#if HAS_Y
+/* sum_q w_q Y(gamma_q) m_q with Y from the C1 terms (ContractionMetric.Y) */
+static void feedback(const nodes_t *nd, const double *th, double *k) {
+    for (int j = 0; j < M; j++) k[j] = 0.0;
+    for (int q = 0; q < QN; q++) {
+        double F[N], A[N * N], D[N * PP], Q[N * N], AW[N * N];
+        dynamics(nd->pts[q], th, F, A, D);
+        const double *W = nd->W[q];
+        for (int i = 0; i < N; i++)
+            for (int j = 0; j < N; j++) {
+                double s = 0.0;
+                for (int l = 0; l < N; l++) s += A[i * N + l] * W[l * N + j];
+                AW[i * N + j] = s;
+            }
+        for (int i = 0; i < N; i++)
+            for (int j = 0; j < N; j++) {
+                double s = AW[i * N + j] + AW[j * N + i] + 2.0 * LAM * W[i * N + j];
+                for (int w = 0; w < NUSED; w++)
+                    s -= F[USED[w]] * nd->dW[q][USED[w] * N * N + i * N + j];
+                double dd = 0.0;
+                for (int l = 0; l < P; l++) dd += D[i * PP + l] * D[j * PP + l];
+                Q[i * N + j] = s + BETA * dd;
+            }
+#if TRANSFORM
+        double TQ[N * N], QT[N * N];
+        for (int i = 0; i < N; i++)
+            for (int j = 0; j < N; j++) {
+                double s = 0.0;
+                for (int l = 0; l < N; l++) s += TMAT[i * N + l] * Q[l * N + j];
+                TQ[i * N + j] = s;
+            }
+        for (int i = 0; i < N; i++)
+            for (int j = 0; j < N; j++) {
+                double s = 0.0;
+                for (int l = 0; l < N; l++) s += TQ[i * N + l] * TMAT[j * N + l];
+                QT[i * N + j] = s;
+            }
+        memcpy(Q, QT, sizeof Q);
+#endif
+        double Z[M * N], Y[M * N];
+        for (int r = 0; r < M; r++)
+            for (int j = 0; j < N; j++) {
+                double v = Q[ACT[r] * N + j];
+                for (int s = 0; s < M; s++) if (ACT[s] == j) v *= 0.5;
+                Z[r * N + j] = v;
+            }
+        for (int r = 0; r < M; r++) Z[r * N + ACT[r]] += 0.5 * DAMPING;
+        for (int r = 0; r < M; r++)
+            for (int j = 0; j < N; j++) {
+                double s = 0.0;
+                for (int l = 0; l < M; l++) s += BR_INV[r * M + l] * Z[l * N + j];
+                Y[r * N + j] = -s;
+            }
+#if TRANSFORM
+        double YT[M * N];
+        for (int r = 0; r < M; r++)
+            for (int j = 0; j < N; j++) {
+                double s = 0.0;
+                for (int l = 0; l < N; l++) s += Y[r * N + l] * TINVT[l * N + j];
+                YT[r * N + j] = s;
+            }
+        memcpy(Y, YT, sizeof Y);
+#endif
+        for (int r = 0; r < M; r++) k[r] += WQ[q] * dot(Y + r * N, nd->m[q], N);
+    }
+}
+#endif
+
+static int outside(const double *x, const double *lo, const double *hi, int n) {
+    for (int i = 0; i < n; i++) if (x[i] < lo[i] - 1e-9 || x[i] > hi[i] + 1e-9) return 1;
+    return 0;
+}
+
+int arccm_W(const double *x, const double *theta, double *W) {
+    double C[TX_TERMS * N * N];
+    freeze(theta, C);
+    eval_W(C, x, W, NULL);
+    int status = outside(x, X_LO, X_HI, N) || outside(theta, TH_LO, TH_HI, P) ? ARCCM_OUTSIDE : 0;
+    for (int k = 0; k < N * N; k++) if (!isfinite(W[k])) status |= ARCCM_NOT_FINITE;
+    return status;
+}
+
+int arccm_control_info(arccm_ctx *ctx, const double *x, const double *x_d, const double *u_d,
+                       const double *theta_hat, double *u, double *energy, double *info,
+                       double *nodes) {
+    double C[TX_TERMS * N * N], coef[N * (DEG + 1)], E = 0.0, a, b[M], k[M];
+    int status = 0, it = 0;
+    for (int j = 0; j < M; j++) u[j] = u_d[j];
+    for (int i = 0; i < N; i++)
+        if (!isfinite(x[i]) || !isfinite(x_d[i])) status |= ARCCM_NOT_FINITE;
+    for (int j = 0; j < P; j++) if (!isfinite(theta_hat[j])) status |= ARCCM_NOT_FINITE;
+    for (int j = 0; j < M; j++) if (!isfinite(u_d[j])) status |= ARCCM_NOT_FINITE;
+    if (!ctx || (status & ARCCM_NOT_FINITE)) return status | ARCCM_NOT_FINITE;
+    if (outside(x, X_LO, X_HI, N) || outside(x_d, X_LO, X_HI, N) ||
+        outside(theta_hat, TH_LO, TH_HI, P))
+        status |= ARCCM_OUTSIDE;
+    nodes_t *ndp = &ctx->nd;
+    freeze(theta_hat, C);
+    geodesic(ctx, C, x_d, x, coef, &E, ndp, &it, &status);
+    first_variation(C, coef, x, x_d, u_d, theta_hat, &a, b);
+    double bk = 0.0;
+#if MIN_NORM
+    double r = -2.0 * LAM * E, bb = dot(b, b, M);
+#if HAS_Y
+    if (P > 0) { /* never less decrease than the geodesic feedback: EB2, EB3 hold */
+        feedback(ndp, theta_hat, k);
+        double rk = a + dot(b, k, M);
+        if (rk < r) r = rk;
+    }
+#endif
+    double excess = a - r;
+    for (int j = 0; j < M; j++) k[j] = (excess > 0 && bb > 0) ? -(excess / bb) * b[j] : 0.0;
+#else
+    feedback(ndp, theta_hat, k);
+#endif
+    bk = dot(b, k, M);
+    for (int j = 0; j < M; j++) u[j] = u_d[j] + k[j];
+    if (energy) *energy = E;
+    if (info) {
+        double res = 0.0;
+        for (int q = 0; q < QN; q++) res += WQ[q] * (ndp->speed[q] - E) * (ndp->speed[q] - E);
+        info[0] = it;
+        info[1] = E > 0 ? sqrt(res) / E : 0.0;
+        info[2] = a + bk + 2.0 * LAM * E;
+        info[3] = 0;
+        for (int q = 0; q < QN; q++) if (outside(ndp->pts[q], X_LO, X_HI, N)) info[3] = 1;
+    }
+    if (nodes) memcpy(nodes, ndp->pts, sizeof ndp->pts);
+    for (int j = 0; j < M; j++) if (!isfinite(u[j])) status |= ARCCM_NOT_FINITE;
+    return status;
+}
+
+int arccm_control(arccm_ctx *ctx, const double *x, const double *x_d, const double *u_d,
+                  const double *theta_hat, double *u, double *energy) {
+    return arccm_control_info(ctx, x, x_d, u_d, theta_hat, u, energy, NULL, NULL);
+}
+
+static void plant_rate(const double *x, const double *u, const double *th, double *k) {
+    drift(x, th, k);
+    for (int i = 0; i < N; i++)
+        for (int j = 0; j < M; j++) k[i] += BMAT[i * M + j] * u[j];
+}
+
+int arccm_plant_rk4(const double *x, const double *u, const double *theta, double h,
+                    double *x_next) {
+    double k1[N], k2[N], k3[N], k4[N], xt[N];
+    plant_rate(x, u, theta, k1);
+    for (int i = 0; i < N; i++) xt[i] = x[i] + 0.5 * h * k1[i];
+    plant_rate(xt, u, theta, k2);
+    for (int i = 0; i < N; i++) xt[i] = x[i] + 0.5 * h * k2[i];
+    plant_rate(xt, u, theta, k3);
+    for (int i = 0; i < N; i++) xt[i] = x[i] + h * k3[i];
+    plant_rate(xt, u, theta, k4);
+    int status = 0;
+    for (int i = 0; i < N; i++) {
+        x_next[i] = x[i] + h / 6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]);
+        if (!isfinite(x_next[i])) status |= ARCCM_NOT_FINITE;
+    }
+    return status;
+}

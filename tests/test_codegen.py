@@ -1,0 +1,166 @@
+"""The exported C controller (arccm export, the compiled backend) against the Python one.
+
+Independent facts: the generated files compile with ``cc -std=c99 -O2 -Wall -Werror`` and
+include nothing but <math.h> and <string.h>; W agrees with ContractionMetric.W to 1e-12 and u
+with ArccmController / MinNormController to 1e-6 (relative) at random points of X × X × Θ,
+cold-started and after a warm re-solve; a closed loop driven by the C controller follows the
+Python one. Skipped, with the reason, where no C compiler exists.
+"""
+
+import re
+import subprocess
+
+import numpy as np
+import pytest
+
+from arccm import load_metric, parse_spec, simulate, synthesize
+from arccm.codegen.compiled import CompiledController, compiler, export_c, supported_controller
+from arccm.online.controller import make_controller
+from arccm.simulation.simulate import packaged_metric_path
+
+from .conftest import ROOT
+from .test_coordinates import SHARED
+
+pytestmark = pytest.mark.skipif(compiler() is None, reason="no C compiler (cc, gcc, clang)")
+
+#: (metric, random points checked in the default suite)
+SHIPPED = [
+    (packaged_metric_path(), 1000),
+    (ROOT / "examples" / "pvtol_drag.metric.json", 150),
+    (ROOT / "examples" / "quadrotor.metric.json", 100),
+]
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("ARCCM_CACHE", str(tmp_path_factory.getbasetemp() / "arccm-cache"))
+
+
+@pytest.fixture(scope="module")
+def transformed_metric():
+    """B acting on two rows: the controller works in z = T x (the TRANSFORM path)."""
+    metric, _ = synthesize(parse_spec(SHARED, "shared.toml"), verbose=False)
+    assert metric.spec.coordinates is not None
+    return metric
+
+
+def _box(spec):
+    X = np.array([spec.domain[s] for s in spec.states])
+    TH = np.array([spec.parameters[t] for t in spec.parameters]).reshape(-1, 2)
+    return X, TH
+
+
+def _compare(metric, points, controller=None):
+    controller = controller or supported_controller(metric)
+    c = CompiledController(metric, controller)
+    rng = np.random.default_rng(7)
+    X, TH = _box(metric.spec)
+    worst_W = worst_u = 0.0
+    for _ in range(points):
+        x, x_d = X[:, 0] + (X[:, 1] - X[:, 0]) * rng.random((2, metric.n))
+        th = TH[:, 0] + (TH[:, 1] - TH[:, 0]) * rng.random(metric.p)
+        u_d = rng.standard_normal(metric.m)
+        W, status = c.W(x, th)
+        worst_W = max(worst_W, np.abs(W - metric.W(x, th)).max() / np.abs(W).max())
+        assert status == 0
+        py = make_controller(controller, metric)
+        c.reset()
+        for _ in range(2):  # cold start, then the warm (converged) re-solve
+            u_py, geo_py = py(x, x_d, u_d, th)
+            u_c, geo_c = c(x, x_d, u_d, th)
+            worst_u = max(worst_u, np.abs(u_c - u_py).max() / (1.0 + np.abs(u_py).max()))
+            assert geo_c.fallback == geo_py.fallback
+            assert np.isclose(geo_c.energy, geo_py.energy, rtol=1e-8, atol=1e-14)
+    return worst_W, worst_u
+
+
+@pytest.mark.parametrize("path, points", SHIPPED, ids=lambda v: getattr(v, "name", str(v)))
+def test_the_exported_files_compile_strictly_and_depend_on_nothing(tmp_path, path, points):
+    metric = load_metric(path)
+    h, c = export_c(metric, tmp_path)
+    text = c.read_text()
+    assert set(re.findall(r"#include\s*[<\"]([^>\"]+)", text)) == {
+        "math.h",
+        "string.h",
+        "arccm_controller.h",
+    }
+    assert not re.search(r"\b(malloc|calloc|realloc|free)\s*\(", text)
+    res = subprocess.run(
+        [
+            compiler(),
+            "-std=c99",
+            "-O2",
+            "-Wall",
+            "-Werror",
+            "-c",
+            str(c),
+            "-o",
+            str(tmp_path / "o.o"),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert res.returncode == 0, res.stderr
+    header = h.read_text()
+    for name in ("arccm_dims", "arccm_new", "arccm_free", "arccm_W", "arccm_control"):
+        assert re.search(rf"\b{name}\(", header)
+    assert metric.spec.name in header and "ARCCM_METRIC_SHA256" in header
+
+
+@pytest.mark.parametrize("path, points", SHIPPED, ids=lambda v: getattr(v, "name", str(v)))
+def test_W_and_u_agree_with_the_python_controller(path, points):
+    worst_W, worst_u = _compare(load_metric(path), points)
+    assert worst_W <= 1e-12 and worst_u <= 1e-6, (worst_W, worst_u)
+
+
+def test_the_min_norm_law_and_the_change_of_coordinates_agree(transformed_metric):
+    assert max(_compare(transformed_metric, 200)) <= 1e-6
+    paper = load_metric(packaged_metric_path())
+    assert max(_compare(paper, 200, "min-norm")) <= 1e-6
+
+
+def test_a_closed_loop_on_the_c_controller_follows_the_python_one(toy_metric):
+    runs = {
+        b: simulate(toy_metric, t_final=1.0, rate=200, verbose=False, backend=b)
+        for b in ("compiled", "python")
+    }
+    c, p = runs["compiled"]["adaptive"], runs["python"]["adaptive"]
+    assert runs["compiled"].summary()["backend"] == "compiled"
+    assert runs["python"].summary()["backend"] == "python"
+    np.testing.assert_allclose(c.E, p.E, rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(c.u, p.u, rtol=1e-6, atol=1e-9)
+    assert runs["compiled"].ok and c.decrease_violations() == p.decrease_violations()
+
+
+def test_a_point_outside_the_box_is_flagged_not_silent(toy_metric):
+    c = CompiledController(toy_metric)
+    u, geo = c([1.5, 0.0], [0.0, 0.0], [0.0], [0.5])
+    assert geo.status & 4  # ARCCM_OUTSIDE
+    _, status = c.W([0.0, 0.0], [2.0])
+    assert status & 4
+
+
+def test_the_cli_exports_the_controller(tmp_path):
+    from .conftest import run_cli
+
+    res = run_cli("export", str(packaged_metric_path()), "--lang", "c", "-o", tmp_path / "c")
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "c" / "arccm_controller.h").exists()
+    res = run_cli(
+        "export",
+        str(ROOT / "examples" / "quadrotor.metric.json"),
+        "-o",
+        tmp_path / "q",
+        "--controller",
+        "geodesic",
+    )
+    assert res.returncode == 2 and "min-norm" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_a_campaign_runs_on_the_compiled_backend(toy_metric, tmp_path):
+    from arccm.simulation.campaign import Settings, replay_command, run_campaign
+
+    settings = Settings(runs=2, t_final=0.2, rate=100, backend="compiled")
+    records = run_campaign(toy_metric, settings, tmp_path / "c", serial=True, verbose=False)
+    assert [r["status"] for r in records] == ["ok", "ok"]
+    assert "--backend compiled" in replay_command("m.json", settings, records[0], toy_metric.spec)
