@@ -37,5 +37,19 @@ def eb3_step(
 ) -> float:
     """One step of EB3 with ρ constant on the step and |θ̃|² = d0, dmid, d1 at its start,
     middle and end: exact exponential factor, Simpson's rule for the forcing integral."""
-    a = np.exp(-rho_step * h)
-    return float(a * Eb + gamma * h / 6.0 * (a * d0 + 4.0 * np.exp(-rho_step * h / 2) * dmid + d1))
+    return float(eb3_series(Eb, h, [rho_step], [d0], [dmid], [d1], gamma)[1])
+
+
+def eb3_series(E0: float, h: float, rho_steps, d0, dmid, d1, gamma: float) -> np.ndarray:
+    """EB3 at every step of a run from E_b(0) = E0: per step, ρ constant and |θ̃|² given at
+    its start, middle and end (arrays, one entry per step); the exact exponential factor and
+    Simpson's rule for the forcing integral, computed for all steps at once."""
+    rho_steps = np.asarray(rho_steps, dtype=float)
+    a = np.exp(-rho_steps * h)
+    forcing = gamma * h / 6.0 * (a * d0 + 4.0 * np.exp(-rho_steps * h / 2) * dmid + d1)
+    out = np.empty(rho_steps.size + 1)
+    out[0] = Eb = float(E0)
+    for k, (ak, fk) in enumerate(zip(a.tolist(), forcing.tolist(), strict=True), 1):
+        Eb = ak * Eb + fk
+        out[k] = Eb
+    return out

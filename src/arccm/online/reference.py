@@ -72,14 +72,16 @@ class SpecReference:
             *([sympy.diff(e, v) for e in exprs] for v in th),
             [F[r].xreplace(sub) for r in self.solved_rows] if self.solved else [],
         ]
-        sizes = [len(q) for q in parts]
+        ends = np.cumsum([0] + [len(q) for q in parts]).tolist()
+        cuts = [slice(a, b) for a, b in zip(ends[:-1], ends[1:], strict=True)]
         flat = [e for q in parts for e in q]
         fn = sympy.lambdify([TIME, *z, *th], flat, modules="numpy") if flat else None
-        cuts = np.cumsum(sizes)[:-1]
 
         def terms(tt, zz, thh):
-            values = np.array(fn(tt, *zz, *thh), dtype=float) if fn else np.zeros(0)
-            return np.split(np.broadcast_to(values, (sum(sizes),)), cuts)
+            values = np.zeros(ends[-1])
+            if fn:
+                values[:] = fn(tt, *zz, *thh)  # constants broadcast
+            return [values[c] for c in cuts]
 
         return terms
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from ..codegen.compiled import CompiledController
 from ..model.dynamics import rk4
-from ..online.bounds import eb3_step, energy_bound, rho
+from ..online.bounds import eb3_series, energy_bound, rho
 from ..online.controller import make_controller
 from ..progress import bar
 from .results import Run
@@ -132,6 +132,7 @@ def run(name: str, estimator, reference, setup: RunSetup) -> Run:
     progress_bar.close()
     if last < K:
         setup.say(f"  {name}: a value became non-finite at t = {t[last + 1]:.3f} s; the run stops")
+    _bounds(rec, setup, last)
     return _finish(name, t, rec, counts, estimator, setup, time.perf_counter() - wall0)
 
 
@@ -168,27 +169,22 @@ def _control_step(k, tk, x, xm, est, ref, ctrl, rec: Recorder, counts: _Counts, 
     counts.geodesic_outside += bool(
         np.any(geo.points < setup.X_lo) or np.any(geo.points > setup.X_hi)
     )
-    _bounds_step(k, rec, setup, 1.0 / setup.rate)
     return u
 
 
-def _bounds_step(k: int, rec: Recorder, setup: RunSetup, h: float) -> None:
-    """EB3 and EB_online over [t_{k-1}, t_k] from the recorded history: ρ of the step, |θ̃|²
-    (or the online bound²) at its ends and at the midpoint of the linear θ̂."""
-    E, gamma = rec["E"], setup.metric.gamma
-    if k == 0:
-        rec["EB3", 0] = rec["EB_online", 0] = E[0]
+def _bounds(rec: Recorder, setup: RunSetup, steps: int) -> None:
+    """EB3 and EB_online over the recorded steps 0..steps: on each [t_{k-1}, t_k], ρ of the
+    step and |θ̃|² (or the online bound²) at its ends and at the midpoint of the linear θ̂."""
+    E, gamma, h = rec["E"], setup.metric.gamma, 1.0 / setup.rate
+    if steps < 0:
         return
-    TH, B, R = rec["theta_hat"], rec["bound"], rec["rho"]
-
-    def err(v):
-        return float(np.sum((v - setup.theta_true) ** 2))
-
-    a, b = TH[k - 1], TH[k]
-    d = (err(a), err(0.5 * (a + b)), err(b))
-    rec["EB3", k] = eb3_step(rec["EB3"][k - 1], h, R[k - 1], *d, gamma)
-    o = (B[k - 1] ** 2, (0.5 * (B[k - 1] + B[k])) ** 2, B[k] ** 2)
-    rec["EB_online", k] = eb3_step(rec["EB_online"][k - 1], h, R[k - 1], *o, gamma)
+    TH, B, R = rec["theta_hat"][: steps + 1], rec["bound"][: steps + 1], rec["rho"][: steps + 1]
+    err = np.sum((TH - setup.theta_true) ** 2, axis=1)
+    mid = np.sum((0.5 * (TH[:-1] + TH[1:]) - setup.theta_true) ** 2, axis=1)
+    rec["EB3"][: steps + 1] = eb3_series(E[0], h, R[:-1], err[:-1], mid, err[1:], gamma)
+    o0, o1 = B[:-1] ** 2, B[1:] ** 2
+    om = (0.5 * (B[:-1] + B[1:])) ** 2
+    rec["EB_online"][: steps + 1] = eb3_series(E[0], h, R[:-1], o0, om, o1, gamma)
 
 
 def _finish(name, t, rec: Recorder, counts: _Counts, est, setup: RunSetup, wall: float) -> Run:
