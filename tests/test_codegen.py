@@ -164,3 +164,56 @@ def test_a_campaign_runs_on_the_compiled_backend(toy_metric, tmp_path):
     records = run_campaign(toy_metric, settings, tmp_path / "c", serial=True, verbose=False)
     assert [r["status"] for r in records] == ["ok", "ok"]
     assert "--backend compiled" in replay_command("m.json", settings, records[0], toy_metric.spec)
+
+
+def test_pi_and_e_in_the_dynamics_compile_under_strict_c99(tmp_path):
+    """sympy prints pi and e as M_PI and M_E, which -std=c99 does not define."""
+    from arccm import ContractionMetric, System
+
+    spec = System(
+        name="constants",
+        states=["x1", "x2"],
+        inputs=["u"],
+        dynamics={"x1": "-x1 + x2", "x2": "u + pi*x1 + exp(1)*x2"},
+        domain={"x1": (-1, 1), "x2": (-1, 1)},
+    )
+    metric = ContractionMetric(spec, [[0, 0]], [np.eye(2)], 1.0, 0.0, 0.0, 0.5, 2.0)
+    _, c = export_c(metric, tmp_path)
+    res = subprocess.run(
+        [
+            compiler(),
+            "-std=c99",
+            "-O2",
+            "-Wall",
+            "-Werror",
+            "-c",
+            str(c),
+            "-o",
+            str(tmp_path / "o"),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert res.returncode == 0, res.stderr
+
+
+def test_an_unwritable_cache_falls_back_to_the_temporary_folder(tmp_path, monkeypatch):
+    from arccm.codegen.compiled import cache_dir
+
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    monkeypatch.setenv("ARCCM_CACHE", str(blocker / "cache"))
+    assert cache_dir().name.startswith("arccm-cache-")
+
+
+def test_a_failed_build_falls_back_to_python_unless_compiled_was_asked(toy_metric, monkeypatch):
+    import arccm.codegen.compiled as compiled
+    from arccm.errors import ArccmError
+
+    monkeypatch.setattr(compiled.c_source, "source", lambda *a, **k: "this is not C")
+    lines = []
+    result = simulate(toy_metric, t_final=0.02, rate=100, progress=lines.append)
+    assert result.summary()["backend"] == "python"
+    assert any("compiling the generated controller failed" in line for line in lines)
+    with pytest.raises(ArccmError, match="compiling the generated controller failed"):
+        simulate(toy_metric, t_final=0.02, rate=100, verbose=False, backend="compiled")

@@ -79,8 +79,16 @@ def compiler() -> str | None:
 
 
 def cache_dir() -> Path:
-    """Where compiled controllers are kept: ``$ARCCM_CACHE`` or ``~/.cache/arccm``."""
-    return Path(os.environ.get("ARCCM_CACHE", Path.home() / ".cache" / "arccm"))
+    """Where compiled controllers are kept: ``$ARCCM_CACHE`` or ``~/.cache/arccm``, and the
+    temporary folder when that cannot be written."""
+    path = Path(os.environ.get("ARCCM_CACHE", Path.home() / ".cache" / "arccm"))
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        if os.access(path, os.W_OK):
+            return path
+    except OSError:
+        pass
+    return Path(tempfile.gettempdir()) / f"arccm-cache-{os.getuid()}"
 
 
 def build(metric, controller: str | None = None, degree: int = 6, nodes: int | None = None) -> Path:

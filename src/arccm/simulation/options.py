@@ -307,9 +307,26 @@ def prepare(metric: ContractionMetric, o: RunOptions, say) -> tuple[RunSetup, di
         seed=int(o.seed),
         controller=controller,
         show_bar=o.verbose and o.progress is None,
-        backend=settings["backend"],
+        backend=_built(metric, controller, o, settings, say),
     )
     return setup, settings
+
+
+def _built(metric, controller: str, o: RunOptions, settings: dict, say) -> str:
+    """The backend that runs: compiled once built (a build that fails falls back to python,
+    with a warning, unless compiled was asked for by name)."""
+    if settings["backend"] != "compiled":
+        return settings["backend"]
+    from ..codegen.compiled import build
+
+    try:
+        build(metric, controller, o.degree, o.nodes)
+    except ArccmError as exc:
+        if o.backend == "compiled":
+            raise
+        say(f"  warning: {exc}; running the python backend")
+        settings["backend"] = "python"
+    return settings["backend"]
 
 
 BACKENDS = ("compiled", "python")
