@@ -44,6 +44,12 @@ def transformed_metric():
     return metric
 
 
+def _compile_strict(source, obj):
+    """The contract's compile: ``cc -std=c99 -O2 -Wall -Werror -c``."""
+    command = [compiler(), "-std=c99", "-O2", "-Wall", "-Werror", "-c", str(source), "-o", str(obj)]
+    return subprocess.run(command, capture_output=True, text=True)
+
+
 def _box(spec):
     X = np.array([spec.domain[s] for s in spec.states])
     TH = np.array([spec.parameters[t] for t in spec.parameters]).reshape(-1, 2)
@@ -85,21 +91,7 @@ def test_the_exported_files_compile_strictly_and_depend_on_nothing(tmp_path, pat
         "arccm_controller.h",
     }
     assert not re.search(r"\b(malloc|calloc|realloc|free)\s*\(", text)
-    res = subprocess.run(
-        [
-            compiler(),
-            "-std=c99",
-            "-O2",
-            "-Wall",
-            "-Werror",
-            "-c",
-            str(c),
-            "-o",
-            str(tmp_path / "o.o"),
-        ],
-        capture_output=True,
-        text=True,
-    )
+    res = _compile_strict(c, tmp_path / "o.o")
     assert res.returncode == 0, res.stderr
     header = h.read_text()
     for name in ("arccm_dims", "arccm_new", "arccm_free", "arccm_W", "arccm_control"):
@@ -179,21 +171,7 @@ def test_pi_and_e_in_the_dynamics_compile_under_strict_c99(tmp_path):
     )
     metric = ContractionMetric(spec, [[0, 0]], [np.eye(2)], 1.0, 0.0, 0.0, 0.5, 2.0)
     _, c = export_c(metric, tmp_path)
-    res = subprocess.run(
-        [
-            compiler(),
-            "-std=c99",
-            "-O2",
-            "-Wall",
-            "-Werror",
-            "-c",
-            str(c),
-            "-o",
-            str(tmp_path / "o"),
-        ],
-        capture_output=True,
-        text=True,
-    )
+    res = _compile_strict(c, tmp_path / "o.o")
     assert res.returncode == 0, res.stderr
 
 
