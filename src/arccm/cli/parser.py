@@ -9,6 +9,7 @@ import sys
 
 from ..model.options import PARAMETERS_AS, SECTIONS, describe
 from ..registry import CONTROLLERS, ESTIMATORS, MODES, SOLVERS
+from ..simulation.options import BACKENDS
 from ..version import __version__
 from . import commands
 
@@ -215,7 +216,7 @@ def _simulate_arguments(ap) -> None:
 def _backend_argument(ap) -> None:
     ap.add_argument(
         "--backend",
-        choices=["compiled", "python"],
+        choices=BACKENDS,
         help="the controller's implementation: the generated C code, compiled once per metric "
         "(default where a C compiler exists), or the Python one",
     )

@@ -37,29 +37,34 @@ def _array(name: str, values, ctype: str = "double") -> str:
     return f"static const {ctype} {name}[{size}] = {{{body}}};"
 
 
+def _c_body(spec, exprs, targets) -> str:
+    """C statements assigning ``exprs`` (sympy expressions of the spec's states and
+    parameters, never text) to ``targets``, with common subexpressions hoisted."""
+    x, th = spec.symbols
+    names = {s: sympy.Symbol(f"x[{i}]") for i, s in enumerate(x)}
+    names.update({t: sympy.Symbol(f"th[{j}]") for j, t in enumerate(th)})
+    # C99 has no sech: 1/cosh
+    exprs = [e.replace(sympy.sech, lambda a: 1 / sympy.cosh(a)).xreplace(names) for e in exprs]
+    temps, reduced = sympy.cse(exprs, symbols=sympy.numbered_symbols("t"))
+    lines = [f"    const double {t} = {sympy.ccode(e, standard='c99')};" for t, e in temps]
+    lines += [
+        f"    {t} = {sympy.ccode(e, standard='c99')};"
+        for t, e in zip(targets, reduced, strict=True)
+    ]
+    return "\n".join(lines)
+
+
 def _dynamics(spec) -> str:
     """F_θ(x) (n), A_θ(x) = ∂F/∂x (n×n, row-major) and D(x) (n×p) as one C function."""
     x, th = spec.symbols
     F = spec.drift(th)
     A = F.jacobian(sympy.Matrix(x))
     D = spec.D if spec.p else sympy.zeros(spec.n, 0)
-    exprs = list(F) + list(A) + list(D)
-    names = {s: sympy.Symbol(f"x[{i}]") for i, s in enumerate(x)}
-    names.update({t: sympy.Symbol(f"th[{j}]") for j, t in enumerate(th)})
-    # C99 has no sech: 1/cosh
-    exprs = [sympy.sympify(e).replace(sympy.sech, lambda a: 1 / sympy.cosh(a)) for e in exprs]
-    exprs = [e.xreplace(names) for e in exprs]
-    temps, reduced = sympy.cse(exprs, symbols=sympy.numbered_symbols("t"))
-    lines = [f"    const double {t} = {sympy.ccode(e, standard='c99')};" for t, e in temps]
     n, p = spec.n, spec.p
     targets = [f"F[{i}]" for i in range(n)]
     targets += [f"A[{i * n + j}]" for i in range(n) for j in range(n)]
     targets += [f"D[{i * p + j}]" for i in range(n) for j in range(p)]
-    lines += [
-        f"    {t} = {sympy.ccode(e, standard='c99')};"
-        for t, e in zip(targets, reduced, strict=True)
-    ]
-    body = "\n".join(lines)
+    body = _c_body(spec, list(F) + list(A) + list(D), targets)
     return (
         "/* F = f(x) + D(x) th, A = dF/dx, D(x): the spec's true dynamics */\n"
         "static void dynamics(const double *x, const double *th, double *F, double *A, "
@@ -69,19 +74,11 @@ def _dynamics(spec) -> str:
 
 def _drift(spec) -> str:
     """F_θ(x) alone (the plant's right-hand side without u)."""
-    x, th = spec.symbols
-    names = {s: sympy.Symbol(f"x[{i}]") for i, s in enumerate(x)}
-    names.update({t: sympy.Symbol(f"th[{j}]") for j, t in enumerate(th)})
-    exprs = [
-        sympy.sympify(e).replace(sympy.sech, lambda a: 1 / sympy.cosh(a)).xreplace(names)
-        for e in spec.drift(th)
-    ]
-    temps, reduced = sympy.cse(exprs, symbols=sympy.numbered_symbols("t"))
-    lines = [f"    const double {t} = {sympy.ccode(e, standard='c99')};" for t, e in temps]
-    lines += [f"    F[{i}] = {sympy.ccode(e, standard='c99')};" for i, e in enumerate(reduced)]
+    _, th = spec.symbols
+    body = _c_body(spec, list(spec.drift(th)), [f"F[{i}]" for i in range(spec.n)])
     return (
         "static void drift(const double *x, const double *th, double *F) {\n    (void)th;\n"
-        + "\n".join(lines)
+        + body
         + "\n}\n"
     )
 

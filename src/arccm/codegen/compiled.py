@@ -14,6 +14,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,6 +23,7 @@ import numpy as np
 from ..errors import ArccmError
 from ..files import write_atomic
 from ..online.geodesic import GeodesicSolver
+from ..registry import CONTROLLERS
 from . import c_source
 
 FLAGS = ["-std=c99", "-O2", "-Wall", "-Werror", "-fPIC", "-shared"]
@@ -63,8 +65,7 @@ def export_c(metric, out: Path, controller: str | None = None) -> list[Path]:
 
 def _check_controller(metric, controller: str | None) -> str:
     controller = controller or supported_controller(metric)
-    if controller not in ("geodesic", "min-norm"):
-        raise ArccmError(f"controller {controller!r} is not one of ['geodesic', 'min-norm']")
+    CONTROLLERS.get(controller)
     if metric.c2 == "weak" and controller != "min-norm":
         raise ArccmError("this metric has weak C2: it supports the min-norm controller only (no Y)")
     return controller
@@ -91,8 +92,21 @@ def cache_dir() -> Path:
     return Path(tempfile.gettempdir()) / f"arccm-cache-{os.getuid()}"
 
 
+#: metric -> {(controller, degree, nodes): library}: the source is generated once per metric
+_BUILT: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
 def build(metric, controller: str | None = None, degree: int = 6, nodes: int | None = None) -> Path:
     """The shared library of ``metric``'s controller, compiled once (cached by source hash)."""
+    key = (controller or supported_controller(metric), degree, nodes)
+    known = _BUILT.setdefault(metric, {})
+    if key in known and known[key].exists():
+        return known[key]
+    known[key] = _build(metric, *key)
+    return known[key]
+
+
+def _build(metric, controller: str, degree: int, nodes: int | None) -> Path:
     cc = compiler()
     if cc is None:
         raise ArccmError("no C compiler found (cc, gcc or clang; or set CC): use --backend python")

@@ -14,6 +14,7 @@ import numpy as np
 from ..errors import ArccmError
 from ..limits import exceeded, limit
 from ..metric.contraction import ContractionMetric
+from ..model.options import is_number
 from ..online.geodesic import GeodesicSolver
 from ..online.reference import SpecReference
 from ..registry import CONTROLLERS, ESTIMATORS
@@ -34,11 +35,7 @@ def _check_estimator(name: str, options: dict | None) -> None:
             f"estimator_options for {name}: unknown {unknown}; known: {sorted(allowed)}"
         )
     for k, v in options.items():
-        if (
-            isinstance(v, bool)
-            or not isinstance(v, int | float)
-            or not (math.isfinite(v) and v > 0)
-        ):
+        if not (is_number(v) and v > 0):
             raise ArccmError(f"estimator option {k} = {v!r} must be a finite number > 0")
 
 
