@@ -294,3 +294,26 @@ def test_a_scheduler_without_workers_is_a_clear_error(tmp_path, toy_metric_file,
             tmp_path / "c",
         )
     assert res.returncode == 2 and "has no workers" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_a_dask_event_loop_that_fails_to_start_is_tried_again_then_named():
+    """Dask asserts when its event-loop thread does not start within 10 s (a loaded machine):
+    one more try, then a clear error instead of a traceback."""
+    from arccm.cluster import _connect
+
+    calls = []
+
+    class Flaky:
+        def __init__(self, address, timeout):
+            calls.append(address)
+            if len(calls) == 1:
+                raise AssertionError
+
+    assert isinstance(_connect(Flaky, "tcp://h:1"), Flaky) and len(calls) == 2
+
+    class Broken:
+        def __init__(self, address, timeout):
+            raise AssertionError
+
+    with pytest.raises(ArccmError, match="could not start its event loop"):
+        _connect(Broken, "tcp://h:1")

@@ -19,7 +19,7 @@ def dask_client(workers: int, scheduler: str | None):
         ) from None
     if scheduler:
         try:
-            client = Client(scheduler, timeout="5s")
+            client = _connect(Client, scheduler)
         except (OSError, TimeoutError, ValueError, TypeError) as exc:
             raise ArccmError(
                 f"the Dask scheduler {scheduler} does not answer ({type(exc).__name__}); start "
@@ -39,3 +39,16 @@ def dask_client(workers: int, scheduler: str | None):
         n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
     )
     return Client(cluster), cluster
+
+
+def _connect(Client, scheduler: str):
+    """``Client(scheduler)``, tried twice when Dask's own event-loop thread fails to start
+    (it waits 10 s for that thread and then asserts; seen on a loaded machine)."""
+    for attempt in (1, 2):
+        try:
+            return Client(scheduler, timeout="5s")
+        except AssertionError:
+            if attempt == 2:
+                raise ArccmError(
+                    "Dask could not start its event loop (the machine may be overloaded); try again"
+                ) from None
