@@ -195,3 +195,52 @@ def test_a_failed_build_falls_back_to_python_unless_compiled_was_asked(toy_metri
     assert any("compiling the generated controller failed" in line for line in lines)
     with pytest.raises(ArccmError, match="compiling the generated controller failed"):
         simulate(toy_metric, t_final=0.02, rate=100, verbose=False, backend="compiled")
+
+
+def _with_reference(metric, raw: dict):
+    """A copy of ``metric`` whose spec has the ``[reference]`` table ``raw``."""
+    import copy
+
+    from arccm.model.scenario import parse_reference
+
+    twin = copy.copy(metric)
+    twin.spec = copy.copy(metric.spec)
+    twin.spec.reference = parse_reference(twin.spec, raw)
+    return twin
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda toy: load_metric(packaged_metric_path()),  # prescribed, integrated, solved u
+        lambda toy: load_metric(ROOT / "examples" / "pvtol_drag.metric.json"),
+        lambda toy: load_metric(ROOT / "examples" / "quadrotor.metric.json"),
+        lambda toy: _with_reference(toy, {"x1": 0.1, "x2": 0.2, "u": "0.3*cos(2*t) - a"}),
+    ],
+    ids=["paper", "pvtol_drag", "quadrotor", "given-input"],
+)
+def test_the_compiled_reference_follows_the_spec_reference(toy_metric, make):
+    from arccm.codegen.compiled import CompiledReference
+    from arccm.online.reference import SpecReference
+
+    metric = make(toy_metric)
+    spec, rng = metric.spec, np.random.default_rng(3)
+    python = SpecReference(spec)
+    compiled = CompiledReference.wrap(CompiledController(metric).lib, SpecReference(spec), spec)
+    assert isinstance(compiled, CompiledReference)
+    TH = _box(spec)[1]
+    lo, hi = TH[:, 0], TH[:, 1]
+    h, worst = 1e-3, 0.0
+    for k in range(3000):  # theta_hat and its rate change every step: the solved u_d sees both
+        th = lo + (hi - lo) * rng.uniform(size=spec.p)
+        thd = rng.normal(size=spec.p)
+        for a, b in zip(
+            python.output(k * h, th, thd), compiled.output(k * h, th, thd), strict=True
+        ):
+            worst = max(worst, np.max(np.abs(a - b) / (1.0 + np.abs(a)), initial=0.0))
+        python.advance(k * h, h, th)
+        compiled.advance(k * h, h, th)
+    assert worst <= 1e-12
+    np.testing.assert_allclose(compiled.z, python.z, rtol=1e-11, atol=1e-13)
+    compiled.reset({})  # back to x_d(0) of the integrated states
+    np.testing.assert_array_equal(compiled.z, SpecReference(spec).z)

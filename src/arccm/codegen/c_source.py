@@ -17,7 +17,9 @@ import numpy as np
 import sympy
 
 from ..metric.file_format import digest
+from ..model.scenario import TIME
 from ..online.geodesic import GeodesicSolver
+from ..online.reference import SpecReference
 from ..version import __version__
 
 POOL = 8  # contexts arccm_new can hand out at once
@@ -37,12 +39,17 @@ def _array(name: str, values, ctype: str = "double") -> str:
     return f"static const {ctype} {name}[{size}] = {{{body}}};"
 
 
-def _c_body(spec, exprs, targets) -> str:
-    """C statements assigning ``exprs`` (sympy expressions of the spec's states and
-    parameters, never text) to ``targets``, with common subexpressions hoisted."""
+def _state_names(spec) -> dict:
+    """The spec's states and parameters as the C arrays x[i] and th[j]."""
     x, th = spec.symbols
     names = {s: sympy.Symbol(f"x[{i}]") for i, s in enumerate(x)}
     names.update({t: sympy.Symbol(f"th[{j}]") for j, t in enumerate(th)})
+    return names
+
+
+def _c_body(exprs, targets, names: dict) -> str:
+    """C statements assigning ``exprs`` (sympy expressions, never text) to ``targets``, each
+    symbol written as ``names`` says, with common subexpressions hoisted."""
     # C99 has no sech: 1/cosh
     exprs = [e.replace(sympy.sech, lambda a: 1 / sympy.cosh(a)).xreplace(names) for e in exprs]
     temps, reduced = sympy.cse(exprs, symbols=sympy.numbered_symbols("t"))
@@ -64,7 +71,7 @@ def _dynamics(spec) -> str:
     targets = [f"F[{i}]" for i in range(n)]
     targets += [f"A[{i * n + j}]" for i in range(n) for j in range(n)]
     targets += [f"D[{i * p + j}]" for i in range(n) for j in range(p)]
-    body = _c_body(spec, list(F) + list(A) + list(D), targets)
+    body = _c_body(list(F) + list(A) + list(D), targets, _state_names(spec))
     return (
         "/* F = f(x) + D(x) th, A = dF/dx, D(x): the spec's true dynamics */\n"
         "static void dynamics(const double *x, const double *th, double *F, double *A, "
@@ -75,11 +82,74 @@ def _dynamics(spec) -> str:
 def _drift(spec) -> str:
     """F_θ(x) alone (the plant's right-hand side without u)."""
     _, th = spec.symbols
-    body = _c_body(spec, list(spec.drift(th)), [f"F[{i}]" for i in range(spec.n)])
+    body = _c_body(list(spec.drift(th)), [f"F[{i}]" for i in range(spec.n)], _state_names(spec))
     return (
         "static void drift(const double *x, const double *th, double *F) {\n    (void)th;\n"
         + body
         + "\n}\n"
+    )
+
+
+def _f_D(spec) -> str:
+    """f(x) (n) and D(x) (n×p, row-major): the dynamics' parts for the estimators."""
+    n, p = spec.n, spec.p
+    D = list(spec.D) if p else []
+    targets = [f"f[{i}]" for i in range(n)] + [f"D[{i}]" for i in range(n * p)]
+    body = _c_body(list(spec.f) + D, targets, _state_names(spec))
+    return (
+        "int arccm_f_D(const double *x, double *f, double *D) {\n    (void)D;\n"
+        + body
+        + "\n    return 0;\n}\n"
+    )
+
+
+def _reference(spec) -> str:
+    """The spec's ``[reference]`` (:class:`arccm.online.reference.SpecReference`): its output
+    terms and the integrated states' ż as C functions of (t, z, θ̂), with the index tables
+    that assemble x_d, u_d from them; ``HAS_REFERENCE 0`` without one."""
+    if spec.reference is None:
+        return "#define HAS_REFERENCE 0"
+    ref = SpecReference(spec)
+    _, th = spec.symbols
+    names = {TIME: sympy.Symbol("tt")}
+    names.update({z: sympy.Symbol(f"z[{k}]") for k, z in enumerate(ref.z_symbols)})
+    names.update({t: sympy.Symbol(f"th[{j}]") for j, t in enumerate(th)})
+    flat = [e for part in ref.output_parts for e in part]
+    tables = [
+        "#define HAS_REFERENCE 1",
+        f"#define R_PRE {len(ref.pre)}",
+        f"#define R_GIVEN {len(ref.given)}",
+        f"#define R_Z {len(ref.integ)}",
+        f"#define R_SOLVED {len(ref.solved)}",
+        f"#define R_TERMS {len(flat)}",
+        _array("R_PRE_IDX", ref.pre or [0], "int"),
+        _array("R_GIVEN_IDX", ref.given or [0], "int"),
+        _array("R_Z_IDX", ref.integ or [0], "int"),
+    ]
+    if ref.solved:
+        tables += [
+            _array("R_SOLVED_IDX", ref.solved, "int"),
+            _array("R_ROW_IDX", ref.solved_rows, "int"),  # the solved rows, as states
+            _array("R_ROW_PRE", [ref.pre.index(r) for r in ref.solved_rows], "int"),
+            # the inverse of B's block at (solved rows, solved inputs)
+            _array("R_SOLVE", ref.solve_matrix),
+        ]
+    terms = _c_body(flat, [f"v[{k}]" for k in range(len(flat))], names)
+    rhs = _c_body(ref.rhs_rows, [f"dz[{k}]" for k in range(len(ref.integ))], names)
+    return "\n".join(
+        [
+            *tables,
+            "/* the reference's output terms (x_d, u_d given, their t and theta derivatives, F at",
+            " * the solved rows) and the integrated states' rate, of (t, z, theta_hat) */",
+            "static void ref_terms(double tt, const double *z, const double *th, double *v) {",
+            "    (void)tt; (void)z; (void)th; (void)v;",
+            terms,
+            "}",
+            "static void ref_rate(double tt, const double *z, const double *th, double *dz) {",
+            "    (void)tt; (void)z; (void)th; (void)dz;",
+            rhs,
+            "}",
+        ]
     )
 
 
@@ -94,7 +164,7 @@ def _metric_tables(metric) -> str:
             f"#define T_TERMS {len(exps)}",
             f"#define TX_TERMS {len(x_exps)}",
             f"#define MAXDEG {int(exps.max()) if exps.size else 0}",
-            _array("W_COEF", metric.coefficients.reshape(len(exps), n * n)),
+            _array("W_COEF", metric.coefficients[:, *np.triu_indices(n)]),  # upper triangles
             _array("TH_EXP", exps[:, n:] if p else np.zeros((len(exps), 1)), "int"),
             _array("X_EXP", x_exps, "int"),
             _array("TERM_X", index.ravel(), "int"),
@@ -186,11 +256,27 @@ int arccm_control_info(arccm_ctx *ctx, const double *x, const double *x_d, const
 /* one RK4 step of the true plant xdot = F_theta(x) + B u with u held (for simulations) */
 int arccm_plant_rk4(const double *x, const double *u, const double *theta, double h,
                     double *x_next);
+/* f(x) (n) and D(x) (n*p, row-major) of xdot = f(x) + D(x) theta + B u, for estimators */
+int arccm_f_D(const double *x, double *f, double *D);
 /* forget the warm start (the next solve starts from the straight line) */
 void arccm_reset(arccm_ctx *ctx);
 int arccm_nodes(void);                                /* quadrature nodes of the geodesic */
-
+{_reference_header(spec)}
 #endif
+"""
+
+
+def _reference_header(spec) -> str:
+    if spec.reference is None:
+        return ""
+    return """
+/* the spec's [reference] (for simulations): x_d(t), u_d(t) for the model at theta_hat, with
+ * z the integrated states' reference values (arccm_reference_states() of them), and z over
+ * [t, t + h] by one RK4 step with theta_hat held */
+int arccm_reference_states(void);
+int arccm_reference(double t, const double *z, const double *theta_hat,
+                    const double *theta_hat_dot, double *x_d, double *u_d);
+int arccm_reference_rk4(double t, double h, const double *theta_hat, double *z);
 """
 
 
@@ -225,6 +311,8 @@ def source(metric, controller: str, solver: GeodesicSolver | None = None) -> str
         "",
         _dynamics(metric.spec),
         _drift(metric.spec),
+        _f_D(metric.spec),
+        _reference(metric.spec),
         _runtime(),
     ]
     return "\n".join(parts)

@@ -45,45 +45,55 @@ static double ipow(double v, int e) {
     return r;
 }
 
-/* W(x) = sum_t x^a_t C_t(theta): the coefficients collapsed onto the x-monomials */
+/* W(x) = sum_t x^a_t C_t(theta): the coefficients (W's upper triangle, NT = n(n+1)/2 entries
+ * row by row; W is symmetric) collapsed onto the x-monomials */
+#define NT (N * (N + 1) / 2)
 static void freeze(const double *th, double *C) {
-    memset(C, 0, sizeof(double) * TX_TERMS * N * N);
+    memset(C, 0, sizeof(double) * TX_TERMS * NT);
     for (int t = 0; t < T_TERMS; t++) {
         double w = 1.0;
         for (int j = 0; j < P; j++) w *= ipow(th[j], TH_EXP[t * PP + j]);
-        const double *c = W_COEF + t * N * N;
-        double *o = C + TERM_X[t] * N * N;
-        for (int k = 0; k < N * N; k++) o[k] += w * c[k];
+        const double *c = W_COEF + t * NT;
+        double *o = C + TERM_X[t] * NT;
+        for (int k = 0; k < NT; k++) o[k] += w * c[k];
     }
+}
+
+/* the full symmetric n*n matrix of an upper triangle */
+static void unpack(const double *U, double *S) {
+    int k = 0;
+    for (int i = 0; i < N; i++)
+        for (int j = i; j < N; j++, k++) S[i * N + j] = S[j * N + i] = U[k];
 }
 
 /* W (n*n) and, if dW != NULL, dW/dx_k (n*n each, k-major; only the states W depends on,
  * USED, are written: the others are zero and never read) at x for frozen coefficients C */
 static void eval_W(const double *C, const double *x, double *W, double *dW) {
-    double pw[N][MAXDEG + 1];
+    double pw[N][MAXDEG + 1], Wu[NT], dWu[NUSED > 0 ? NUSED : 1][NT];
     for (int j = 0; j < N; j++) {
         pw[j][0] = 1.0;
         for (int e = 1; e <= MAXDEG; e++) pw[j][e] = pw[j][e - 1] * x[j];
     }
-    memset(W, 0, sizeof(double) * N * N);
-    if (dW)
-        for (int u = 0; u < NUSED; u++) memset(dW + USED[u] * N * N, 0, sizeof(double) * N * N);
+    memset(Wu, 0, sizeof Wu);
+    if (dW) memset(dWu, 0, sizeof dWu);
     for (int t = 0; t < TX_TERMS; t++) {
         const int *a = X_EXP + t * N;
         double mono = 1.0;
         for (int j = 0; j < N; j++) mono *= pw[j][a[j]];
-        const double *c = C + t * N * N;
-        for (int k = 0; k < N * N; k++) W[k] += mono * c[k];
+        const double *c = C + t * NT;
+        for (int k = 0; k < NT; k++) Wu[k] += mono * c[k];
         if (!dW) continue;
         for (int u = 0; u < NUSED; u++) {
             int d = USED[u];
             if (a[d] == 0) continue;
             double md = (double)a[d];
             for (int j = 0; j < N; j++) md *= pw[j][j == d ? a[j] - 1 : a[j]];
-            double *o = dW + d * N * N;
-            for (int k = 0; k < N * N; k++) o[k] += md * c[k];
+            for (int k = 0; k < NT; k++) dWu[u][k] += md * c[k];
         }
     }
+    unpack(Wu, W);
+    if (dW)
+        for (int u = 0; u < NUSED; u++) unpack(dWu[u], dW + USED[u] * N * N);
 }
 
 /* solve S y = b for symmetric S (n x n) by Gaussian elimination with partial pivoting */
@@ -366,7 +376,7 @@ static int outside(const double *x, const double *lo, const double *hi, int n) {
 }
 
 int arccm_W(const double *x, const double *theta, double *W) {
-    double C[TX_TERMS * N * N];
+    double C[TX_TERMS * NT];
     freeze(theta, C);
     eval_W(C, x, W, NULL);
     int status = outside(x, X_LO, X_HI, N) || outside(theta, TH_LO, TH_HI, P) ? ARCCM_OUTSIDE : 0;
@@ -377,7 +387,7 @@ int arccm_W(const double *x, const double *theta, double *W) {
 int arccm_control_info(arccm_ctx *ctx, const double *x, const double *x_d, const double *u_d,
                        const double *theta_hat, double *u, double *energy, double *info,
                        double *nodes) {
-    double C[TX_TERMS * N * N], coef[N * (DEG + 1)], E = 0.0, a, b[M], k[M];
+    double C[TX_TERMS * NT], coef[N * (DEG + 1)], E = 0.0, a, b[M], k[M];
     int status = 0, it = 0;
     for (int j = 0; j < M; j++) u[j] = u_d[j];
     for (int i = 0; i < N; i++)
@@ -452,3 +462,62 @@ int arccm_plant_rk4(const double *x, const double *u, const double *theta, doubl
     }
     return status;
 }
+
+#if HAS_REFERENCE
+#define R_Z1 (R_Z > 0 ? R_Z : 1)
+int arccm_reference_states(void) { return R_Z; }
+
+/* x_d(t), u_d(t) of the spec's [reference] for the model at theta_hat (SpecReference.output):
+ * the prescribed states, z for the integrated ones, the given inputs, and the solved inputs
+ * from the prescribed actuated rows, xdot_d = d_t x_d + sum_l thd_l d_thl x_d */
+int arccm_reference(double t, const double *z, const double *theta_hat,
+                    const double *theta_hat_dot, double *x_d, double *u_d) {
+    double v[R_TERMS > 0 ? R_TERMS : 1];
+    ref_terms(t, z, theta_hat, v);
+    for (int i = 0; i < R_PRE; i++) x_d[R_PRE_IDX[i]] = v[i];
+    for (int k = 0; k < R_Z; k++) x_d[R_Z_IDX[k]] = z[k];
+    for (int j = 0; j < M; j++) u_d[j] = 0.0;
+    for (int i = 0; i < R_GIVEN; i++) u_d[R_GIVEN_IDX[i]] = v[R_PRE + i];
+#if R_SOLVED
+    const double *e_t = v + R_PRE + R_GIVEN, *F_s = v + R_PRE + R_GIVEN + R_PRE * (1 + P);
+    double need[R_SOLVED];
+    for (int k = 0; k < R_SOLVED; k++) {
+        int i = R_ROW_PRE[k], r = R_ROW_IDX[k];
+        double s = 0.0, Bu = 0.0;
+        for (int l = 0; l < P; l++) s += theta_hat_dot[l] * e_t[R_PRE * (1 + l) + i];
+        for (int j = 0; j < M; j++) Bu += BMAT[r * M + j] * u_d[j];
+        need[k] = e_t[i] + s - F_s[k] - Bu;
+    }
+    for (int k = 0; k < R_SOLVED; k++) {
+        double s = 0.0;
+        for (int l = 0; l < R_SOLVED; l++) s += R_SOLVE[k * R_SOLVED + l] * need[l];
+        u_d[R_SOLVED_IDX[k]] = s;
+    }
+#else
+    (void)theta_hat_dot;
+#endif
+    int status = 0;
+    for (int i = 0; i < N; i++) if (!isfinite(x_d[i])) status |= ARCCM_NOT_FINITE;
+    for (int j = 0; j < M; j++) if (!isfinite(u_d[j])) status |= ARCCM_NOT_FINITE;
+    return status;
+}
+
+/* z over [t, t + h] with theta_hat held: one RK4 step, in place */
+int arccm_reference_rk4(double t, double h, const double *theta_hat, double *z) {
+    double k1[R_Z1], k2[R_Z1], k3[R_Z1], k4[R_Z1], zt[R_Z1];
+    int status = 0;
+    if (R_Z == 0) return 0;
+    ref_rate(t, z, theta_hat, k1);
+    for (int i = 0; i < R_Z; i++) zt[i] = z[i] + h / 2 * k1[i];
+    ref_rate(t + h / 2, zt, theta_hat, k2);
+    for (int i = 0; i < R_Z; i++) zt[i] = z[i] + h / 2 * k2[i];
+    ref_rate(t + h / 2, zt, theta_hat, k3);
+    for (int i = 0; i < R_Z; i++) zt[i] = z[i] + h * k3[i];
+    ref_rate(t + h, zt, theta_hat, k4);
+    for (int i = 0; i < R_Z; i++) {
+        z[i] = z[i] + h / 6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]);
+        if (!isfinite(z[i])) status |= ARCCM_NOT_FINITE;
+    }
+    return status;
+}
+#endif

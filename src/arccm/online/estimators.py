@@ -163,12 +163,17 @@ class Gradient:
     def begin(self, x0) -> None:
         n, p = self.dyn.n, self.dyn.p
         self.x_prev = np.asarray(x0, dtype=float).copy()
-        self.xf, self.q, self.Phi = self.x_prev.copy(), np.zeros(n), np.zeros((n, p))
+        # the filters' states [x_f, q, Φ] as one array (one update a step), seen by name
+        self._filters, self._data = np.zeros(2 * n + n * p), np.zeros(2 * n + n * p)
+        self.xf, self.q = self._filters[:n], self._filters[n : 2 * n]
+        self.Phi = self._filters[2 * n :].reshape(n, p)
+        self.xf[:] = self.x_prev
 
     def step(self, t, h, x, u) -> None:
         x, _ = self._advance(h, x, u)
         e = self.Phi @ self.theta - (x - self.xf) / self.tau + self.q  # Φθ̂ − z
-        rate = (-self.gain / (1.0 + float((self.Phi * self.Phi).sum()))) * (e @ self.Phi)
+        phi = self._filters[2 * self.dyn.n :]
+        rate = (-self.gain / (1.0 + float(phi @ phi))) * (e @ self.Phi)
         self._announce(rate, h, x)
 
     def _advance(self, h, x, u):
@@ -180,11 +185,11 @@ class Gradient:
             self._h, self._a = h, np.exp(-h / self.tau)
         a, b = self._a, 1.0 - self._a
         u = np.asarray(u, dtype=float)
-        xp = self.x_prev
+        xp, n, d = self.x_prev, self.dyn.n, self._data
         f, D = self.dyn.f_D_point(xp)
-        self.xf = a * self.xf + b * xp
-        self.q = a * self.q + b * (f + self.dyn.B @ u)
-        self.Phi = a * self.Phi + b * D
+        d[:n], d[n : 2 * n], d[2 * n :] = xp, f + self.dyn.B @ u, D.ravel()
+        self._filters *= a  # x_f, q, Φ ← a·(x_f, q, Φ) + (1 − a)·(x, f + B u, D)
+        self._filters += b * d
         return np.asarray(x, dtype=float), u
 
     def _announce(self, rate, h, x) -> None:

@@ -45,37 +45,59 @@ class SpecReference:
         self.integ = [spec.states.index(s) for s in ref.integrated]
         self.solved = [spec.inputs.index(u) for u in ref.solved_inputs]
         self.solved_rows = [spec.states.index(s) for s in ref.solved_rows]
-        self._solve = (
+        self.solve_matrix = (
             np.linalg.inv(np.asarray(spec.B.extract(self.solved_rows, self.solved), dtype=float))
             if self.solved
             else None
         )
         self.B = np.array(spec.B, dtype=float)
-        self._rhs = self._integrated_rhs(spec, th)
-        self._out = self._output_terms(spec, th)
+        self.z_symbols = [sympy.Dummy(f"z{i}") for i in self.integ]
+        self.output_parts = self._output_expressions(spec, th)
+        self.rhs_rows = self._integrated_expressions(spec, th)
+        self._out = self._output_terms(th)
+        self._rhs = self._integrated_rhs(th)
         self.reset()
 
-    def _output_terms(self, spec, th):
-        """One function of (t, z, θ̂) giving, stacked: the prescribed x_d, the given u_d, ∂_t and
-        each ∂_θ̂ᵢ of the prescribed states, and F at the solved rows (one call per step)."""
-        ref = spec.reference
+    def _substitution(self, spec) -> dict:
+        """States → the reference: the integrated ones z, the prescribed ones their x_d(t, θ̂)."""
         x = sympy.symbols(spec.states)
-        z = [sympy.Dummy(f"z{i}") for i in self.integ]
+        sub = {x[i]: z for i, z in zip(self.integ, self.z_symbols, strict=True)}
+        sub.update({x[spec.states.index(s)]: e for s, e in spec.reference.prescribed.items()})
+        return sub
+
+    def _output_expressions(self, spec, th) -> list[list]:
+        """Of (t, z, θ̂), in turn: the prescribed x_d, the given u_d, ∂_t and each ∂_θ̂ᵢ of the
+        prescribed states, and F at the solved rows (sympy; the compiled backend's too)."""
+        ref = spec.reference
         exprs = list(ref.prescribed.values())
-        sub = {x[i]: z[k] for k, i in enumerate(self.integ)}
-        sub.update({x[spec.states.index(s)]: e for s, e in ref.prescribed.items()})
+        sub = self._substitution(spec)
         F = spec.drift(th)
-        parts = [
+        return [
             exprs,
             list(ref.given_inputs.values()),
             [sympy.diff(e, TIME) for e in exprs],
             *([sympy.diff(e, v) for e in exprs] for v in th),
             [F[r].xreplace(sub) for r in self.solved_rows] if self.solved else [],
         ]
+
+    def _integrated_expressions(self, spec, th) -> list:
+        """ż of the integrated states, of (t, z, θ̂): their rows of F + B u with the prescribed
+        states and the given inputs substituted."""
+        sub = self._substitution(spec)
+        u = {spec.inputs.index(name): e for name, e in spec.reference.given_inputs.items()}
+        F = spec.drift(th)
+        return [
+            F[i].xreplace(sub) + sum(spec.B[i, j] * u[j] for j in u if spec.B[i, j] != 0)
+            for i in self.integ
+        ]
+
+    def _output_terms(self, th):
+        """The output parts as one function of (t, z, θ̂) (one call per step)."""
+        parts = self.output_parts
         ends = np.cumsum([0] + [len(q) for q in parts]).tolist()
         cuts = [slice(a, b) for a, b in zip(ends[:-1], ends[1:], strict=True)]
         flat = [e for q in parts for e in q]
-        fn = sympy.lambdify([TIME, *z, *th], flat, modules="numpy") if flat else None
+        fn = sympy.lambdify([TIME, *self.z_symbols, *th], flat, modules="numpy") if flat else None
 
         def terms(tt, zz, thh):
             values = np.zeros(ends[-1])
@@ -85,23 +107,11 @@ class SpecReference:
 
         return terms
 
-    def _integrated_rhs(self, spec, th):
-        """ż of the integrated states as one function of (t, z, θ̂): their rows of F + B u with
-        the prescribed states and the given inputs substituted (one call per RK4 stage)."""
+    def _integrated_rhs(self, th):
+        """ż as one function of (t, z, θ̂) (one call per RK4 stage)."""
         if not self.integ:
             return None
-        ref = spec.reference
-        x = sympy.symbols(spec.states)
-        z = [sympy.Dummy(f"z{i}") for i in self.integ]
-        sub = {x[i]: z[k] for k, i in enumerate(self.integ)}
-        sub.update({x[spec.states.index(s)]: e for s, e in ref.prescribed.items()})
-        u = {spec.inputs.index(name): e for name, e in ref.given_inputs.items()}
-        F = spec.drift(th)
-        rows = [
-            F[i].xreplace(sub) + sum(spec.B[i, j] * u[j] for j in u if spec.B[i, j] != 0)
-            for i in self.integ
-        ]
-        fn = sympy.lambdify([TIME, *z, *th], rows, modules="numpy")
+        fn = sympy.lambdify([TIME, *self.z_symbols, *th], self.rhs_rows, modules="numpy")
         return lambda tt, zz, thh: np.array(fn(tt, *zz, *thh), dtype=float)
 
     def reset(self, initial: dict | None = None) -> None:
@@ -129,7 +139,7 @@ class SpecReference:
             rows = dict(zip(self.pre, xdot, strict=True))
             Bu = self.B @ u
             need = np.array([rows[r] - F_solved[k] - Bu[r] for k, r in enumerate(self.solved_rows)])
-            u[self.solved] = self._solve @ need
+            u[self.solved] = self.solve_matrix @ need
         return x, u
 
     def advance(self, t, h, theta_hat) -> None:

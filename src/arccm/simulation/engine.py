@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..codegen.compiled import CompiledController
+from ..codegen.compiled import CompiledController, CompiledReference
 from ..model.dynamics import rk4
 from ..online.bounds import eb3_series, energy_bound, rho
 from ..online.controller import make_controller
@@ -78,8 +78,12 @@ def run(name: str, estimator, reference, setup: RunSetup) -> Run:
     """One closed-loop run of ``setup`` with this estimator and reference."""
     metric, h, K = setup.metric, 1.0 / setup.rate, setup.steps
     dyn = metric.dynamics
-    if setup.backend == "compiled":  # the generated C controller (arccm.codegen)
+    if setup.backend == "compiled":  # the generated C controller, plant and reference
         ctrl = CompiledController(metric, setup.controller, setup.degree, setup.nodes)
+        reference = CompiledReference.wrap(ctrl.lib, reference, metric.spec)
+
+        def plant_step(xx, uu):
+            return ctrl.plant_step(xx, uu, setup.theta_true, h)
     else:
         ctrl = make_controller(
             setup.controller,
@@ -88,88 +92,117 @@ def run(name: str, estimator, reference, setup: RunSetup) -> Run:
             nodes=setup.nodes,
             solver_class=setup.solver_class,
         )
+
+        def plant_step(xx, uu):  # the plant is time-invariant: t is not read
+            return rk4(lambda _, v: dyn.drift_point(v, setup.theta_true) + dyn.B @ uu, 0.0, xx, h)
+
     rng = np.random.default_rng([setup.seed, 0 if name == "adaptive" else 1])
 
     def measure(xx):
         return xx + rng.uniform(-setup.noise, setup.noise, metric.n) if setup.noise else xx
 
-    def plant(_, xx, uu):
-        return dyn.drift_point(xx, setup.theta_true) + dyn.B @ uu
-
     n, m, p = metric.n, metric.m, metric.p
     rec = Recorder(K, x=n, x_d=n, u=m, theta_hat=p, theta_hat_dot=p, set_lo=p, set_hi=p)
-    counts = _Counts()
     t = np.arange(K + 1) * h
     x = setup.x0.copy()
     xm = measure(x)
     if hasattr(estimator, "begin"):
         estimator.begin(xm)
     wall0, next_report = time.perf_counter(), 1.0
-    last = -1
     progress_bar = bar(setup.t_final, f"simulate {name}", "s", verbose=setup.show_bar)
+    step = _Step(rec, estimator, reference, ctrl, setup)
     for k in range(K + 1):
-        u = _control_step(k, t[k], x, xm, estimator, reference, ctrl, rec, counts, setup)
-        if u is None:  # the state, the reference or the geodesic diverged: stop
+        u = step(k, t[k], x, xm)
+        if u is None or k == K or not np.isfinite(u).all():  # diverged (the run stops), or over
             break
-        last = k
-        if k == K or not np.all(np.isfinite(u)):
-            break
-        if setup.backend == "compiled":
-            x = ctrl.plant_step(x, u, setup.theta_true, h)
-        else:
-            x = rk4(lambda tt, xx, u=u: plant(tt, xx, u), t[k], x, h)
-        reference.advance(t[k], h, rec["theta_hat"][k])
+        x = plant_step(x, u)
+        reference.advance(t[k], h, step.theta)
         xm = measure(x)
         estimator.step(t[k], h, xm, u)
         if t[k] + h >= next_report - 1e-12:
             setup.say(
                 f"  {name}: t = {t[k] + h:5.2f} s / {setup.t_final:g} s, "
-                f"E = {rec['E'][k]:.3e}, {time.perf_counter() - wall0:5.1f} s wall"
+                f"E = {step.E[k]:.3e}, {time.perf_counter() - wall0:5.1f} s wall"
             )
             next_report += 1.0
             progress_bar.update(1.0)
+    last = step.last
     progress_bar.update(max(0.0, t[max(last, 0)] - (next_report - 1.0)))
     progress_bar.close()
     if last < K:
         setup.say(f"  {name}: a value became non-finite at t = {t[last + 1]:.3f} s; the run stops")
+    counts = step.counts(last)
     _bounds(rec, setup, last)
     return _finish(name, t, rec, counts, estimator, setup, time.perf_counter() - wall0)
 
 
-def _control_step(k, tk, x, xm, est, ref, ctrl, rec: Recorder, counts: _Counts, setup: RunSetup):
-    """Step k: θ̂, the reference, the control and every recorded value; None if a value
-    became non-finite (the state and the reference are still recorded)."""
-    metric = setup.metric
-    th, thd = est.estimate()
-    xd, ud = ref.output(tk, th, thd)
-    t0 = time.perf_counter()
-    try:
+class _Step:
+    """Step k of the loop: θ̂, the reference, the control and every recorded value (into
+    the recorder's arrays, fetched once); ``last`` is the last step that gave a finite u."""
+
+    def __init__(self, rec: Recorder, est, ref, ctrl, setup: RunSetup):
+        self.rec, self.est, self.ref, self.ctrl, self.setup = rec, est, ref, ctrl, setup
+        names = ("x", "x_d", "u", "theta_hat", "theta_hat_dot", "bound", "E", "residual")
+        self.X, self.XD, self.U, self.TH, self.THD, self.BOUND, self.E, self.RES = (
+            rec[k] for k in names
+        )
+        self.IT, self.DEC, self.MS = rec["iterations"], rec["decrease"], rec["geodesic_ms"]
+        self.SLO, self.SHI = (
+            (rec["set_lo"], rec["set_hi"]) if hasattr(est, "set_lo") else (None, None)
+        )
+        self.online = getattr(est, "error_bound", None)
+        self.compiled = setup.backend == "compiled"
+        self.fallbacks = self.geodesic_outside = 0
+        self.last, self.theta = -1, None
+
+    def __call__(self, k, tk, x, xm):
+        """u at step k, or None if the state, the reference or the geodesic became non-finite
+        (x and x_d are still recorded)."""
+        th, thd = self.est.estimate()
+        xd, ud = self.ref.output(tk, th, thd)
+        self.X[k], self.XD[k] = x, xd
+        t0 = time.perf_counter()
+        try:
+            u, geo, left = self._control(xm, xd, ud, th)
+        except (ValueError, np.linalg.LinAlgError):
+            return None
+        # the solve's time: the C call alone on the compiled backend (what a robot runs)
+        self.MS[k] = self.ctrl.call_ms if self.compiled else 1e3 * (time.perf_counter() - t0)
+        self.U[k], self.TH[k], self.THD[k] = u, th, thd
+        self.BOUND[k] = self.online() if self.online is not None else self.est.a_priori_error
+        if self.SLO is not None:
+            self.SLO[k], self.SHI[k] = self.est.set_lo, self.est.set_hi
+        self.E[k], self.RES[k], self.IT[k] = geo.energy, geo.residual, geo.iterations
+        self.DEC[k] = self.ctrl.decrease
+        self.fallbacks += geo.fallback
+        self.geodesic_outside += left
+        self.last, self.theta = k, th
+        return u
+
+    def _control(self, xm, xd, ud, th):
+        """(u, geodesic, whether a node of it left X); ValueError on a non-finite input."""
+        if self.compiled:  # the C checks its inputs and flags the nodes outside X itself
+            u, geo = self.ctrl(xm, xd, ud, th)
+            return u, geo, geo.left_domain
         if not (np.isfinite(xm).all() and np.isfinite(xd).all() and np.isfinite(ud).all()):
             raise ValueError("non-finite state or reference")
         with np.errstate(all="ignore"):
-            u, geo = ctrl(xm, xd, ud, th)
-    except (ValueError, np.linalg.LinAlgError):
-        rec["x", k], rec["x_d", k] = x, xd
-        return None
-    rec["geodesic_ms", k] = 1e3 * (time.perf_counter() - t0)
-    rec["x", k], rec["x_d", k], rec["u", k] = x, xd, u
-    rec["theta_hat", k], rec["theta_hat_dot", k] = th, thd
-    online = getattr(est, "error_bound", None)
-    rec["bound", k] = online() if online is not None else est.a_priori_error
-    if hasattr(est, "set_lo"):
-        rec["set_lo", k], rec["set_hi", k] = est.set_lo, est.set_hi
-    rec["E", k], rec["residual", k], rec["iterations", k] = geo.energy, geo.residual, geo.iterations
-    rec["decrease", k] = ctrl.decrease
-    rec["rho", k] = float(rho(metric.lam, metric.mu, np.sum(np.abs(thd[setup.metric_idx]))))
-    counts.fallbacks += geo.fallback
-    counts.outside_error += bool(
-        np.any(np.abs(th - setup.theta_true) > setup.estimation_error + 1e-12)
-    )
-    counts.outside += bool(np.any(x < setup.X_lo) or np.any(x > setup.X_hi))
-    counts.geodesic_outside += bool(
-        np.any(geo.points < setup.X_lo) or np.any(geo.points > setup.X_hi)
-    )
-    return u
+            u, geo = self.ctrl(xm, xd, ud, th)
+        pts, setup = geo.points, self.setup
+        return u, geo, bool((pts < setup.X_lo).any() or (pts > setup.X_hi).any())
+
+    def counts(self, last: int) -> _Counts:
+        """The run's event counts over steps 0..last, and ρ(t) recorded there."""
+        setup, rec, c = self.setup, self.rec, _Counts()
+        c.fallbacks, c.geodesic_outside = self.fallbacks, self.geodesic_outside
+        rows = slice(0, last + 1)
+        X, TH = self.X[rows], self.TH[rows]
+        c.outside = int(np.sum(np.any((X < setup.X_lo) | (X > setup.X_hi), axis=1)))
+        err = np.abs(TH - setup.theta_true) > setup.estimation_error + 1e-12
+        c.outside_error = int(np.sum(np.any(err, axis=1)))
+        rate = np.sum(np.abs(self.THD[rows][:, setup.metric_idx]), axis=1)
+        rec["rho"][rows] = rho(setup.metric.lam, setup.metric.mu, rate)
+        return c
 
 
 def _bounds(rec: Recorder, setup: RunSetup, steps: int) -> None:

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..codegen.compiled import CompiledDynamics, library
 from ..errors import ArccmError
 from ..metric.contraction import ContractionMetric
 from ..online.bounds import rho
@@ -126,8 +127,12 @@ def simulate(
         f"(mode {metric.mode}), {setup.controller} controller; {setup.t_final:g} s at "
         f"{setup.rate:g} Hz, x(0) = {setup.x0.round(4).tolist()}"
     )
+    dynamics = metric.dynamics
+    if setup.backend == "compiled":  # the estimators' f(x), D(x) in the generated C too
+        lib = library(metric, setup.controller, setup.degree, setup.nodes)
+        dynamics = CompiledDynamics(lib, metric.dynamics)
     context = RunContext(
-        dynamics=metric.dynamics,
+        dynamics=dynamics,
         theta0=np.array(settings["theta_hat0"], dtype=float),
         box=[metric.spec.parameters[t] for t in metric.spec.parameters],
         metric_indices=setup.metric_idx,
