@@ -5,6 +5,7 @@ metric transfer and recording; reported against a run's own wall time. Then one 
 campaign (default 200 runs, default estimator) with its worst ratios.
 
     python benchmarks/bench_campaign.py [--runs 20] [--big 200] [--t-final 10]
+        [--backend compiled|python]
 """
 
 from __future__ import annotations
@@ -31,23 +32,30 @@ def main():
     ap.add_argument("--runs", type=int, default=20)
     ap.add_argument("--big", type=int, default=200)
     ap.add_argument("--t-final", type=float, default=10.0)
+    ap.add_argument("--backend", choices=["compiled", "python"], default=None)
     args = ap.parse_args()
     metric = load_metric(packaged_metric_path())
-    s = Settings(runs=args.runs, seed=0, t_final=args.t_final)
-    print(f"{args.runs} runs of {args.t_final:g} s (adaptive controller, default estimator)")
-    print(f"{'workers':>8} {'wall s':>8} {'sum run s':>10} {'overhead/run s':>15} {'of a run':>9}")
-    walls = {}
-    for k in (1, 2):
-        wall, recs = timed(metric, s, k)
-        runs_s = sum(r["wall_s"] for r in recs)
-        over = (wall * k - runs_s) / len(recs)
-        walls[k] = wall
+    if args.runs:  # 1 against 2 workers
+        s = Settings(runs=args.runs, seed=0, t_final=args.t_final, backend=args.backend)
         print(
-            f"{k:>8} {wall:>8.1f} {runs_s:>10.1f} {over:>15.3f} {100 * over / (runs_s / len(recs)):>8.1f}%"
+            f"{args.runs} runs of {args.t_final:g} s (adaptive controller, default estimator, "
+            f"{args.backend or 'default'} backend)"
         )
-    print(f"speed-up 2 vs 1 workers: {walls[1] / walls[2]:.2f}x")
+        print(
+            f"{'workers':>8} {'wall s':>8} {'sum run s':>10} {'overhead/run s':>15} {'of a run':>9}"
+        )
+        walls = {}
+        for k in (1, 2):
+            wall, recs = timed(metric, s, k)
+            runs_s = sum(r["wall_s"] for r in recs)
+            over = (wall * k - runs_s) / len(recs)
+            walls[k] = wall
+            print(
+                f"{k:>8} {wall:>8.1f} {runs_s:>10.1f} {over:>15.3f} {100 * over / (runs_s / len(recs)):>8.1f}%"
+            )
+        print(f"speed-up 2 vs 1 workers: {walls[1] / walls[2]:.2f}x")
     if args.big:
-        big = Settings(runs=args.big, seed=1, t_final=args.t_final)
+        big = Settings(runs=args.big, seed=1, t_final=args.t_final, backend=args.backend)
         wall, recs = timed(metric, big, 2)
         sm = summarize(recs, big)
         print(

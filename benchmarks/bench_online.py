@@ -6,13 +6,15 @@ gradient, minimised by scipy.optimize.minimize(method="BFGS") warm-started from 
 curve (but not from its Hessian estimate). Both are measured in this run on this machine;
 the table reports times, ratios and the optimality residual (so speed costs no accuracy).
 
-    python benchmarks/bench_online.py [METRIC] [--t-final 10] [--rate 1000]
+    python benchmarks/bench_online.py [METRIC] [--t-final 10] [--rate 1000] [--pvtol]
+        [--backend-metrics M ...] [--skip-python-tables]
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 import numpy as np
 from scipy.optimize import minimize
@@ -20,6 +22,8 @@ from scipy.optimize import minimize
 from arccm import load_metric, simulate
 from arccm.online.geodesic import Geodesic, GeodesicSolver
 from arccm.simulation.simulate import packaged_metric_path
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 class ScipyBFGSGeodesic(GeodesicSolver):
@@ -129,44 +133,47 @@ def estimator_table(metric, steps=5000):
     print(f"estimator / geodesic: {100 * e / g:.1f} %")
 
 
-def backend_table(metric, t_final, rate, steps=2000):
-    """Per-step cost of the two backends in one run: the controller call alone (a tracking
-    sequence, warm-started), then the whole closed loop (plant, reference, estimator, bounds)."""
-    from arccm.codegen.compiled import CompiledController, compiler, supported_controller
-    from arccm.online.controller import make_controller
+def backend_table(metrics, t_final, rate):
+    """Per-step cost of the two backends in one run: the whole closed loop (controller, plant,
+    reference, estimator, bounds) and the controller's own time per call (the C call alone on
+    the compiled backend), with the runs' final energies side by side."""
+    from arccm.codegen.compiled import compiler
 
     if compiler() is None:
         print("\nbackends: no C compiler here; only the python backend runs")
         return
-    name = supported_controller(metric)
-    spec = metric.spec
-    X = np.array([spec.domain[s] for s in spec.states])
-    th = np.array([np.mean(spec.parameters[t]) for t in spec.parameters])
-    centre, half = X.mean(axis=1), 0.3 * (X[:, 1] - X[:, 0]) / 2
-    path = [centre + half * np.sin(1e-3 * k + np.arange(spec.n)) for k in range(steps)]
-    u_d = np.zeros(spec.m)
-    per = {}
-    for backend, ctrl in (
-        ("python", make_controller(name, metric)),
-        ("compiled", CompiledController(metric, name)),
-    ):
-        times = []
-        for k in range(steps):
-            t0 = time.perf_counter()
-            ctrl(path[k], centre, u_d, th)
-            times.append(time.perf_counter() - t0)
-        per[backend] = 1e6 * np.median(times)
-    loop = {}
-    for backend in ("python", "compiled"):
-        r = simulate(metric, t_final=t_final, rate=rate, verbose=False, backend=backend)
-        loop[backend] = 1e6 * r.summary()["adaptive"]["wall_s"] / (t_final * rate)
-    print(f"\nbackends ({name} controller): median per step, microseconds")
-    print(f"{'':<28} {'python':>10} {'compiled':>10} {'ratio':>7}")
-    for label, d in (("controller call", per), ("closed loop (adaptive run)", loop)):
+    print(f"\nbackends: {t_final:g} s at {rate:g} Hz, adaptive run, per step (microseconds)")
+    print(
+        f"{'system':<22} {'python':>8} {'compiled':>9} {'ratio':>6} {'ctrl median':>12} "
+        f"{'ctrl p99':>9} {'python E(T)':>12} {'compiled E(T)':>14}"
+    )
+    for metric in metrics:
+        loop, E, geo = {}, {}, None
+        for backend in ("python", "compiled"):
+            r = simulate(
+                metric,
+                t_final=t_final,
+                rate=rate,
+                verbose=False,
+                backend=backend,
+                controllers=("adaptive",),
+            )
+            loop[backend] = 1e6 * r.summary()["adaptive"]["wall_s"] / (t_final * rate)
+            E[backend] = r["adaptive"].E[-1]
+            geo = 1e3 * r["adaptive"].geodesic_ms[1:]
         print(
-            f"{label:<28} {d['python']:>10.1f} {d['compiled']:>10.1f} "
-            f"{d['python'] / d['compiled']:>6.1f}x"
+            f"{metric.spec.name:<22} {loop['python']:>8.1f} {loop['compiled']:>9.1f} "
+            f"{loop['python'] / loop['compiled']:>5.1f}x {np.nanmedian(geo):>12.1f} "
+            f"{np.nanpercentile(geo, 99):>9.1f} {E['python']:>12.4e} {E['compiled']:>14.4e}"
         )
+
+
+def _pvtol_metric():
+    """examples/pvtol.toml synthesised here (about 40 s): the PVTOL has no shipped metric."""
+    from arccm import load_spec, synthesize
+
+    metric, _ = synthesize(load_spec(ROOT / "examples" / "pvtol.toml"), progress=lambda s: None)
+    return metric
 
 
 def main():
@@ -175,12 +182,24 @@ def main():
     ap.add_argument("--degrees", type=int, nargs="+", default=[4, 6, 8])
     ap.add_argument("--t-final", type=float, default=10.0)
     ap.add_argument("--rate", type=float, default=1000.0)
+    ap.add_argument(
+        "--backend-metrics",
+        nargs="*",
+        default=[str(ROOT / "examples" / "pvtol_drag.metric.json")],
+        help="more metrics for the backend table",
+    )
+    ap.add_argument("--pvtol", action="store_true", help="synthesise the PVTOL for it too")
+    ap.add_argument("--skip-python-tables", action="store_true", help="only the backend table")
     args = ap.parse_args()
     metric = load_metric(args.metric)
-    geodesic_table(metric, args.degrees)
-    estimator_table(metric)
-    simulation_table(metric, args.t_final, args.rate)
-    backend_table(metric, args.t_final, args.rate)
+    if not args.skip_python_tables:
+        geodesic_table(metric, args.degrees)
+        estimator_table(metric)
+        simulation_table(metric, args.t_final, args.rate)
+    metrics = [metric] + [load_metric(p) for p in args.backend_metrics]
+    if args.pvtol:
+        metrics.append(_pvtol_metric())
+    backend_table(metrics, args.t_final, args.rate)
 
 
 if __name__ == "__main__":

@@ -159,19 +159,30 @@ def _metric_tables(metric) -> str:
     exps = np.asarray(metric.exps)
     x_exps, index = np.unique(exps[:, :n], axis=0, return_inverse=True)
     used = [j for j in range(n) if x_exps[:, j].any()]
-    return "\n".join(
-        [
-            f"#define T_TERMS {len(exps)}",
-            f"#define TX_TERMS {len(x_exps)}",
-            f"#define MAXDEG {int(exps.max()) if exps.size else 0}",
-            _array("W_COEF", metric.coefficients[:, *np.triu_indices(n)]),  # upper triangles
-            _array("TH_EXP", exps[:, n:] if p else np.zeros((len(exps), 1)), "int"),
-            _array("X_EXP", x_exps, "int"),
-            _array("TERM_X", index.ravel(), "int"),
-            f"#define NUSED {len(used)}",
-            _array("USED", used or [0], "int"),  # the states W depends on
-        ]
-    )
+    upper = metric.coefficients[:, *np.triu_indices(n)]  # W is symmetric: its upper triangles
+    lines = [
+        f"#define T_TERMS {len(exps)}",
+        f"#define TX_TERMS {len(x_exps)}",
+        f"#define MAXDEG {int(exps.max()) if exps.size else 0}",
+        _array("W_COEF", upper),
+        _array("TH_EXP", exps[:, n:] if p else np.zeros((len(exps), 1)), "int"),
+        _array("X_EXP", x_exps, "int"),
+        _array("TERM_X", index.ravel(), "int"),
+        f"#define NUSED {len(used)}",
+        _array("USED", used or [0], "int"),  # the states W depends on
+    ]
+    # per x-monomial, the entries of the upper triangle some coefficient reaches (CSR); the
+    # evaluation skips the others when most are never reached (measured: with 54 % reached the
+    # dense loop is 10-20 % faster, with 15 % reached the sparse one 18 %)
+    reach = [
+        np.flatnonzero(np.abs(upper[index.ravel() == t]).sum(axis=0)) for t in range(len(x_exps))
+    ]
+    ptr = np.cumsum([0] + [len(r) for r in reach])
+    sparse = ptr[-1] < 0.35 * len(x_exps) * upper.shape[1]
+    lines.append(f"#define SPARSE_W {int(sparse)}")
+    if sparse:
+        lines += [_array("REACH_PTR", ptr, "int"), _array("REACH", np.concatenate(reach), "int")]
+    return "\n".join(lines)
 
 
 def _geodesic_tables(solver: GeodesicSolver) -> str:

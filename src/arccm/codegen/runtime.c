@@ -4,9 +4,10 @@
 #define NZ (N * NZC)
 
 #define NZ1 (NZ > 0 ? NZ : 1)
+#define NU1 (NUSED > 0 ? NUSED : 1)
 
 typedef struct {
-    double pts[QN][N], vel[QN][N], m[QN][N], speed[QN], W[QN][N * N], dW[QN][N * N * N];
+    double pts[QN][N], vel[QN][N], m[QN][N], speed[QN], W[QN][N * N], dW[QN][NU1 * N * N];
 } nodes_t;
 
 /* a controller's state: the warm start and every scratch array (nothing is allocated, and
@@ -66,8 +67,8 @@ static void unpack(const double *U, double *S) {
         for (int j = i; j < N; j++, k++) S[i * N + j] = S[j * N + i] = U[k];
 }
 
-/* W (n*n) and, if dW != NULL, dW/dx_k (n*n each, k-major; only the states W depends on,
- * USED, are written: the others are zero and never read) at x for frozen coefficients C */
+/* W (n*n) and, if dW != NULL, dW/dx_k for the states W depends on (n*n each: block u is
+ * the derivative in state USED[u]) at x for frozen coefficients C */
 static void eval_W(const double *C, const double *x, double *W, double *dW) {
     double pw[N][MAXDEG + 1], Wu[NT], dWu[NUSED > 0 ? NUSED : 1][NT];
     for (int j = 0; j < N; j++) {
@@ -81,19 +82,25 @@ static void eval_W(const double *C, const double *x, double *W, double *dW) {
         double mono = 1.0;
         for (int j = 0; j < N; j++) mono *= pw[j][a[j]];
         const double *c = C + t * NT;
-        for (int k = 0; k < NT; k++) Wu[k] += mono * c[k];
+#if SPARSE_W /* only the entries this monomial reaches */
+        const int *r0 = REACH + REACH_PTR[t], *r1 = REACH + REACH_PTR[t + 1];
+#define W_ADD(acc, f) for (const int *r = r0; r < r1; r++) (acc)[*r] += (f) * c[*r]
+#else
+#define W_ADD(acc, f) for (int k = 0; k < NT; k++) (acc)[k] += (f) * c[k]
+#endif
+        W_ADD(Wu, mono);
         if (!dW) continue;
         for (int u = 0; u < NUSED; u++) {
             int d = USED[u];
             if (a[d] == 0) continue;
             double md = (double)a[d];
             for (int j = 0; j < N; j++) md *= pw[j][j == d ? a[j] - 1 : a[j]];
-            for (int k = 0; k < NT; k++) dWu[u][k] += md * c[k];
+            W_ADD(dWu[u], md);
         }
     }
     unpack(Wu, W);
     if (dW)
-        for (int u = 0; u < NUSED; u++) unpack(dWu[u], dW + USED[u] * N * N);
+        for (int u = 0; u < NUSED; u++) unpack(dWu[u], dW + u * N * N);
 }
 
 /* solve S y = b for symmetric S (n x n) by Gaussian elimination with partial pivoting */
@@ -157,7 +164,7 @@ static int evaluate(const double *C, const double *cl, const double *z, double *
             double s = 0.0;
             for (int a = 0; a < N; a++)
                 for (int b = 0; b < N; b++)
-                    s += nd->m[q][a] * nd->dW[q][i * N * N + a * N + b] * nd->m[q][b];
+                    s += nd->m[q][a] * nd->dW[q][u * N * N + a * N + b] * nd->m[q][b];
             quad[i] = s;
         }
         for (int i = 0; i < N; i++)
@@ -320,7 +327,7 @@ static void feedback(const nodes_t *nd, const double *th, double *k) {
             for (int j = 0; j < N; j++) {
                 double s = AW[i * N + j] + AW[j * N + i] + 2.0 * LAM * W[i * N + j];
                 for (int w = 0; w < NUSED; w++)
-                    s -= F[USED[w]] * nd->dW[q][USED[w] * N * N + i * N + j];
+                    s -= F[USED[w]] * nd->dW[q][w * N * N + i * N + j];
                 double dd = 0.0;
                 for (int l = 0; l < P; l++) dd += D[i * PP + l] * D[j * PP + l];
                 Q[i * N + j] = s + BETA * dd;
