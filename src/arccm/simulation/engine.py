@@ -138,7 +138,7 @@ def run(name: str, estimator, reference, setup: RunSetup) -> Run:
 
 class _Step:
     """Step k of the loop: θ̂, the reference, the control and every recorded value (into
-    the recorder's arrays, fetched once); ``last`` is the last step that gave a finite u."""
+    the recorder's arrays, fetched once); ``last`` is the last step whose control was computed."""
 
     def __init__(self, rec: Recorder, est, ref, ctrl, setup: RunSetup):
         self.rec, self.est, self.ref, self.ctrl, self.setup = rec, est, ref, ctrl, setup
