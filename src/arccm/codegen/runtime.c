@@ -70,17 +70,18 @@ static void unpack(const double *U, double *S) {
 /* W (n*n) and, if dW != NULL, dW/dx_k for the states W depends on (n*n each: block u is
  * the derivative in state USED[u]) at x for frozen coefficients C */
 static void eval_W(const double *C, const double *x, double *W, double *dW) {
-    double pw[N][MAXDEG + 1], Wu[NT], dWu[NUSED > 0 ? NUSED : 1][NT];
-    for (int j = 0; j < N; j++) {
-        pw[j][0] = 1.0;
-        for (int e = 1; e <= MAXDEG; e++) pw[j][e] = pw[j][e - 1] * x[j];
+    /* powers of the states W depends on (every other exponent is 0) */
+    double pw[NU1][MAXDEG + 1], Wu[NT], dWu[NU1][NT];
+    for (int v = 0; v < NUSED; v++) {
+        pw[v][0] = 1.0;
+        for (int e = 1; e <= MAXDEG; e++) pw[v][e] = pw[v][e - 1] * x[USED[v]];
     }
     memset(Wu, 0, sizeof Wu);
     if (dW) memset(dWu, 0, sizeof dWu);
     for (int t = 0; t < TX_TERMS; t++) {
         const int *a = X_EXP + t * N;
         double mono = 1.0;
-        for (int j = 0; j < N; j++) mono *= pw[j][a[j]];
+        for (int v = 0; v < NUSED; v++) mono *= pw[v][a[USED[v]]];
         const double *c = C + t * NT;
 #if SPARSE_W /* only the entries this monomial reaches */
         const int *r0 = REACH + REACH_PTR[t], *r1 = REACH + REACH_PTR[t + 1];
@@ -94,7 +95,7 @@ static void eval_W(const double *C, const double *x, double *W, double *dW) {
             int d = USED[u];
             if (a[d] == 0) continue;
             double md = (double)a[d];
-            for (int j = 0; j < N; j++) md *= pw[j][j == d ? a[j] - 1 : a[j]];
+            for (int v = 0; v < NUSED; v++) md *= pw[v][v == u ? a[d] - 1 : a[USED[v]]];
             W_ADD(dWu[u], md);
         }
     }
