@@ -336,18 +336,42 @@ def test_general_constant_b_two_inputs_acting_together(tmp_path):
     assert np.all(run.E <= run.E[0] * np.exp(-2 * metric.lam * run.t) * (1 + 1e-3) + 1e-12)
 
 
-def test_condition_objective_reaches_the_closed_form_bound():
+@pytest.mark.parametrize("refine", [False, True])
+def test_condition_objective_reaches_the_closed_form_bound(refine):
     """ẋ1 = −x1 − x1³, ẋ2 = u at λ = 0.8: a constant W = wI is feasible, so the smallest
     certified condition bound is 1 — the imposed bounds are w_lo + ε and w_hi − ε (w_lo = 0.01,
-    ε = 3e-2·w_lo), and the certified ones absorb the margins: both are w."""
+    ε = margin·w_lo: 3e-2, or a tenth of it if the deficits allow), and the certified ones
+    absorb the margins: both are w."""
     data = json.loads(json.dumps(CUBIC))
-    data["synthesis"] = {"lam": 0.8, "objective": "condition"}
+    data["synthesis"] = {"lam": 0.8, "objective": "condition", "refine_margin": refine}
     metric, result = synthesize(parse_spec(data), progress=quiet)
     assert result.solver["objective"] == "condition"
+    margin = result.sos_certificate["margin"]
+    assert margin == pytest.approx(3e-2) or (refine and margin == pytest.approx(3e-3))
     assert result.solver["condition_bound"] == pytest.approx(1.0, abs=1e-4)
-    assert result.solver["imposed_bounds"]["w_hi"] == pytest.approx(0.0106, rel=1e-4)
+    assert result.solver["imposed_bounds"]["w_hi"] == pytest.approx(
+        0.01 * (1 + 2 * margin), rel=1e-4
+    )
     assert metric.w_hi == pytest.approx(metric.w_lo, rel=1e-4)
     assert verify(metric, samples=2000).ok
     data["synthesis"]["objective"] = "gamma"
     with pytest.raises(ArccmError, match="needs parameters"):
         synthesize(parse_spec(data), progress=quiet)
+
+
+def test_a_margin_the_deficits_do_not_need_is_refined_and_pays():
+    """The margin protects each certificate against the solver's deficit and costs figures
+    (C1's is a surplus of rate): when every deficit fits 30 times into it, one more solve at a
+    tenth of it certifies a smaller gamma; with refine_margin = false the first solve stands."""
+    data = tomllib.loads((EXAMPLE.parent / "quickstart.toml").read_text())
+    data.setdefault("synthesis", {})["refine_margin"] = False
+    first, r0 = synthesize(parse_spec(json.loads(json.dumps(data))), progress=quiet)
+    data["synthesis"]["refine_margin"] = True
+    refined, r1 = synthesize(parse_spec(data), progress=quiet)
+    assert r0.sos_certificate["margin"] == pytest.approx(3e-2)
+    assert r1.sos_certificate["margin"] == pytest.approx(3e-3)
+    assert len(r1.search) == len(r0.search) + 1  # exactly one more solve
+    assert r1.sos_certificate["certified"] == r1.sos_certificate["constraints"]
+    assert refined.gamma < first.gamma
+    report = verify(refined, samples=5000)
+    assert report.ok

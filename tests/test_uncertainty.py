@@ -103,9 +103,11 @@ def test_the_arm_solves_at_the_defaults_with_its_certified_bound():
     eig = np.linalg.eigvalsh(metric.W(x, np.zeros(0)))
     assert eig[:, 0].min() >= metric.w_lo - 1e-12 and eig[:, -1].max() <= metric.w_hi + 1e-12
     assert verify(metric, samples=5000).ok
-    margins = metric.record["sos_certificate"]["margins"]
-    assert margins["bounds"] == pytest.approx(3e-2 * 0.01)  # relative to w_lo
-    assert margins["C1"] == pytest.approx(3e-2 * 2 * 2.5 * 0.01)  # relative to 2λ·w_lo
+    cert = metric.record["sos_certificate"]
+    margin, margins = cert["margin"], cert["margins"]
+    assert margin == pytest.approx(3e-3)  # the deficits allowed a tenth of the default 3e-2
+    assert margins["bounds"] == pytest.approx(margin * 0.01)  # relative to w_lo
+    assert margins["C1"] == pytest.approx(margin * 2 * 2.5 * 0.01)  # relative to 2λ·w_lo
 
 
 def test_phase_one_tells_infeasible_from_feasible():

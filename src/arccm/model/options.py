@@ -276,6 +276,12 @@ class SynthesisOptions:
     symmetry: bool = option(
         True, "exploit sign symmetries of the data (lossless: split Gram blocks)", "bool"
     )
+    refine_margin: bool = option(
+        True,
+        "when every certificate's deficit is within 1/30 of its margin, solve once more with "
+        "a tenth of the margin and keep the better certified result",
+        "bool",
+    )
 
 
 @dataclass

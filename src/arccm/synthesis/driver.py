@@ -16,8 +16,9 @@ from ..model.options import PARAMETERS_AS, check_rates
 from ..model.spec import SystemSpec
 from ..progress import bar, lines
 from ..registry import MODES, SOLVERS
-from .acceptance import certified_bounds, judge
+from .acceptance import judge
 from .base import Formulation, Parameters, Program
+from .refine import certified, refine_damping, refine_margin
 from .search import search
 
 
@@ -196,14 +197,15 @@ def synthesize(
     _announce(spec, form, say)
     searched = isinstance(lam, list) or isinstance(mu, list)
     solves = (opts.bisection_steps + 2 if searched else 1) + (opts.damping_slack > 0)
+    solves += opts.refine_margin  # at most one more, if the deficits allow
     session = _Session(spec, form, solver, solver_options, solver_log, say)
     session.bar = bar(solves, "synthesize", "solve", progress, verbose)
     with session.bar:
         program, res, verdict, lam, mu = _search_and_solve(session, lam, mu, rate)
-        program, res, verdict = _refine_damping(session, lam, mu, (program, res, verdict))
+        program, res, verdict = refine_margin(session, lam, mu, (program, res, verdict))
+        program, res, verdict = refine_damping(session, lam, mu, (program, res, verdict))
     gamma = 1.0 / verdict.beta if verdict.beta is not None else 0.0
-    z_of_x = spec.input_coordinates.transformed_by  # z = T x, or None
-    w_lo, w_hi = certified_bounds(verdict, program, opts.w_lo, None if z_of_x is None else z_of_x.T)
+    w_lo, w_hi = certified(session, program, verdict)
     result = _result(
         spec,
         form,
@@ -217,6 +219,7 @@ def synthesize(
         solver,
         t_start,
         (w_lo, w_hi),
+        session.options.margin,
     )
     say(
         f"  SOS certificates: {verdict.certified}/{len(verdict.certificates)} checked, each "
@@ -279,6 +282,7 @@ class _Session:
         )
         self.solver_settings = SOLVERS.get(solver).settings
         self.settings = {**self.solver_settings.get("defaults", {}), **(solver_options or {})}
+        self.options = spec.synthesis  # the margin refinement may lower its margin
         self.steps: list[dict] = []
         self.bar = bar(0, "", "", progress=say)  # replaced by synthesize's bar
 
@@ -288,7 +292,7 @@ class _Session:
         t0 = time.perf_counter()
         quiet = not (final or not self.steps)
         program = self.form.program(
-            lv, mv, self.spec.synthesis, progress=None if quiet else self.say, bound=bound
+            lv, mv, self.options, progress=None if quiet else self.say, bound=bound
         )
         t_form = time.perf_counter() - t0
         res = self._solve(program, self.settings)
@@ -363,26 +367,6 @@ class _Session:
         )
 
 
-def _refine_damping(session: _Session, lam: float, mu: float, first):
-    """The second stage: the smallest matched damping c whose objective stays within
-    ``damping_slack`` of the first solve's; the first solve stands if this one fails."""
-    program, res, verdict = first
-    opts = session.spec.synthesis
-    if isinstance(program.damping, float) or opts.damping_slack <= 0:
-        return first
-    slack = 1.0 + opts.damping_slack
-    if program.objective == "gamma":
-        bound, what = verdict.beta / slack, f"gamma <= {slack / verdict.beta:.5g}"
-    else:
-        bound, what = verdict.w_hi * slack, f"w_hi <= {verdict.w_hi * slack:.5g}"
-    session.say(f"  smallest matched damping c with {what} (best + {100 * opts.damping_slack:g} %)")
-    second = session.attempt(lam, mu, final=True, bound=bound)
-    if second[2].accepted:
-        return second
-    session.say(f"  kept the first solve: {second[2].reason}")
-    return first
-
-
 def _metric(spec, form, program, res, verdict, result: SynthesisResult) -> ContractionMetric:
     """The metric file's content: W's coefficients (back in x if the spec changed input
     coordinates), the certified figures and the record of the synthesis."""
@@ -433,7 +417,19 @@ def _diagnosis(margin) -> str:
 
 
 def _result(
-    spec, form, program: Program, res, verdict, lam, mu, gamma, steps, solver, t_start, bounds
+    spec,
+    form,
+    program: Program,
+    res,
+    verdict,
+    lam,
+    mu,
+    gamma,
+    steps,
+    solver,
+    t_start,
+    bounds,
+    margin,
 ):
     certs = verdict.certificates
     deficits = np.array([c["deficit"] for c in certs])
@@ -459,7 +455,7 @@ def _result(
         sos_certificate={
             "constraints": len(certs),
             "certified": verdict.certified,
-            "margin": spec.synthesis.margin,
+            "margin": margin,
             "margins": program.margins,
             "worst_deficit": float(deficits.max()) if deficits.size else 0.0,
             "min_gram_eig": float(min((c["min_gram_eig"] for c in certs), default=0.0)),
