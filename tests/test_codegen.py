@@ -124,6 +124,25 @@ def test_a_closed_loop_on_the_c_controller_follows_the_python_one(toy_metric):
     assert runs["compiled"].ok and c.decrease_violations() == p.decrease_violations()
 
 
+@pytest.mark.parametrize("estimator", ["gradient", "set-membership"])
+def test_the_estimators_on_the_compiled_backend_follow_the_python_ones(estimator):
+    """The estimators read f(x), D(x) from the C on the compiled backend (arccm_f_D)."""
+    metric = load_metric(packaged_metric_path())
+    runs = {
+        b: simulate(metric, estimator=estimator, t_final=1.0, rate=500, verbose=False, backend=b)[
+            "adaptive"
+        ]
+        for b in ("compiled", "python")
+    }
+    c, p = runs["compiled"], runs["python"]
+    assert np.ptp(p.theta_hat, axis=0).max() > 0.05  # the estimate moves: a real comparison
+    np.testing.assert_allclose(c.theta_hat, p.theta_hat, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(c.E, p.E, rtol=1e-6, atol=1e-12)
+    if estimator == "set-membership":
+        np.testing.assert_allclose(c.set_lo, p.set_lo, rtol=1e-7, atol=1e-9)
+        np.testing.assert_allclose(c.set_hi, p.set_hi, rtol=1e-7, atol=1e-9)
+
+
 def test_a_point_outside_the_box_is_flagged_not_silent(toy_metric):
     c = CompiledController(toy_metric)
     u, geo = c([1.5, 0.0], [0.0, 0.0], [0.0], [0.5])
