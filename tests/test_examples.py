@@ -56,7 +56,7 @@ def test_quadrotor_shipped_metric_is_weak_c2_and_its_min_norm_feedback_contracts
     actuated states, and a short run of the min-norm feedback decays at 2λ at every step."""
     metric = load_metric(ROOT / "examples" / "quadrotor.metric.json")
     assert metric.c2 == "weak" and metric.lam == 1.29 and metric.certified
-    assert metric.record["solver"]["condition_bound"] <= 160
+    assert metric.record["solver"]["condition_bound"] <= 150  # RobustMP: 150 (surrogate alone)
     report = verify(metric, samples=5000)
     assert report.ok and report.structured_points > 1000
     spec = metric.spec
