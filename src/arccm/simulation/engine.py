@@ -55,10 +55,6 @@ class Recorder:
         self.rows, self.widths = steps + 1, widths
         self.series: dict[str, np.ndarray] = {}
 
-    def __setitem__(self, key: tuple[str, int], value) -> None:
-        name, k = key
-        self[name][k] = value
-
     def __getitem__(self, name: str) -> np.ndarray:
         if name not in self.series:
             width = self.widths.get(name)
