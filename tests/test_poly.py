@@ -126,3 +126,18 @@ def test_from_sympy_refuses_text_at_any_depth():
     for text in ("x", ["x"], [["x", 1]], ([1, ("x",)],)):
         with pytest.raises(TypeError, match="not text"):
             from_sympy(text, ["x"])
+
+
+def test_text_inside_other_containers_is_refused_not_parsed():
+    """What the text check does not see (an array of str) sympify refuses, strictly."""
+    import numpy as np
+    import pytest
+    import sympy
+
+    from arccm.model.intervals import bound
+    from arccm.sos.poly import from_sympy
+
+    with pytest.raises(sympy.SympifyError):
+        from_sympy(np.array(["x**2"]), ["x"])
+    with pytest.raises((TypeError, sympy.SympifyError)):
+        bound(np.str_("x"), {"x": (0.0, 1.0)})

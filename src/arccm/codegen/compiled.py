@@ -268,13 +268,14 @@ class CompiledReference:
     def __init__(self, lib: ctypes.CDLL, reference: SpecReference):
         self.reference, self.lib = reference, lib
         spec = reference.spec
-        self._z = np.zeros(max(len(reference.integ), 1))
+        self._p, self._nz = spec.p, len(reference.integ)  # read every step
+        self._z = np.zeros(max(self._nz, 1))
         self._th, self._thd = np.zeros(max(spec.p, 1)), np.zeros(max(spec.p, 1))
         self._xd, self._ud = np.zeros(spec.n), np.zeros(spec.m)
         lib.arccm_reference.argtypes = [ctypes.c_double] + [_DOUBLES] * 5
         lib.arccm_reference_rk4.argtypes = [ctypes.c_double, ctypes.c_double] + [_DOUBLES] * 2
         self._out = [_ptr(a) for a in (self._z, self._th, self._thd, self._xd, self._ud)]
-        self._z[: len(reference.integ)] = reference.z
+        self._z[: self._nz] = reference.z
 
     @classmethod
     def wrap(cls, lib: ctypes.CDLL, reference, spec):
@@ -285,20 +286,20 @@ class CompiledReference:
 
     @property
     def z(self) -> np.ndarray:
-        return self._z[: len(self.reference.integ)].copy()
+        return self._z[: self._nz].copy()
 
     def reset(self, initial: dict | None = None) -> None:
         self.reference.reset(initial)
-        self._z[: len(self.reference.integ)] = self.reference.z
+        self._z[: self._nz] = self.reference.z
 
     def output(self, t, theta_hat, theta_hat_dot):
-        if self.reference.spec.p:
+        if self._p:
             self._th[:], self._thd[:] = theta_hat, theta_hat_dot
         self.lib.arccm_reference(float(t), *self._out)
         return self._xd.copy(), self._ud.copy()
 
     def advance(self, t, h, theta_hat) -> None:
-        if self.reference.spec.p:
+        if self._p:
             self._th[:] = theta_hat
         self.lib.arccm_reference_rk4(float(t), float(h), self._out[1], self._out[0])
 
@@ -309,9 +310,8 @@ class CompiledDynamics:
 
     def __init__(self, lib: ctypes.CDLL, dynamics):
         self._dynamics, self.lib = dynamics, lib
-        n, p = dynamics.n, dynamics.p
-        self._x, self._th = np.zeros(n), np.zeros(max(p, 1))
-        self._f, self._D, self._F = np.zeros(n), np.zeros((n, max(p, 1))), np.zeros(n)
+        n, self._p = dynamics.n, dynamics.p
+        self._x, self._f, self._D = np.zeros(n), np.zeros(n), np.zeros((n, max(self._p, 1)))
         lib.arccm_f_D.argtypes = [_DOUBLES] * 3
         self._fD = [_ptr(a) for a in (self._x, self._f, self._D)]
 
@@ -322,4 +322,4 @@ class CompiledDynamics:
         """(f(x) (n,), D(x) (n, p)) at one point."""
         self._x[:] = x
         self.lib.arccm_f_D(*self._fD)
-        return self._f.copy(), self._D[:, : self._dynamics.p].copy()
+        return self._f.copy(), self._D[:, : self._p].copy()

@@ -311,6 +311,18 @@ static void first_variation(const double *C, const double *coef, const double *x
 }
 
 #if HAS_Y
+/* C (rows x cols) = A (rows x inner) B, or A B^T when bt (B then cols x inner) */
+static void matmul(const double *A, const double *B, int rows, int inner, int cols, int bt,
+                   double *C) {
+    for (int i = 0; i < rows; i++)
+        for (int j = 0; j < cols; j++) {
+            double s = 0.0;
+            for (int l = 0; l < inner; l++)
+                s += A[i * inner + l] * (bt ? B[j * inner + l] : B[l * cols + j]);
+            C[i * cols + j] = s;
+        }
+}
+
 /* sum_q w_q Y(gamma_q) m_q with Y from the C1 terms (ContractionMetric.Y) */
 static void feedback(const nodes_t *nd, const double *th, double *k) {
     for (int j = 0; j < M; j++) k[j] = 0.0;
@@ -318,12 +330,7 @@ static void feedback(const nodes_t *nd, const double *th, double *k) {
         double F[N], A[N * N], D[N * PP], Q[N * N], AW[N * N];
         dynamics(nd->pts[q], th, F, A, D);
         const double *W = nd->W[q];
-        for (int i = 0; i < N; i++)
-            for (int j = 0; j < N; j++) {
-                double s = 0.0;
-                for (int l = 0; l < N; l++) s += A[i * N + l] * W[l * N + j];
-                AW[i * N + j] = s;
-            }
+        matmul(A, W, N, N, N, 0, AW);
         for (int i = 0; i < N; i++)
             for (int j = 0; j < N; j++) {
                 double s = AW[i * N + j] + AW[j * N + i] + 2.0 * LAM * W[i * N + j];
@@ -334,20 +341,9 @@ static void feedback(const nodes_t *nd, const double *th, double *k) {
                 Q[i * N + j] = s + BETA * dd;
             }
 #if TRANSFORM
-        double TQ[N * N], QT[N * N];
-        for (int i = 0; i < N; i++)
-            for (int j = 0; j < N; j++) {
-                double s = 0.0;
-                for (int l = 0; l < N; l++) s += TMAT[i * N + l] * Q[l * N + j];
-                TQ[i * N + j] = s;
-            }
-        for (int i = 0; i < N; i++)
-            for (int j = 0; j < N; j++) {
-                double s = 0.0;
-                for (int l = 0; l < N; l++) s += TQ[i * N + l] * TMAT[j * N + l];
-                QT[i * N + j] = s;
-            }
-        memcpy(Q, QT, sizeof Q);
+        double TQ[N * N];
+        matmul(TMAT, Q, N, N, N, 0, TQ);
+        matmul(TQ, TMAT, N, N, N, 1, Q); /* T Q T^T */
 #endif
         double Z[M * N], Y[M * N];
         for (int r = 0; r < M; r++)
@@ -365,12 +361,7 @@ static void feedback(const nodes_t *nd, const double *th, double *k) {
             }
 #if TRANSFORM
         double YT[M * N];
-        for (int r = 0; r < M; r++)
-            for (int j = 0; j < N; j++) {
-                double s = 0.0;
-                for (int l = 0; l < N; l++) s += Y[r * N + l] * TINVT[l * N + j];
-                YT[r * N + j] = s;
-            }
+        matmul(Y, TINVT, M, N, N, 0, YT);
         memcpy(Y, YT, sizeof Y);
 #endif
         for (int r = 0; r < M; r++) k[r] += WQ[q] * dot(Y + r * N, nd->m[q], N);

@@ -30,7 +30,7 @@ def bound(expr, box: dict[str, tuple[float, float]]) -> tuple[float, float]:
         raise TypeError(
             "bound() takes a sympy expression (parse text with arccm.model.expressions)"
         )
-    lo, hi = _iv(sympy.sympify(expr), box)
+    lo, hi = _iv(sympy.sympify(expr, strict=True), box)
     pad = 1e-12 * max(1.0, abs(lo), abs(hi))
     return lo - pad, hi + pad
 

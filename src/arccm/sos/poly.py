@@ -481,13 +481,13 @@ def from_sympy(expr, variables: Sequence[str]) -> PolyMatrix:
     elif isinstance(expr, (list, tuple)):
         M = sympy.Matrix(expr)
     else:
-        M = sympy.Matrix([[sympy.sympify(expr)]])
+        M = sympy.Matrix([[sympy.sympify(expr, strict=True)]])
     syms = [sympy.Symbol(v) for v in variables]
     exps, vals, rows = [], [], []
     r, c = M.shape
     for i in range(r):
         for j in range(c):
-            e = sympy.expand(sympy.sympify(M[i, j]))
+            e = sympy.expand(sympy.sympify(M[i, j], strict=True))
             extra = e.free_symbols - set(syms)
             if extra:
                 raise NotPolynomialError(
