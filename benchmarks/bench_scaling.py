@@ -11,7 +11,10 @@ src folder of another arccm checkout) the default treatment also runs on that co
 same run, for the ratio column. The shipped examples are rows too (--examples).
 
     python benchmarks/bench_scaling.py [--quick] [--examples] [--baseline SRC] [--timeout S]
-        [--out DIR]
+        [--out DIR] [--readme]
+
+--readme writes the shipped examples' rows into README.md between its bench_scaling markers
+(atomically), so the README's table is always a run's output.
 """
 
 from __future__ import annotations
@@ -27,6 +30,15 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 TREATMENTS = ("auto", "vertices", "dominated")
+EXAMPLES = (
+    "examples/gessow_lopez.toml",
+    "benchmarks/specs/arccm3_sin.toml",
+    "examples/pvtol.toml",
+    "examples/pvtol_drag.toml",
+    "examples/flexible_joint.toml",
+    "examples/quadrotor.toml",
+)
+README_BEGIN, README_END = "<!-- bench_scaling: begin -->", "<!-- bench_scaling: end -->"
 
 
 def chain_spec(n: int, p: int, k: int, uncertainty: str | None) -> str:
@@ -122,6 +134,10 @@ def main(argv=None) -> int:
     ap.add_argument("--examples", action="store_true", help="also the shipped examples (auto)")
     ap.add_argument("--baseline", type=Path, help="src folder of another arccm, for ratios")
     ap.add_argument("--timeout", type=float, default=600.0, help="seconds per synthesis")
+    ap.add_argument(
+        "--example-timeout", type=float, default=1800.0, help="seconds per shipped example"
+    )
+    ap.add_argument("--readme", action="store_true", help="write the examples' table to README")
     ap.add_argument("--out", type=Path, default=Path("bench_scaling"), help="table and plot")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -143,10 +159,10 @@ def main(argv=None) -> int:
             rows.append(row)
             print(_line(row), flush=True)
     if args.examples:
-        for name in ("gessow_lopez", "pvtol", "pvtol_drag", "flexible_joint"):
-            text = (ROOT / "examples" / f"{name}.toml").read_text()
+        for path in EXAMPLES:
+            name, text = Path(path).stem, (ROOT / path).read_text()
             row = {"system": name, "affine": affine_count(text), "treatment": "auto"}
-            row.update(run(text, ROOT / "src", args.timeout))
+            row.update(run(text, ROOT / "src", args.example_timeout))
             rows.append(row)
             print(_line(row), flush=True)
             if args.baseline:
@@ -159,7 +175,51 @@ def main(argv=None) -> int:
     (args.out / "bench_scaling.md").write_text(table)
     print(table)
     plot(rows, args.out / "bench_scaling.png")
+    if args.readme:
+        write_readme(rows, ROOT / "README.md")
     return 0
+
+
+def write_readme(rows, path: Path) -> None:
+    """The examples' rows (default treatment, ratio to the baseline) between the README's
+    markers; the file is replaced atomically."""
+    base = {r["system"]: r for r in rows if r["treatment"] == "baseline"}
+    lines = [
+        README_BEGIN,
+        "| example | time s | peak GB | certified γ | certified cond bound | time / baseline |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        if r["system"].startswith("chain") or r["treatment"] == "baseline":
+            continue
+        b = base.get(r["system"], {})
+        if b.get("status") == "ok":
+            ratio = f"{r['seconds'] / b['seconds']:.2f}"
+        elif str(b.get("status", "")).startswith("timeout"):
+            ratio = f"< {r['seconds'] / b['seconds']:.2f} (baseline: {b['status']})"
+        else:
+            ratio = "– (baseline cannot run it)" if b else ""
+        ok = r["status"] == "ok"
+        lines.append(
+            f"| {r['system']} | "
+            + (f"{r['seconds']:.1f}" if ok else r["status"])
+            + " | "
+            + (f"{r['peak_gb']:.2f}" if r.get("peak_gb") else "–")
+            + " | "
+            + (f"{r['gamma']:.4g}" if r.get("gamma") else "–")
+            + " | "
+            + (f"{r['condition_bound']:.4g}" if r.get("condition_bound") else "–")
+            + f" | {ratio} |"
+        )
+    lines.append(README_END)
+    text = path.read_text()
+    head, sep, rest = text.partition(README_BEGIN)
+    _, sep2, tail = rest.partition(README_END)
+    if not (sep and sep2):
+        raise SystemExit(f"{path}: the markers {README_BEGIN} ... {README_END} are missing")
+    tmp = path.with_suffix(".md.tmp")
+    tmp.write_text(head + "\n".join(lines) + tail)
+    os.replace(tmp, path)
 
 
 def _line(r) -> str:

@@ -183,6 +183,21 @@ def test_unknown_solver_and_bad_setting_are_rejected():
         prog.solve("clarabel", not_a_setting=1)
 
 
+def test_large_programs_are_factored_on_every_core():
+    from arccm.sos import clarabel_backend
+    from arccm.sos.conic import ConicProblem
+    from arccm.sos.process import available_cores
+
+    prog, _ = program(PARRILO)
+    small = prog.build()
+    assert clarabel_backend.threads(small) == 1
+    assert prog.solve().output.info["threads"] == 1
+    large = ConicProblem(small.A, small.b, small.c, small.n_zero, [90] * 20)  # 19 GB of KKT
+    assert clarabel_backend.threads(large) == available_cores()
+    assert clarabel_backend.threads(large, cores=3) == 3  # a sweep's share of the cores
+    assert prog.solve(max_threads=2).output.info["threads"] == 2  # a user's setting stands
+
+
 def test_a_long_solve_reports_progress(monkeypatch):
     """A solve running longer than HEARTBEAT_S prints the elapsed time and the child's memory."""
     import time

@@ -9,6 +9,12 @@ import numpy as np
 import scipy.sparse as sp
 
 from .conic import ConicProblem, SolverOutput
+from .process import available_cores, kkt_memory
+
+#: programs whose KKT system (kkt_memory) is at least this large are factored on every core:
+#: measured on 2 cores, four iterations each, two threads against one: 0.87-0.93x for the
+#: examples of 0.24-0.27 GB, 1.10x for pvtol_drag (0.60 GB), 1.35x for the quadrotor (2.5 GB)
+THREADS_FROM_BYTES = 0.4 * 2**30
 
 STATUS = {
     "Solved": "optimal",
@@ -24,14 +30,24 @@ STATUS = {
 }
 
 
+def threads(problem: ConicProblem, cores: int | None = None) -> int:
+    """The factorisation's threads: one for a small program (where a second costs more in
+    synchronisation than it saves), ``cores`` (default: every available core) from
+    THREADS_FROM_BYTES on."""
+    if kkt_memory(problem.psd_sizes) < THREADS_FROM_BYTES:
+        return 1
+    return max(1, int(available_cores() if cores is None else cores))
+
+
 def solve(problem: ConicProblem, verbose: bool = False, **options) -> SolverOutput:
-    """Solve with Clarabel. ``options`` are Clarabel settings (e.g. max_iter, tol_gap_rel)."""
+    """Solve with Clarabel. ``options`` are Clarabel settings (e.g. max_iter, tol_gap_rel),
+    and ``cores``: the cores this solve may use when max_threads is not given (:func:`threads`)."""
     settings = clarabel.DefaultSettings()
     settings.verbose = verbose
-    # faer's supernodal LDL beats the default QDLDL 5-7x on SOS programs; on this 2-core
-    # class of machine one thread is ~1.4x faster than two (benchmarks/bench_synthesis.py)
+    # faer's supernodal LDL beats the default QDLDL 5-7x on SOS programs
     settings.direct_solve_method = options.pop("direct_solve_method", "faer")
-    settings.max_threads = options.pop("max_threads", 1)
+    cores, chosen = options.pop("cores", None), options.pop("max_threads", None)
+    settings.max_threads = threads(problem, cores) if chosen is None else chosen
     for key, value in options.items():
         if not hasattr(settings, key):
             raise TypeError(f"unknown Clarabel setting '{key}'")
@@ -63,4 +79,5 @@ def solve(problem: ConicProblem, verbose: bool = False, **options) -> SolverOutp
         objective=float(sol.obj_val) + problem.objective_offset,
         iterations=int(sol.iterations),
         solve_time=elapsed,
+        info={"threads": int(settings.max_threads)},
     )

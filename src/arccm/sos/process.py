@@ -19,6 +19,13 @@ def kkt_memory(block_sizes) -> float:
     return 7.0 * 8.0 * sum(float(svec_size(n)) ** 2 for n in block_sizes)
 
 
+def available_cores() -> int:
+    """The cores this process may run on."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
 def available_memory() -> float:
     """MemAvailable from /proc/meminfo in bytes (0 when unknown)."""
     try:

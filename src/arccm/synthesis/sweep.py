@@ -26,6 +26,7 @@ from ..errors import ArccmError, printable
 from ..files import staged
 from ..limits import exceeded, limit
 from ..progress import lines
+from ..sos.process import available_cores
 
 COLUMNS = (
     "lam",
@@ -60,7 +61,9 @@ def parse_sweep(text: str) -> np.ndarray:
     return np.linspace(low, high, count)
 
 
-def solve_one(raw: dict, source: str, lam: float, samples: int, seed: int) -> dict:
+def solve_one(
+    raw: dict, source: str, lam: float, samples: int, seed: int, solver_options=None
+) -> dict:
     """One synthesis at ``lam`` (a Dask task): the row of the table and the metric file's
     content, or the reason nothing was certified. Never raises for a failed synthesis."""
     from ..metric.verify import verify
@@ -71,7 +74,9 @@ def solve_one(raw: dict, source: str, lam: float, samples: int, seed: int) -> di
     row = {"lam": float(lam)}
     try:
         spec = parse_spec(copy.deepcopy(raw), source)
-        metric, result = synthesize(spec, lam=float(lam), progress=lambda s: None)
+        metric, result = synthesize(
+            spec, lam=float(lam), progress=lambda s: None, solver_options=solver_options
+        )
         report = verify(metric, samples=samples, seed=seed)
         metric.record["verification"] = report.to_dict()
     except ArccmError as exc:
@@ -144,12 +149,17 @@ def run_sweep(
         for lam in lams:
             arrived(solve_one(raw, source, lam, samples, seed))
     else:
-        client, cluster = dask_client(min(workers or limit("workers"), len(lams)), scheduler)
+        n = min(workers or limit("workers"), len(lams))
+        client, cluster = dask_client(n, scheduler)
+        # the local workers share this machine's cores: a large program's solve takes its share
+        share = None
+        if scheduler is None and spec.synthesis.solver == "clarabel":
+            share = {"cores": max(1, available_cores() // n)}
         try:
             from dask.distributed import as_completed
 
             futures = [
-                client.submit(solve_one, raw, source, float(lam), samples, seed, pure=False)
+                client.submit(solve_one, raw, source, float(lam), samples, seed, share, pure=False)
                 for lam in lams
             ]
             for fut in as_completed(futures):
