@@ -199,18 +199,8 @@ def write_readme(rows, path: Path) -> None:
             ratio = f"< {r['seconds'] / b['seconds']:.2f} (baseline: {b['status']})"
         else:
             ratio = "– (baseline cannot run it)" if b else ""
-        ok = r["status"] == "ok"
-        lines.append(
-            f"| {r['system']} | "
-            + (f"{r['seconds']:.1f}" if ok else r["status"])
-            + " | "
-            + (f"{r['peak_gb']:.2f}" if r.get("peak_gb") else "–")
-            + " | "
-            + (f"{r['gamma']:.4g}" if r.get("gamma") else "–")
-            + " | "
-            + (f"{r['condition_bound']:.4g}" if r.get("condition_bound") else "–")
-            + f" | {ratio} |"
-        )
+        time_s = f"{r['seconds']:.1f}" if r["status"] == "ok" else r["status"]
+        lines.append(f"| {r['system']} | {time_s} | {_figures(r)} | {ratio} |")
     lines.append(README_END)
     text = path.read_text()
     head, sep, rest = text.partition(README_BEGIN)
@@ -243,18 +233,22 @@ def markdown(rows) -> str:
             if b and r is not b and r.get("seconds") and b.get("status") == "ok"
             else ""
         )
+        time_s = f"{r['seconds']:.1f}" if r.get("seconds") else "–"
         lines.append(
-            f"| {r['system']} | {r['affine']} | {r['treatment']} | {r['status']} | "
-            + (f"{r['seconds']:.1f}" if r.get("seconds") else "–")
-            + " | "
-            + (f"{r['peak_gb']:.2f}" if r.get("peak_gb") else "–")
-            + " | "
-            + (f"{r['gamma']:.4g}" if r.get("gamma") else "–")
-            + " | "
-            + (f"{r['condition_bound']:.4g}" if r.get("condition_bound") else "–")
-            + f" | {r.get('constraints', '–')} | {ratio} |"
+            f"| {r['system']} | {r['affine']} | {r['treatment']} | {r['status']} | {time_s} | "
+            f"{_figures(r)} | {r.get('constraints', '–')} | {ratio} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def _figures(r) -> str:
+    """The cells peak GB | gamma | cond bound of a row."""
+    cells = [
+        f"{r['peak_gb']:.2f}" if r.get("peak_gb") else "–",
+        f"{r['gamma']:.4g}" if r.get("gamma") else "–",
+        f"{r['condition_bound']:.4g}" if r.get("condition_bound") else "–",
+    ]
+    return " | ".join(cells)
 
 
 def plot(rows, path: Path) -> None:

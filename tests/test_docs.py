@@ -34,6 +34,30 @@ def test_the_readme_python_block_runs(tmp_path, monkeypatch):
     assert namespace["system"].to_toml().startswith('name = "quickstart"')
 
 
+def test_the_readme_cost_table_is_the_benchmark_writer_s_output(tmp_path):
+    """The README's synthesis table has one row per example the benchmark runs, and the
+    writer replaces exactly the text between its markers (a missing marker is refused)."""
+    spec = importlib.util.spec_from_file_location("bs", ROOT / "benchmarks" / "bench_scaling.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    text = (ROOT / "README.md").read_text()
+    table = text.split(bench.README_BEGIN)[1].split(bench.README_END)[0]
+    names = [line.split("|")[1].strip() for line in table.strip().splitlines()[2:]]
+    assert names == [Path(p).stem for p in bench.EXAMPLES]
+    readme = tmp_path / "README.md"
+    readme.write_text(f"before\n{bench.README_BEGIN}\nold\n{bench.README_END}\nafter\n")
+    row = {"system": "toy", "treatment": "auto", "status": "ok", "seconds": 2.0, "peak_gb": 0.1}
+    base = {**row, "treatment": "baseline", "seconds": 8.0}
+    bench.write_readme([{**row, "gamma": 1.5}, base], readme)
+    out = readme.read_text()
+    assert out.startswith("before\n") and out.endswith("after\n") and "old" not in out
+    assert "| toy | 2.0 | 0.10 | 1.5 | – | 0.25 |" in out
+    readme.write_text("no markers\n")
+    with pytest.raises(SystemExit, match="markers"):
+        bench.write_readme([row], readme)
+    assert readme.read_text() == "no markers\n"
+
+
 def test_the_api_reference_builds_without_warnings(tmp_path):
     problems = _script("api_docs").build(tmp_path)
     assert problems == []
