@@ -208,4 +208,24 @@ def test_a_long_solve_reports_progress(monkeypatch):
     lines = []
     assert process.run_interruptible(lambda: time.sleep(0.8) or 42, lines.append) == 42
     assert len(lines) >= 3 and all(line.startswith("  solver running: ") for line in lines)
-    assert "GB resident" in lines[-1]
+    assert "GB resident" in lines[-1] and "iteration" not in lines[-1]
+
+    def iterating():
+        process.report_iterate(7, 1e-3, 2e-4, 3e-5)  # what a backend's callback does
+        time.sleep(0.8)
+        return 1
+
+    lines.clear()
+    assert process.run_interruptible(iterating, lines.append) == 1
+    assert "iteration 7 (gap 1.0e-03, residuals 2.0e-04/3.0e-05)" in lines[-1]
+
+
+def test_clarabel_reports_every_iteration(monkeypatch):
+    from arccm.sos import clarabel_backend, process
+
+    prog, _ = program(PARRILO)
+    state = [-1.0, 0.0, 0.0, 0.0]
+    monkeypatch.setattr(process, "ITERATE", state)
+    out = clarabel_backend.solve(prog.build())
+    assert out.status == "optimal"
+    assert state[0] == out.iterations and 0 <= state[1] < 1e-6

@@ -158,23 +158,12 @@ def test_a_sweep_on_two_local_workers_gives_the_serial_table(tmp_path):
     pytest.importorskip("dask.distributed")
     spec = tmp_path / "arm.toml"
     spec.write_text(ARM.read_text())
-    tables = []
+    args, tables = ["--lam-sweep", "1.0:2.0:2", "--samples", "500", "-q"], []
     for extra, out in (([], tmp_path / "serial"), (["--workers", "2"], tmp_path / "dask")):
-        res = run_cli(
-            "synthesize",
-            spec,
-            "--lam-sweep",
-            "1.0:2.0:2",
-            "-o",
-            out,
-            "--samples",
-            "500",
-            "-q",
-            *extra,
-        )
+        res = run_cli("synthesize", spec, *args, "-o", out, *extra)
         assert res.returncode == 0, res.stderr
         rows = [r.split(",") for r in (out / "sweep.csv").read_text().splitlines()[1:]]
         tables.append([(float(r[0]), r[1], float(r[3])) for r in rows])
-    (serial, dask) = tables
+    serial, dask = tables
     assert [r[:2] for r in serial] == [r[:2] for r in dask]
     assert all(abs(a[2] - b[2]) <= 1e-6 * a[2] for a, b in zip(serial, dask, strict=True))

@@ -9,7 +9,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .conic import ConicProblem, SolverOutput
-from .process import available_cores, kkt_memory
+from .process import available_cores, kkt_memory, report_iterate
 
 #: programs whose KKT system (kkt_memory) is at least this large are factored on every core.
 #: Measured on 2 cores, two threads against one: four iterations 0.87-0.93x for the examples
@@ -40,6 +40,12 @@ def threads(problem: ConicProblem, cores: int | None = None) -> int:
     return max(1, int(available_cores() if cores is None else cores))
 
 
+def _report(info) -> bool:
+    """Per iteration: hand the progress to the heartbeat; never stops the solver."""
+    report_iterate(info.iterations, info.gap_rel, info.res_primal, info.res_dual)
+    return False
+
+
 def solve(problem: ConicProblem, verbose: bool = False, **options) -> SolverOutput:
     """Solve with Clarabel. ``options`` are Clarabel settings (e.g. max_iter, tol_gap_rel),
     and ``cores``: the cores this solve may use when max_threads is not given (:func:`threads`)."""
@@ -68,6 +74,7 @@ def solve(problem: ConicProblem, verbose: bool = False, **options) -> SolverOutp
         cones,
         settings,
     )
+    solver.set_termination_callback(_report)
     sol = solver.solve()
     elapsed = time.perf_counter() - t0
     raw = str(sol.status).split(".")[-1]

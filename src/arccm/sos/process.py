@@ -55,6 +55,24 @@ def _die_with_parent(parent: int) -> None:
 #: seconds between two progress lines of a running solve
 HEARTBEAT_S = 30.0
 
+#: in a solver child: shared doubles (iteration, relative gap, primal and dual residual) the
+#: backend's per-iteration callback writes and the parent's heartbeat reads (None elsewhere)
+ITERATE = None
+
+
+def report_iterate(iteration: int, gap: float, res_primal: float, res_dual: float) -> None:
+    """Called by a backend once per solver iteration; cheap, and a no-op outside a child."""
+    if ITERATE is not None:
+        ITERATE[:] = [float(iteration), float(gap), float(res_primal), float(res_dual)]
+
+
+def _iterate_text(state) -> str:
+    """', iteration k (gap g, residuals p/d)' once the solver has reported one."""
+    k, gap, rp, rd = state[:]
+    if k < 0:
+        return ""
+    return f", iteration {k:.0f} (gap {gap:.1e}, residuals {rp:.1e}/{rd:.1e})"
+
 
 def _resident_gb(pid: int) -> float | None:
     """Resident memory of process ``pid`` in GB (Linux /proc; None elsewhere)."""
@@ -76,8 +94,9 @@ def run_interruptible(solve, progress=None):
     polls; on KeyboardInterrupt, SIGTERM or SIGHUP (:class:`arccm.errors.Interrupted`) the
     child is killed and the exception propagates (nothing is written after it). Without
     ``fork``, or in a daemonic process (a Dask worker, which may not have children), it runs
-    in-process. ``progress`` gets a line with the elapsed time and the solver's memory every
-    HEARTBEAT_S seconds.
+    in-process. ``progress`` gets a line with the elapsed time, the solver's last iteration
+    (what the backend passed to :func:`report_iterate`) and its memory every HEARTBEAT_S
+    seconds.
     """
     if "fork" not in multiprocessing.get_all_start_methods() or (
         multiprocessing.current_process().daemon
@@ -86,12 +105,15 @@ def run_interruptible(solve, progress=None):
     ctx = multiprocessing.get_context("fork")
     receive, send = ctx.Pipe(duplex=False)
     parent = os.getpid()
+    state = ctx.Array("d", [-1.0, 0.0, 0.0, 0.0], lock=False)
 
     def child():
+        global ITERATE
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         signal.signal(signal.SIGHUP, signal.SIG_DFL)
         _die_with_parent(parent)
+        ITERATE = state
         try:
             send.send(("ok", solve()))
         except BaseException as exc:  # noqa: BLE001 - handed to the parent
@@ -107,6 +129,7 @@ def run_interruptible(solve, progress=None):
                 gb = _resident_gb(worker.pid)
                 progress(
                     f"  solver running: {time.perf_counter() - t0:.0f} s"
+                    + _iterate_text(state)
                     + (f", {gb:.2f} GB resident" if gb is not None else "")
                 )
                 next_beat += HEARTBEAT_S
