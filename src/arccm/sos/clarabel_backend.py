@@ -12,7 +12,7 @@ from .conic import ConicProblem, SolverOutput
 from .process import available_cores, kkt_memory, report_iterate
 
 #: programs whose KKT system (kkt_memory) is at least this large are factored on every core.
-#: Measured on 2 cores, two threads against one: four iterations 0.87-0.93x for the examples
+#: Measured on 2 cores, two threads against one: four iterations 0.86-0.93x for the examples
 #: of 0.24-0.27 GB; whole syntheses 1.11x for pvtol_drag (0.60 GB: 67.2 -> 60.7 s) and 1.53x
 #: for the quadrotor (2.5 GB: 694 -> 452 s)
 THREADS_FROM_BYTES = 0.4 * 2**30
