@@ -301,6 +301,7 @@ def test_joint_search_maximises_rho_bar():
     assert metric.mu == pytest.approx(max(rho, key=rho.get))
     assert 2 * metric.lam - 0.5 * metric.mu == pytest.approx(max(rho.values()))
     assert result.search[-1]["accepted"] and verify(metric, samples=3000).ok
+    assert {s["threads"] for s in result.search} == {1}  # a small program: one thread
 
 
 def test_general_constant_b_two_inputs_acting_together(tmp_path):

@@ -343,6 +343,7 @@ class _Session:
             if bound
             else {"gamma": "max beta", "condition": "min w_hi"}[program.objective]
         )
+        threads = res.output.info.get("threads")  # the solver's own (Clarabel's) choice
         self.steps.append(
             {
                 "lam": lv,
@@ -352,6 +353,7 @@ class _Session:
                 "accepted": verdict.accepted,
                 "reason": verdict.reason,
                 "iterations": res.output.iterations,
+                **({"threads": threads} if threads else {}),
                 "formulate_s": round(t_form, 3),
                 "build_s": round(res.build_time, 3),
                 "solve_s": round(res.output.solve_time, 3),
@@ -362,7 +364,9 @@ class _Session:
         self.say(
             f"  step {len(self.steps)}: lam={lv:.4g} mu={mv:.4g} -> {res.status}, "
             f"{'accepted' if verdict.accepted else 'rejected'}: {verdict.reason} "
-            f"({res.output.iterations} it, formulate {t_form:.1f} s, solve "
+            f"({res.output.iterations} it"
+            + (f" on {threads} thread{'s' * (threads > 1)}" if threads else "")
+            + f", formulate {t_form:.1f} s, solve "
             f"{res.output.solve_time:.1f} s)"
         )
 
