@@ -207,9 +207,10 @@ def write_readme(rows, path: Path) -> None:
     _, sep2, tail = rest.partition(README_END)
     if not (sep and sep2):
         raise SystemExit(f"{path}: the markers {README_BEGIN} ... {README_END} are missing")
-    tmp = path.with_suffix(".md.tmp")
-    tmp.write_text(head + "\n".join(lines) + tail)
-    os.replace(tmp, path)
+    sys.path.insert(0, str(ROOT / "src"))
+    from arccm.files import write_atomic
+
+    write_atomic(path, lambda tmp: tmp.write_text(head + "\n".join(lines) + tail))
 
 
 def _line(r) -> str:
