@@ -144,16 +144,19 @@ def check_output_file(path: str | Path) -> None:
         raise ArccmError(f"{p} exists and is not writable")
 
 
-def check_output_dir(path: str | Path) -> None:
-    """Raise ArccmError unless ``path`` is (or can become) a writable folder."""
+def check_output_dir(path: str | Path, flag: str = "--out") -> None:
+    """Raise ArccmError unless ``path`` is (or can become) a writable folder (``flag``: the
+    option the messages name)."""
     p = Path(path)
     if not str(path).strip():
-        raise ArccmError("the output folder is empty; give a name, e.g. --out out")
+        raise ArccmError(f"the output folder is empty; give a name, e.g. {flag} out")
     _check_names(p)
     if str(p.resolve()).startswith(("/proc/", "/sys/", "/dev/")):
         raise ArccmError(f"{p}: refusing to write under /proc, /sys or /dev")
+    if p.is_symlink() and not p.exists():
+        raise ArccmError(f"{p} is a link to nothing; choose another {flag}")
     if p.exists() and not p.is_dir():
-        raise ArccmError(f"{p} exists and is not a folder; choose another --out")
+        raise ArccmError(f"{p} exists and is not a folder; choose another {flag}")
     probe = p
     while not probe.exists():
         probe = probe.parent

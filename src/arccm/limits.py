@@ -68,6 +68,7 @@ LIMITS = {
             "the number of control steps of a simulation (t_final * rate)",
         ),
         Limit("campaign_runs", 1_000_000, "the number of runs of a campaign"),
+        Limit("compile_seconds", 300, "the time the C compiler may take (seconds)"),
         Limit(
             "workers",
             max(os.cpu_count() or 1, 1),

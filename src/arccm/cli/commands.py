@@ -277,16 +277,17 @@ def cmd_campaign(args) -> int:
 
 def cmd_export(args) -> int:
     from ..codegen.compiled import compiler, export_c
+    from ..files import check_output_dir
     from ..metric.contraction import load_metric
 
+    check_output_dir(args.out, "-o")
     metric = load_metric(args.metric)
-    if not metric.certified:
-        raise ArccmError(
-            f"{args.metric}: the metric is uncertified ({metric.uncertified}); re-run "
-            "'arccm synthesize' before exporting its controller"
-        )
-    written = export_c(metric, Path(args.out), args.controller)
-    print(f"wrote {', '.join(str(p) for p in written)} ({metric.spec.name}, C99)")
+    try:
+        written = export_c(metric, Path(args.out), args.controller)
+    except ArccmError as exc:
+        raise ArccmError(f"{args.metric}: {exc}") from None
+    names = ", ".join(printable(str(p)) for p in written)
+    print(f"wrote {names} ({printable(metric.spec.name)}, C99)")
     if compiler() is None:
         print("arccm: note: no C compiler found here to check them", file=sys.stderr)
     return 0

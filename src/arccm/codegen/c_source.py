@@ -11,31 +11,65 @@ and applies the feedback the metric supports: the geodesic integral u = u_d + Σ
 
 from __future__ import annotations
 
+import hashlib
+import re
 from importlib import resources
 
 import numpy as np
 import sympy
 
+from ..errors import ArccmError
 from ..metric.file_format import digest
 from ..model.scenario import TIME
 from ..online.geodesic import GeodesicSolver
 from ..online.reference import SpecReference
 from ..version import __version__
 
-POOL = 8  # contexts arccm_new can hand out at once
+POOL = 8  # contexts arccm_new can hand out at once (ARCCM_POOL, overridable when compiling)
 #: arccm_control's status bits (0: the geodesic converged)
 STATUS = {
     "ARCCM_NOT_CONVERGED": 1,  # BFGS stopped early; the curve still beats the straight line
     "ARCCM_FALLBACK": 2,  # the straight line was used (the solve failed or did not beat it)
     "ARCCM_OUTSIDE": 4,  # x, x_d or theta_hat lies outside X x Theta (not certified there)
     "ARCCM_NOT_FINITE": 8,  # a non-finite input or result; u is u_d
+    "ARCCM_BAD_ARGUMENT": 16,  # a required pointer is NULL (or ctx is not from arccm_new)
 }
+
+# Text of a file reaches the generated C only through these two functions; every other piece
+# of the source is a number (checked finite), an index, arccm's own identifier or sympy's
+# printing of an expression whose every symbol is one of arccm's array names (_c_body).
+_C_SAFE = frozenset("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789 _.,:;+-=()[]")
+
+
+def c_string(text: str) -> str:
+    """``text`` as a C string literal: its UTF-8 bytes, every byte outside a small safe set
+    (quotes, backslash, ``?`` of trigraphs, ``*``, ``/``, control bytes, NUL, non-ASCII) as a
+    three-digit octal escape, so no text can end the literal, splice a line or form a token."""
+    body = "".join(
+        chr(b) if chr(b) in _C_SAFE else f"\\{b:03o}" for b in str(text).encode("utf-8")
+    )
+    return f'"{body}"'
+
+
+def c_comment(text: str, limit: int = 72) -> str:
+    """``text`` fit for a C comment: the safe characters kept, every other one as ``_`` (no
+    ``*/``, newline or backslash can end the comment), cut to ``limit`` characters."""
+    clean = "".join(c if c in _C_SAFE else "_" for c in str(text))
+    return clean if len(clean) <= limit else clean[: limit - 3] + "..."
+
+
+def _number(v) -> str:
+    """A finite double as C source (repr round-trips exactly)."""
+    v = float(v)
+    if not np.isfinite(v):
+        raise ArccmError(f"a number of the metric is not finite ({v}); the file is corrupted")
+    return repr(v)
 
 
 def _array(name: str, values, ctype: str = "double") -> str:
     flat = np.asarray(values, dtype=float if ctype == "double" else int).ravel()
     size = max(flat.size, 1)
-    body = ", ".join(repr(float(v)) if ctype == "double" else str(int(v)) for v in flat) or "0"
+    body = ", ".join(_number(v) if ctype == "double" else str(int(v)) for v in flat) or "0"
     return f"static const {ctype} {name}[{size}] = {{{body}}};"
 
 
@@ -52,13 +86,66 @@ def _c_body(exprs, targets, names: dict) -> str:
     symbol written as ``names`` says, with common subexpressions hoisted."""
     # C99 has no sech: 1/cosh
     exprs = [e.replace(sympy.sech, lambda a: 1 / sympy.cosh(a)).xreplace(names) for e in exprs]
+    allowed = set(names.values())
+    stray = set().union(*(e.free_symbols for e in exprs)) - allowed if exprs else set()
+    if stray:  # every symbol must have become one of arccm's arrays: no text reaches the C
+        raise ArccmError(
+            f"the dynamics use {sorted(map(str, stray))!r}, which is not a declared name; the "
+            "spec or file is corrupted"
+        )
     temps, reduced = sympy.cse(exprs, symbols=sympy.numbered_symbols("t"))
-    lines = [f"    const double {t} = {sympy.ccode(e, standard='c99')};" for t, e in temps]
-    lines += [
-        f"    {t} = {sympy.ccode(e, standard='c99')};"
-        for t, e in zip(targets, reduced, strict=True)
-    ]
+    lines = [f"    const double {t} = {_ccode(e)};" for t, e in temps]
+    lines += [f"    {t} = {_ccode(e)};" for t, e in zip(targets, reduced, strict=True)]
     return "\n".join(lines)
+
+
+def _ccode(expr) -> str:
+    """sympy's C99 printing of ``expr``, refused where sympy cannot print it as C."""
+    text = sympy.ccode(expr, standard="c99")
+    if "Not supported" in text or "\n" in text:
+        raise ArccmError(f"'{expr}' has no C99 form; arccm cannot export these dynamics")
+    return text
+
+
+def stack_bytes(metric, solver: GeodesicSolver, source_text: str) -> int:
+    """An upper bound of the generated controller's stack use: every local array and every
+    generated temporary (counted in ``source_text``) of every function at once — the call
+    graph has no recursion, so any chain of calls uses less — plus 256 bytes of frame for
+    each function."""
+    spec = metric.spec
+    n, m, p = metric.n, metric.m, max(metric.p, 1)
+    exps = np.asarray(metric.exps)
+    used = max(int((exps[:, :n] > 0).any(axis=0).sum()), 1)
+    maxdeg = int(exps.max()) if exps.size else 0
+    nt, deg = n * (n + 1) // 2, solver.N
+    doubles = (
+        2 * (used * (maxdeg + 1) + nt)  # eval_W, arccm_W
+        + n * (n + 1)  # solve_n
+        + n  # evaluate
+        + 7 * n + 2 * n * n + n * p  # first_variation
+        + n + 5 * n * n + n * p + 3 * m * n  # feedback
+        + n * (deg + 1) + 2 * m  # arccm_control_info
+        + 5 * n  # arccm_plant_rk4
+        + len(re.findall(r"const double t\d+ = ", source_text))  # the dynamics' temporaries
+    )
+    if spec.reference is not None:
+        ref = SpecReference(spec)
+        flat = sum(len(part) for part in ref.output_parts)
+        doubles += flat + len(ref.solved) + 5 * max(len(ref.integ), 1)
+    functions = len(re.findall(r"^(?:static )?\w[\w *]*\(", source_text, flags=re.M))
+    return 8 * doubles + 256 * functions
+
+
+def context_bytes(metric, solver: GeodesicSolver) -> int:
+    """sizeof(arccm_ctx) (8-byte doubles, 4-byte ints): its three ints padded to 16 bytes and
+    its doubles (the warm start, BFGS's arrays, the frozen coefficients, two node sets)."""
+    n, q = metric.n, solver.w.size
+    exps = np.asarray(metric.exps)
+    used = max(int((exps[:, :n] > 0).any(axis=0).sum()), 1)
+    tx = len(np.unique(exps[:, :n], axis=0))
+    nt, nz = n * (n + 1) // 2, max(n * solver.Z.shape[1], 1)
+    nodes = q * (3 * n + 1 + n * n + used * n * n)
+    return 16 + 8 * (11 * nz + nz * nz + tx * nt + used * nt + 2 * nodes)
 
 
 def _dynamics(spec) -> str:
@@ -97,7 +184,8 @@ def _f_D(spec) -> str:
     targets = [f"f[{i}]" for i in range(n)] + [f"D[{i}]" for i in range(n * p)]
     body = _c_body(list(spec.f) + D, targets, _state_names(spec))
     return (
-        "int arccm_f_D(const double *x, double *f, double *D) {\n    (void)D;\n"
+        "int arccm_f_D(const double *x, double *f, double *D) {\n"
+        "    if (!x || !f || (P > 0 && !D)) return ARCCM_BAD_ARGUMENT;\n    (void)D;\n"
         + body
         + "\n    return 0;\n}\n"
     )
@@ -226,52 +314,110 @@ def _controller_tables(metric, controller: str) -> str:
     return "\n".join(lines)
 
 
-def header(metric, controller: str) -> str:
-    """arccm_controller.h: the interface (the names are a contract)."""
+def header(metric, controller: str, solver: GeodesicSolver, source_text: str, pair: str) -> str:
+    """arccm_controller.h: the interface (the names are a contract), with every pointer's
+    length and NULL rule, each return value, the stack bound and the pool's static RAM."""
     spec = metric.spec
+    n, m, p = metric.n, metric.m, metric.p
+    sha = metric.file_digest or digest(metric.to_dict())
     status = "\n".join(f"#define {k} {v}" for k, v in STATUS.items())
-    return f"""/* arccm_controller.h: the {controller} controller of an arccm metric, generated by
- * arccm {__version__} (arccm export). C99; the .c includes only <math.h> and <string.h>.
- *   system:  {spec.name}
- *   metric:  sha256 {digest(metric.to_dict())}
- *   states:  {", ".join(spec.states)}
- *   inputs:  {", ".join(spec.inputs)}
- *   params:  {", ".join(spec.parameters) or "(none)"}
- * Arrays are row-major; theta is the full parameter vector in the spec's order.
+    ctx = context_bytes(metric, solver)
+    names = {
+        "system": c_comment(spec.name),
+        "states": c_comment(", ".join(spec.states)),
+        "inputs": c_comment(", ".join(spec.inputs)),
+        "params": c_comment(", ".join(spec.parameters) or "(none)"),
+    }
+    return f"""/* arccm_controller.h: the {c_comment(controller)} controller of an arccm metric, generated by
+ * arccm {c_comment(__version__)} (arccm export). C99, every number a double; the .c includes only
+ * <math.h> and <string.h> and allocates nothing.
+ *   system:  {names["system"]}  (exactly: ARCCM_SYSTEM)
+ *   metric:  sha256 {sha}
+ *   states:  {names["states"]}
+ *   inputs:  {names["inputs"]}
+ *   params:  {names["params"]}
+ *
+ * Lengths: n = {n} states, m = {m} inputs, p = {p} parameters (ARCCM_N, ARCCM_M, ARCCM_P).
+ * Arrays are row-major doubles; theta is the full parameter vector in the spec's order (with
+ * p = 0 it is never read and may be NULL). A required pointer that is NULL makes a function
+ * return ARCCM_BAD_ARGUMENT without computing anything.
+ *
+ * Memory: the controller's state lives in a static pool of ARCCM_POOL contexts (default
+ * {POOL}; compile with -DARCCM_POOL=K to change it) of {ctx} bytes each ({POOL * ctx} bytes of
+ * static RAM at the default). The stack use of any call is at most ARCCM_STACK_BYTES
+ * ({stack_bytes(metric, solver, source_text)}): every local array of every function counted at once.
+ * Threads: arccm_new and arccm_free may be called from several threads (the pool's slots are
+ * taken atomically, with GCC or Clang; other compilers need -DARCCM_SINGLE_THREAD and one
+ * thread); a context is used by one thread at a time; arccm_W and arccm_plant_rk4 keep no
+ * state and may be called from any thread.
  */
 #ifndef ARCCM_CONTROLLER_H
 #define ARCCM_CONTROLLER_H
 
-#define ARCCM_SYSTEM "{spec.name}"
-#define ARCCM_VERSION "{__version__}"
-#define ARCCM_METRIC_SHA256 "{digest(metric.to_dict())}"
-#define ARCCM_CONTROLLER "{controller}"
+#define ARCCM_SYSTEM {c_string(spec.name)}
+#define ARCCM_VERSION {c_string(__version__)}
+#define ARCCM_METRIC_SHA256 {c_string(sha)}
+#define ARCCM_CONTROLLER {c_string(controller)}
+#define ARCCM_SOURCE_ID {pair} /* the arccm_controller.c of this export */
+#define ARCCM_N {n}
+#define ARCCM_M {m}
+#define ARCCM_P {p}
+#define ARCCM_STACK_BYTES {stack_bytes(metric, solver, source_text)}
+#ifndef ARCCM_POOL
+#define ARCCM_POOL {POOL}
+#endif
 
-/* arccm_control's status: 0 when the geodesic converged, else an OR of these bits */
+/* the status the functions return: 0 when all is well (for arccm_control: the geodesic
+ * converged), else an OR of these bits. On ARCCM_NOT_FINITE and ARCCM_BAD_ARGUMENT,
+ * arccm_control writes u = u_d (when u and u_d are not NULL; a non-finite u_d is copied as
+ * it is) and energy = NAN; on the other bits u is the feedback. */
 {status}
 
 typedef struct arccm_ctx arccm_ctx;
-int arccm_dims(int *n, int *m, int *p);             /* states, inputs, parameters */
-arccm_ctx *arccm_new(void);                           /* NULL on failure */
-void arccm_free(arccm_ctx *ctx);
-int arccm_W(const double *x, const double *theta, double *W);      /* n*n, row-major */
-int arccm_control(arccm_ctx *ctx, const double *x, const double *x_d, const double *u_d,
-                  const double *theta_hat, double *u, double *energy);  /* 0 = converged */
 
-/* arccm_control with diagnostics: info[0] iterations, info[1] optimality residual,
- * info[2] Edot + 2 lam E under the model at theta_hat (<= 0: the nominal decrease),
- * info[3] 1 if a geodesic node left X; nodes (QN*n, may be NULL) the curve's node points */
+/* *n, *m, *p := n, m, p (each pointer may be NULL); returns 0 */
+int arccm_dims(int *n, int *m, int *p);
+/* a context from the pool (its warm start empty), or NULL when all ARCCM_POOL are in use */
+arccm_ctx *arccm_new(void);
+/* gives ctx back to the pool; NULL, or a pointer not from arccm_new, is ignored */
+void arccm_free(arccm_ctx *ctx);
+/* forget ctx's warm start (the next solve starts from the straight line); NULL is ignored */
+void arccm_reset(arccm_ctx *ctx);
+int arccm_nodes(void);      /* QN, the geodesic's quadrature nodes */
+int arccm_pool(void);       /* ARCCM_POOL as compiled */
+int arccm_ctx_bytes(void);  /* sizeof(arccm_ctx) */
+
+/* W := W_theta(x), the dual metric. x: n (not NULL), theta: p, W: n*n (not NULL).
+ * Returns 0, or ARCCM_OUTSIDE (x or theta outside X x Theta: W is computed but not
+ * certified there), ARCCM_NOT_FINITE (an entry of W is not finite), ARCCM_BAD_ARGUMENT. */
+int arccm_W(const double *x, const double *theta, double *W);
+
+/* the feedback u = u_d + k(x_d, x, theta_hat) and the geodesic energy E (the squared
+ * Riemannian distance from x_d to x, whose certified decrease is Edot <= -2 lam E).
+ * ctx: from arccm_new; x, x_d: n; u_d, u: m; theta_hat: p; energy: 1 or NULL.
+ * The caller guarantees what the certificate assumes: x, x_d in X, theta_hat in Theta (else
+ * ARCCM_OUTSIDE: u is computed, not certified) and theta_hat's rate within the bound of the
+ * certificate. Returns 0 (the geodesic converged) or an OR of the status bits. */
+int arccm_control(arccm_ctx *ctx, const double *x, const double *x_d, const double *u_d,
+                  const double *theta_hat, double *u, double *energy);
+
+/* arccm_control with diagnostics. info: 4 or NULL; info[0] iterations, info[1] optimality
+ * residual, info[2] Edot + 2 lam E under the model at theta_hat (<= 0: the nominal
+ * decrease), info[3] 1 if a geodesic node left X. nodes: QN*n or NULL, the curve's node
+ * points. Returns as arccm_control. */
 int arccm_control_info(arccm_ctx *ctx, const double *x, const double *x_d, const double *u_d,
                        const double *theta_hat, double *u, double *energy, double *info,
                        double *nodes);
-/* one RK4 step of the true plant xdot = F_theta(x) + B u with u held (for simulations) */
+
+/* x_next := one RK4 step of length h of the true plant xdot = F_theta(x) + B u with u held
+ * (for simulations). x, x_next: n (not NULL); u: m (not NULL); theta: p. Returns 0,
+ * ARCCM_NOT_FINITE (x_next not finite) or ARCCM_BAD_ARGUMENT. */
 int arccm_plant_rk4(const double *x, const double *u, const double *theta, double h,
                     double *x_next);
-/* f(x) (n) and D(x) (n*p, row-major) of xdot = f(x) + D(x) theta + B u, for estimators */
+
+/* f := f(x) (n) and D := D(x) (n*p, row-major) of xdot = f(x) + D(x) theta + B u, for
+ * estimators. x, f: not NULL; D: may be NULL when p = 0. Returns 0 or ARCCM_BAD_ARGUMENT. */
 int arccm_f_D(const double *x, double *f, double *D);
-/* forget the warm start (the next solve starts from the straight line) */
-void arccm_reset(arccm_ctx *ctx);
-int arccm_nodes(void);                                /* quadrature nodes of the geodesic */
 {_reference_header(spec)}
 #endif
 """
@@ -283,7 +429,9 @@ def _reference_header(spec) -> str:
     return """
 /* the spec's [reference] (for simulations): x_d(t), u_d(t) for the model at theta_hat, with
  * z the integrated states' reference values (arccm_reference_states() of them), and z over
- * [t, t + h] by one RK4 step with theta_hat held */
+ * [t, t + h] by one RK4 step with theta_hat held. z: arccm_reference_states() (may be NULL
+ * when that is 0); theta_hat, theta_hat_dot: p; x_d: n; u_d: m. Each returns 0,
+ * ARCCM_NOT_FINITE (a result not finite) or ARCCM_BAD_ARGUMENT. */
 int arccm_reference_states(void);
 int arccm_reference(double t, const double *z, const double *theta_hat,
                     const double *theta_hat_dot, double *x_d, double *u_d);
@@ -291,9 +439,26 @@ int arccm_reference_rk4(double t, double h, const double *theta_hat, double *z);
 """
 
 
-def source(metric, controller: str, solver: GeodesicSolver | None = None) -> str:
-    """arccm_controller.c for ``metric`` with the given feedback law."""
+def generate(metric, controller: str, solver: GeodesicSolver | None = None) -> tuple[str, str]:
+    """(arccm_controller.h, arccm_controller.c) for ``metric`` with the given feedback law."""
     solver = solver or GeodesicSolver(metric.n)
+    body = source(metric, controller, solver)
+    pair = f"0x{hashlib.sha256(body.encode()).hexdigest()[:15]}"  # < 2^63: #if arithmetic
+    check = (
+        f"#if !defined(ARCCM_SOURCE_ID) || ARCCM_SOURCE_ID != {pair}\n"
+        '#error "arccm_controller.h belongs to another export: write both files again"\n'
+        "#endif\n"
+    )
+    text = body.replace(_CHECK_MARK, check, 1)
+    return header(metric, controller, solver, text, pair), text
+
+
+_CHECK_MARK = "/* arccm: the header check */"
+
+
+def source(metric, controller: str, solver: GeodesicSolver) -> str:
+    """arccm_controller.c for ``metric`` with the given feedback law. It refuses to compile
+    beside a header of another metric (two files of two exports mixed)."""
     n, m, p = metric.n, metric.m, metric.p
     parts = [
         "/* arccm_controller.c: generated by arccm export; see arccm_controller.h */",
@@ -301,6 +466,7 @@ def source(metric, controller: str, solver: GeodesicSolver | None = None) -> str
         "#include <string.h>",
         '#include "arccm_controller.h"',
         "",
+        _CHECK_MARK,
         "/* sympy's C printer writes pi and e as M_PI and M_E, which strict C99 does not define */",
         "#ifndef M_PI",
         "#define M_PI 3.14159265358979323846",
@@ -313,7 +479,6 @@ def source(metric, controller: str, solver: GeodesicSolver | None = None) -> str
         f"#define M {m}",
         f"#define P {p}",
         f"#define PP {max(p, 1)}",
-        f"#define POOL {POOL}",
         f"#define TOL {solver.tol!r}",
         f"#define MAX_ITER {solver.max_iter}",
         _metric_tables(metric),

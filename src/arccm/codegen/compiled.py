@@ -8,10 +8,16 @@ the source's hash, so a metric is compiled once) and offers the call of
 
 from __future__ import annotations
 
+import atexit
+import contextlib
 import ctypes
 import hashlib
+import hmac
 import os
+import shlex
 import shutil
+import signal
+import stat
 import subprocess
 import tempfile
 import time
@@ -22,9 +28,11 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ArccmError
-from ..files import write_atomic
+from ..files import staged
+from ..limits import LIMITS, limit
 from ..online.geodesic import GeodesicSolver
 from ..online.reference import SpecReference
+from ..progress import logger
 from ..registry import CONTROLLERS
 from . import c_source
 
@@ -39,12 +47,14 @@ def supported_controller(metric) -> str:
 
 
 def export_c(metric, out: Path, controller: str | None = None) -> list[Path]:
-    """Write the C controller of ``metric`` into the folder ``out`` (atomically, each file).
+    """Write the C controller of ``metric`` into the folder ``out``: both files staged and
+    renamed into place together, so a failure leaves the earlier pair as it was.
 
     Parameters
     ----------
     metric : ContractionMetric
-        The metric (its embedded spec gives the true dynamics).
+        The metric (its embedded spec gives the true dynamics). Refused when its file failed
+        its digest or its spot check of the conditions fails (what ``simulate`` checks).
     out : Path
         The folder (created if missing).
     controller : {"geodesic", "min-norm"}, optional
@@ -56,14 +66,23 @@ def export_c(metric, out: Path, controller: str | None = None) -> list[Path]:
         The header and the source written.
     """
     controller = _check_controller(metric, controller)
+    if not metric.certified:
+        raise ArccmError(
+            f"the metric is uncertified ({metric.uncertified}); re-run 'arccm synthesize' "
+            "before exporting its controller"
+        )
+    if not metric.spot_check.ok:
+        raise ArccmError(
+            "the metric fails the spot check of its conditions (run 'arccm verify' on it); "
+            "re-run 'arccm synthesize' before exporting its controller"
+        )
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    files = {
-        out / "arccm_controller.h": c_source.header(metric, controller),
-        out / "arccm_controller.c": c_source.source(metric, controller),
-    }
-    for path, text in files.items():
-        write_atomic(path, lambda tmp, text=text: tmp.write_text(text))
+    header, source = c_source.generate(metric, controller)
+    files = {out / "arccm_controller.h": header, out / "arccm_controller.c": source}
+    with staged() as stage:
+        for path, text in files.items():
+            stage.write(path, lambda tmp, text=text: tmp.write_text(text))
     return list(files)
 
 
@@ -75,25 +94,70 @@ def _check_controller(metric, controller: str | None) -> str:
     return controller
 
 
-def compiler() -> str | None:
-    """The system's C compiler (``$CC``, else cc, gcc or clang), or None."""
-    for name in (os.environ.get("CC"), "cc", "gcc", "clang"):
-        if name and shutil.which(name):
-            return name
+def compiler() -> list[str] | None:
+    """The system's C compiler as a command: ``$CC`` (split as a shell would, so
+    ``CC="gcc -m64"`` keeps its flags), else cc, gcc or clang; None when there is none."""
+    try:
+        words = shlex.split(os.environ.get("CC", ""))
+    except ValueError:
+        words = []
+    if words and shutil.which(words[0]):
+        return words
+    for name in ("cc", "gcc", "clang"):
+        if shutil.which(name):
+            return [name]
     return None
 
 
 def cache_dir() -> Path:
-    """Where compiled controllers are kept: ``$ARCCM_CACHE`` or ``~/.cache/arccm``, and the
-    temporary folder when that cannot be written."""
-    path = Path(os.environ.get("ARCCM_CACHE", Path.home() / ".cache" / "arccm"))
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        if os.access(path, os.W_OK):
+    """Where compiled controllers are kept: ``$ARCCM_CACHE`` (when set and not empty) or
+    ``~/.cache/arccm``, else ``arccm-cache-<uid>`` in the temporary folder. A folder is used
+    only if it is this user's and nobody else may write it (created 0700); when neither is, a
+    private folder of this process (removed at exit), with a warning."""
+    env = os.environ.get("ARCCM_CACHE", "")
+    preferred = Path(env) if env.strip() else Path.home() / ".cache" / "arccm"
+    fallback = Path(tempfile.gettempdir()) / f"arccm-cache-{os.getuid()}"
+    problems = []
+    for path in (preferred, fallback):
+        path = path.absolute()
+        problem = _private_problem(path)
+        if problem is None:
             return path
-    except OSError:
-        pass
-    return Path(tempfile.gettempdir()) / f"arccm-cache-{os.getuid()}"
+        problems.append(problem)
+    global _PROCESS_CACHE
+    if _PROCESS_CACHE is None:
+        _PROCESS_CACHE = Path(tempfile.mkdtemp(prefix="arccm-cache-"))  # 0700, new
+        atexit.register(shutil.rmtree, _PROCESS_CACHE, True)
+        logger.warning(
+            "warning: no usable cache for compiled controllers (%s); building into %s for "
+            "this process only (set ARCCM_CACHE to a folder of yours)",
+            "; ".join(problems),
+            _PROCESS_CACHE,
+        )
+    return _PROCESS_CACHE
+
+
+_PROCESS_CACHE: Path | None = None
+
+
+def _private_problem(path: Path) -> str | None:
+    """None if ``path`` is (or was just made) a folder of this user that no one else may
+    write, else what is wrong with it."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.mkdir(mode=0o700, exist_ok=True)
+        st = os.stat(path)
+    except OSError as exc:
+        return f"{path}: {exc.strerror or exc}"
+    if not stat.S_ISDIR(st.st_mode):
+        return f"{path} is not a folder"
+    if st.st_uid != os.geteuid():
+        return f"{path} belongs to another user (uid {st.st_uid})"
+    if st.st_mode & 0o022:
+        return f"{path} may be written by others (mode {stat.S_IMODE(st.st_mode):o})"
+    if not os.access(path, os.W_OK | os.X_OK):
+        return f"{path} is not writable"
+    return None
 
 
 #: metric -> {(controller, degree, nodes): library}: the source is generated once per metric
@@ -101,49 +165,115 @@ _BUILT: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def build(metric, controller: str | None = None, degree: int = 6, nodes: int | None = None) -> Path:
-    """The shared library of ``metric``'s controller, compiled once (cached by source hash)."""
+    """The shared library of ``metric``'s controller, compiled once: cached under the hash of
+    its source, beside the SHA-256 of the library's bytes, which is checked before every load
+    (a library that does not match is built again)."""
     key = (controller or supported_controller(metric), degree, nodes)
     known = _BUILT.setdefault(metric, {})
-    if key in known and known[key].exists():
+    if key in known and _intact(known[key]):
         return known[key]
     known[key] = _build(metric, *key)
     return known[key]
 
 
+class BuildError(ArccmError):
+    """The generated controller could not be compiled or cached (the python backend runs)."""
+
+
 def _build(metric, controller: str, degree: int, nodes: int | None) -> Path:
     cc = compiler()
     if cc is None:
-        raise ArccmError("no C compiler found (cc, gcc or clang; or set CC): use --backend python")
+        raise BuildError("no C compiler found (cc, gcc or clang; or set CC): use --backend python")
     controller = _check_controller(metric, controller)
-    header = c_source.header(metric, controller)
     solver = GeodesicSolver(metric.n, degree=degree, nodes=nodes)
-    source = c_source.source(metric, controller, solver)
-    key = hashlib.sha256((header + source + " ".join(FLAGS)).encode()).hexdigest()[:20]
-    lib = cache_dir() / f"arccm_{key}.so"
-    if lib.exists():
+    header, source = c_source.generate(metric, controller, solver)
+    key = hashlib.sha256((header + source + " ".join(cc + FLAGS)).encode()).hexdigest()[:20]
+    folder = cache_dir()
+    lib = folder / f"arccm_{key}.so"
+    if _intact(lib):
         return lib
-    lib.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         (tmp / "arccm_controller.h").write_text(header)
         (tmp / "arccm_controller.c").write_text(source)
         target = tmp / "lib.so"
-        res = subprocess.run(
-            [cc, *FLAGS, str(tmp / "arccm_controller.c"), "-o", str(target), "-lm"],
-            capture_output=True,
-            text=True,
-        )
-        if res.returncode != 0:
-            raise ArccmError(f"compiling the generated controller failed: {res.stderr[-800:]}")
-        staged = lib.with_name(f".{lib.name}.{os.getpid()}")
-        shutil.copyfile(target, staged)
-        os.replace(staged, lib)
+        _compile(cc + [*FLAGS, str(tmp / "arccm_controller.c"), "-o", str(target), "-lm"])
+        data = target.read_bytes()
+        try:
+            _install(lib, data)
+        except OSError as exc:
+            raise BuildError(
+                f"the compiled controller cannot be written to the cache {folder} "
+                f"({exc.strerror or exc}); free space there or set ARCCM_CACHE"
+            ) from None
     return lib
 
 
+def _compile(command: list[str]) -> None:
+    """Run the compiler in a session of its own, killed whole (its children too) when it takes
+    longer than the ``compile_seconds`` limit or arccm is interrupted."""
+    seconds = limit("compile_seconds")
+    proc = subprocess.Popen(
+        command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+    try:
+        _, err = proc.communicate(timeout=seconds)
+    except subprocess.TimeoutExpired:
+        raise BuildError(
+            f"the C compiler ({command[0]}) did not finish in {seconds:g} s ("
+            f"{LIMITS['compile_seconds'].variable} raises the limit)"
+        ) from None
+    finally:
+        if proc.returncode is None:  # timed out or interrupted: the compiler and its children
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    if proc.returncode != 0:
+        raise BuildError(f"compiling the generated controller failed: {err.strip()[-800:]}")
+
+
+def _sidecar(lib: Path) -> Path:
+    return lib.with_suffix(".sha256")
+
+
+def _install(lib: Path, data: bytes) -> None:
+    """Write the library and, after it, the SHA-256 of its bytes beside it; each through a new
+    file (O_EXCL: never through a name someone planted) renamed into place."""
+    for path, content in ((lib, data), (_sidecar(lib), hashlib.sha256(data).hexdigest().encode())):
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(content)
+            os.replace(tmp, path)
+        except BaseException:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+            raise
+
+
+def _intact(lib: Path) -> bool:
+    """Whether ``lib`` is a regular file of this user's, not writable by others, whose bytes
+    have the SHA-256 recorded beside it."""
+    try:
+        fd = os.open(lib, os.O_RDONLY | os.O_NOFOLLOW)
+    except OSError:
+        return False
+    with os.fdopen(fd, "rb") as fh:
+        st = os.fstat(fh.fileno())
+        if not stat.S_ISREG(st.st_mode) or st.st_uid != os.geteuid() or st.st_mode & 0o022:
+            return False
+        actual = hashlib.sha256(fh.read()).hexdigest()
+    try:
+        recorded = _sidecar(lib).read_text().strip()
+    except (OSError, UnicodeDecodeError):
+        return False
+    return hmac.compare_digest(actual, recorded)
+
+
 def library(metric, controller: str | None = None, degree: int = 6, nodes=None) -> ctypes.CDLL:
-    """The compiled library of ``metric`` (built once, see :func:`build`), loaded."""
-    return ctypes.CDLL(str(build(metric, controller, degree, nodes)))
+    """The compiled library of ``metric`` (built once, see :func:`build`), loaded by its
+    absolute path (never looked up on the loader's search path)."""
+    return ctypes.CDLL(str(build(metric, controller, degree, nodes).absolute()))
 
 
 @dataclass
@@ -191,7 +321,10 @@ class CompiledController:
         self.q = self.lib.arccm_nodes()
         self.ctx = self.lib.arccm_new()
         if not self.ctx:
-            raise ArccmError("the compiled controller has no free context (at most 8 at once)")
+            raise ArccmError(
+                f"the compiled controller has no free context (at most {self.lib.arccm_pool()} "
+                "at once); free one, or use the python backend"
+            )
         # the call's buffers and their pointers, made once (a ctypes cast costs microseconds)
         self._x, self._xd = np.zeros(self.n), np.zeros(self.n)
         self._ud, self._u = np.zeros(self.m), np.zeros(self.m)
@@ -217,27 +350,33 @@ class CompiledController:
         """Forget the warm start."""
         self.lib.arccm_reset(self.ctx)
 
+    def _load(self, x, u=None, theta=None, x_d=None) -> None:
+        """Copy the arguments into the call's buffers, each checked for its length (the C reads
+        exactly n, m, p doubles through each pointer)."""
+        _fill(self._x, x, "x")
+        if x_d is not None:
+            _fill(self._xd, x_d, "x_d")
+        if u is not None:
+            _fill(self._ud, u, "u")
+        if self.p:
+            _fill(self._th, theta, "theta")
+
     def plant_step(self, x, u, theta, h: float) -> np.ndarray:
         """One RK4 step of the true plant ẋ = F_θ(x) + B u (u held), in C."""
-        self._x[:], self._ud[:] = x, u
-        if self.p:
-            self._th[:] = theta
+        self._load(x, u, theta)
         self.lib.arccm_plant_rk4(*self._plant_args[:3], float(h), self._plant_args[3])
         return self._next.copy()
 
     def W(self, x, theta) -> tuple[np.ndarray, int]:
         """(W_θ(x), status) from the compiled evaluator."""
         W = np.zeros((self.n, self.n))
-        x = np.ascontiguousarray(x, dtype=float)
-        th = np.ascontiguousarray(theta if self.p else [0.0], dtype=float)
-        status = self.lib.arccm_W(_ptr(x), _ptr(th), _ptr(W))
+        self._load(x, theta=theta)
+        status = self.lib.arccm_W(_ptr(self._x), _ptr(self._th), _ptr(W))
         return W, status
 
     def __call__(self, x, x_d, u_d, theta_hat):
         """The control u and its geodesic's figures, as :class:`arccm.ArccmController` gives."""
-        self._x[:], self._xd[:], self._ud[:] = x, x_d, u_d
-        if self.p:
-            self._th[:] = theta_hat
+        self._load(x, u_d, theta_hat, x_d)
         t0 = time.perf_counter()
         status = self.lib.arccm_control_info(*self._args)
         self.call_ms = 1e3 * (time.perf_counter() - t0)
@@ -258,6 +397,14 @@ class CompiledController:
 
 def _ptr(a: np.ndarray):
     return a.ctypes.data_as(_DOUBLES)
+
+
+def _fill(buffer: np.ndarray, value, name: str) -> None:
+    """``buffer[:] = value`` when ``value`` has exactly ``buffer``'s length, else ValueError."""
+    a = np.asarray(value, dtype=float)
+    if a.shape != buffer.shape:
+        raise ValueError(f"{name} has shape {a.shape}; the compiled controller needs {buffer.shape}")
+    buffer[:] = a
 
 
 class CompiledReference:

@@ -10,15 +10,32 @@ typedef struct {
     double pts[QN][N], vel[QN][N], m[QN][N], speed[QN], W[QN][N * N], dW[QN][NU1 * N * N];
 } nodes_t;
 
-/* a controller's state: the warm start and every scratch array (nothing is allocated, and
- * two contexts never share memory, so each may run in its own thread) */
+#define NT (N * (N + 1) / 2)
+
+/* a controller's state: the warm start and every scratch array, the frozen coefficients C
+ * among them (nothing is allocated and nothing large is on the stack; two contexts never
+ * share memory, so each may run in its own thread) */
 struct arccm_ctx {
-    int used, have_z, have_prev, have_H;
+    int have_z, have_prev, have_H;
     double z[NZ1], z_prev[NZ1], H[NZ1 * NZ1];
     double g[NZ1], gn[NZ1], p[NZ1], zn[NZ1], sv[NZ1], yv[NZ1], Hy[NZ1], zt[NZ1], z0[NZ1];
+    double C[TX_TERMS * NT], dWu[NU1 * NT];
     nodes_t nd, nn;
 };
-static arccm_ctx POOL_CTX[POOL];
+static arccm_ctx POOL_CTX[ARCCM_POOL];
+static int POOL_USED[ARCCM_POOL];
+
+/* the pool's slots are taken and given back atomically, so arccm_new and arccm_free may be
+ * called from several threads at once */
+#if defined(__GNUC__) || defined(__clang__)
+#define CLAIM(flag) (__atomic_exchange_n(&(flag), 1, __ATOMIC_ACQ_REL) == 0)
+#define RELEASE(flag) __atomic_store_n(&(flag), 0, __ATOMIC_RELEASE)
+#elif defined(ARCCM_SINGLE_THREAD)
+#define CLAIM(flag) ((flag) ? 0 : ((flag) = 1))
+#define RELEASE(flag) ((flag) = 0)
+#else
+#error "arccm_new needs GCC or Clang atomics; define ARCCM_SINGLE_THREAD to use it from one thread"
+#endif
 
 int arccm_dims(int *n, int *m, int *p) {
     if (n) *n = N;
@@ -27,17 +44,20 @@ int arccm_dims(int *n, int *m, int *p) {
     return 0;
 }
 int arccm_nodes(void) { return QN; }
+int arccm_pool(void) { return ARCCM_POOL; }
 
 arccm_ctx *arccm_new(void) {
-    for (int i = 0; i < POOL; i++)
-        if (!POOL_CTX[i].used) {
+    for (int i = 0; i < ARCCM_POOL; i++)
+        if (CLAIM(POOL_USED[i])) {
             memset(&POOL_CTX[i], 0, sizeof(arccm_ctx));
-            POOL_CTX[i].used = 1;
             return &POOL_CTX[i];
         }
     return NULL;
 }
-void arccm_free(arccm_ctx *ctx) { if (ctx) ctx->used = 0; }
+void arccm_free(arccm_ctx *ctx) {
+    for (int i = 0; i < ARCCM_POOL; i++) /* a pointer not from the pool is ignored */
+        if (ctx == &POOL_CTX[i]) RELEASE(POOL_USED[i]);
+}
 void arccm_reset(arccm_ctx *ctx) { if (ctx) ctx->have_z = ctx->have_prev = ctx->have_H = 0; }
 
 static double ipow(double v, int e) {
@@ -48,7 +68,6 @@ static double ipow(double v, int e) {
 
 /* W(x) = sum_t x^a_t C_t(theta): the coefficients (W's upper triangle, NT = n(n+1)/2 entries
  * row by row; W is symmetric) collapsed onto the x-monomials */
-#define NT (N * (N + 1) / 2)
 static void freeze(const double *th, double *C) {
     memset(C, 0, sizeof(double) * TX_TERMS * NT);
     for (int t = 0; t < T_TERMS; t++) {
@@ -67,17 +86,23 @@ static void unpack(const double *U, double *S) {
         for (int j = i; j < N; j++, k++) S[i * N + j] = S[j * N + i] = U[k];
 }
 
-/* W (n*n) and, if dW != NULL, dW/dx_k for the states W depends on (n*n each: block u is
- * the derivative in state USED[u]) at x for frozen coefficients C */
-static void eval_W(const double *C, const double *x, double *W, double *dW) {
-    /* powers of the states W depends on (every other exponent is 0) */
-    double pw[NU1][MAXDEG + 1], Wu[NT], dWu[NU1][NT];
+/* the powers x_k^e (e <= MAXDEG) of the states W depends on (every other exponent is 0) */
+static void powers(const double *x, double pw[NU1][MAXDEG + 1]) {
     for (int v = 0; v < NUSED; v++) {
         pw[v][0] = 1.0;
         for (int e = 1; e <= MAXDEG; e++) pw[v][e] = pw[v][e - 1] * x[USED[v]];
     }
+}
+
+/* W (n*n) and, if dW != NULL, dW/dx_k for the states W depends on (n*n each: block u is
+ * the derivative in state USED[u]; dWu: NUSED*NT doubles of scratch) at x for frozen
+ * coefficients C */
+static void eval_W(const double *C, const double *x, double *W, double *dW, double *dWu_) {
+    double pw[NU1][MAXDEG + 1], Wu[NT];
+    double (*dWu)[NT] = (double (*)[NT])dWu_;
+    powers(x, pw);
     memset(Wu, 0, sizeof Wu);
-    if (dW) memset(dWu, 0, sizeof dWu);
+    if (dW) memset(dWu_, 0, sizeof(double) * NU1 * NT);
     for (int t = 0; t < TX_TERMS; t++) {
         const int *a = X_EXP + t * N;
         double mono = 1.0;
@@ -129,9 +154,9 @@ static int solve_n(const double *S, const double *b, double *y) {
     return 0;
 }
 
-/* E, dE/dz and the node quantities of the curve c_line + z Z^T */
-static int evaluate(const double *C, const double *cl, const double *z, double *E, double *g,
-                    nodes_t *nd) {
+/* E, dE/dz and the node quantities of the curve c_line + z Z^T (dWu: eval_W's scratch) */
+static int evaluate(const double *C, double *dWu, const double *cl, const double *z, double *E,
+                    double *g, nodes_t *nd) {
     double Et = 0.0;
     for (int q = 0; q < QN; q++) {
         for (int i = 0; i < N; i++) {
@@ -147,7 +172,7 @@ static int evaluate(const double *C, const double *cl, const double *z, double *
             nd->pts[q][i] = pv;
             nd->vel[q][i] = sv;
         }
-        eval_W(C, nd->pts[q], nd->W[q], nd->dW[q]);
+        eval_W(C, nd->pts[q], nd->W[q], nd->dW[q], dWu);
         if (solve_n(nd->W[q], nd->vel[q], nd->m[q])) return 1;
         double sp = 0.0;
         for (int i = 0; i < N; i++) sp += nd->vel[q][i] * nd->m[q][i];
@@ -176,6 +201,17 @@ static int evaluate(const double *C, const double *cl, const double *z, double *
     return 0;
 }
 
+/* evaluate at a line-search trial (GeodesicSolver._trial): 1 where the curve is not
+ * admissible (W singular or not positive along the velocity at a node, or a non-finite
+ * value), so the line search steps back instead of accepting it */
+static int trial(const double *C, double *dWu, const double *cl, const double *z, double *E,
+                 double *g, nodes_t *nd) {
+    if (evaluate(C, dWu, cl, z, E, g, nd) || !isfinite(*E)) return 1;
+    for (int q = 0; q < QN; q++) if (!(nd->speed[q] > 0)) return 1;
+    for (int k = 0; k < NZ; k++) if (!isfinite(g[k])) return 1;
+    return 0;
+}
+
 static double dot(const double *a, const double *b, int n) {
     double s = 0.0;
     for (int i = 0; i < n; i++) s += a[i] * b[i];
@@ -189,16 +225,25 @@ static int geodesic(arccm_ctx *ctx, const double *C, const double *x_d, const do
     double *yv = ctx->yv, *Hy = ctx->Hy, *z = ctx->zt;
     nodes_t *nnp = &ctx->nn;
     memset(cl, 0, sizeof(double) * N * (DEG + 1));
+    int same = 1;
     for (int i = 0; i < N; i++) {
         cl[i * (DEG + 1)] = 0.5 * (x[i] + x_d[i]);
         cl[i * (DEG + 1) + 1] = 0.5 * (x[i] - x_d[i]);
+        same = same && x[i] == x_d[i];
+    }
+    *iters = 0;
+    if (same) { /* the curve of length 0 is the geodesic: E = 0, converged, warm start kept */
+        memset(z, 0, sizeof(double) * NZ1);
+        if (evaluate(C, ctx->dWu, cl, z, E, NULL, nd)) *status |= ARCCM_NOT_FINITE;
+        *E = 0.0;
+        return 0;
     }
     for (int k = 0; k < NZ; k++)
         z[k] = ctx->have_z ? (ctx->have_prev ? 2.0 * ctx->z[k] - ctx->z_prev[k] : ctx->z[k]) : 0.0;
     int have_H = ctx->have_H, it = 0, converged = 0, ok = 1;
     double *H = ctx->H;
     double En;
-    if (evaluate(C, cl, z, E, g, nd)) ok = 0;
+    if (evaluate(C, ctx->dWu, cl, z, E, g, nd)) ok = 0;
     if (ok) {
         double scale = *E > 1e-300 ? *E : 1e-300;
         if (!have_H && NZ) {
@@ -223,15 +268,12 @@ static int geodesic(arccm_ctx *ctx, const double *C, const double *x_d, const do
             }
             if (-slope <= 1e-13 * *E) { converged = 1; break; }
             double step = 1.0;
-            int bad = 0;
             for (;;) {
                 for (int k = 0; k < NZ; k++) zn[k] = z[k] + step * p[k];
-                bad = evaluate(C, cl, zn, &En, gn, nnp);
-                if (bad) break;
-                if (En <= *E + 1e-4 * step * slope || step < 1e-8) break;
+                int bad = trial(C, ctx->dWu, cl, zn, &En, gn, nnp);
+                if ((!bad && En <= *E + 1e-4 * step * slope) || step < 1e-8) break;
                 step *= 0.5;
             }
-            if (bad) { ok = 0; break; }
             if (step < 1e-8) break;
             for (int k = 0; k < NZ; k++) { sv[k] = zn[k] - z[k]; yv[k] = gn[k] - g[k]; }
             double sy = dot(sv, yv, NZ);
@@ -254,12 +296,12 @@ static int geodesic(arccm_ctx *ctx, const double *C, const double *x_d, const do
         if (ok && !converged && NZ) {
             double El;
             memset(ctx->z0, 0, sizeof ctx->z0);
-            ok = !evaluate(C, cl, ctx->z0, &El, NULL, nnp) && *E <= El;
+            ok = !evaluate(C, ctx->dWu, cl, ctx->z0, &El, NULL, nnp) && *E <= El;
         }
     }
     if (!ok) {
         memset(z, 0, sizeof(double) * NZ1);
-        if (evaluate(C, cl, z, E, NULL, nd)) { *status |= ARCCM_NOT_FINITE; }
+        if (evaluate(C, ctx->dWu, cl, z, E, NULL, nd)) { *status |= ARCCM_NOT_FINITE; }
         arccm_reset(ctx);
         *status |= ARCCM_FALLBACK;
     } else {
@@ -277,9 +319,9 @@ static int geodesic(arccm_ctx *ctx, const double *C, const double *x_d, const do
 }
 
 /* Edot = a + b.k for u = u_d + k under the model at theta_hat (first_variation) */
-static void first_variation(const double *C, const double *coef, const double *x,
-                            const double *x_d, const double *u_d, const double *th, double *a,
-                            double *b) {
+static int first_variation(const double *C, const double *coef, const double *x,
+                           const double *x_d, const double *u_d, const double *th, double *a,
+                           double *b) {
     double v1[N], v0[N], W[N * N], m1[N], m0[N], F[N], A[N * N], D[N * PP], f1[N], f0[N];
     for (int i = 0; i < N; i++) {
         v1[i] = v0[i] = 0.0;
@@ -289,10 +331,10 @@ static void first_variation(const double *C, const double *coef, const double *x
             v0[i] += 2.0 * (k % 2 == 1 ? 1.0 : -1.0) * k2 * coef[i * (DEG + 1) + k];
         }
     }
-    eval_W(C, x_d, W, NULL);
-    solve_n(W, v0, m0);
-    eval_W(C, x, W, NULL);
-    solve_n(W, v1, m1);
+    eval_W(C, x_d, W, NULL, NULL);
+    if (solve_n(W, v0, m0)) return 1;
+    eval_W(C, x, W, NULL, NULL);
+    if (solve_n(W, v1, m1)) return 1;
     dynamics(x, th, F, A, D);
     for (int i = 0; i < N; i++) {
         f1[i] = F[i];
@@ -308,6 +350,7 @@ static void first_variation(const double *C, const double *coef, const double *x
         b[j] = 0.0;
         for (int i = 0; i < N; i++) b[j] += 2.0 * BMAT[i * M + j] * m1[i];
     }
+    return 0;
 }
 
 #if HAS_Y
@@ -374,10 +417,22 @@ static int outside(const double *x, const double *lo, const double *hi, int n) {
     return 0;
 }
 
+/* W_theta(x) = sum_t theta^b_t x^a_t C_t, term by term (no frozen coefficients: nothing
+ * of the metric's size on the stack) */
 int arccm_W(const double *x, const double *theta, double *W) {
-    double C[TX_TERMS * NT];
-    freeze(theta, C);
-    eval_W(C, x, W, NULL);
+    if (!x || !W || (P > 0 && !theta)) return ARCCM_BAD_ARGUMENT;
+    double pw[NU1][MAXDEG + 1], Wu[NT];
+    powers(x, pw);
+    memset(Wu, 0, sizeof Wu);
+    for (int t = 0; t < T_TERMS; t++) {
+        const int *a = X_EXP + TERM_X[t] * N;
+        double w = 1.0;
+        for (int j = 0; j < P; j++) w *= ipow(theta[j], TH_EXP[t * PP + j]);
+        for (int v = 0; v < NUSED; v++) w *= pw[v][a[USED[v]]];
+        const double *c = W_COEF + t * NT;
+        for (int k = 0; k < NT; k++) Wu[k] += w * c[k];
+    }
+    unpack(Wu, W);
     int status = outside(x, X_LO, X_HI, N) || outside(theta, TH_LO, TH_HI, P) ? ARCCM_OUTSIDE : 0;
     for (int k = 0; k < N * N; k++) if (!isfinite(W[k])) status |= ARCCM_NOT_FINITE;
     return status;
@@ -386,21 +441,28 @@ int arccm_W(const double *x, const double *theta, double *W) {
 int arccm_control_info(arccm_ctx *ctx, const double *x, const double *x_d, const double *u_d,
                        const double *theta_hat, double *u, double *energy, double *info,
                        double *nodes) {
-    double C[TX_TERMS * NT], coef[N * (DEG + 1)], E = 0.0, a, b[M], k[M];
+    if (!ctx || !x || !x_d || !u_d || !u || (P > 0 && !theta_hat)) {
+        if (u && u_d) for (int j = 0; j < M; j++) u[j] = u_d[j];
+        return ARCCM_BAD_ARGUMENT;
+    }
+    double coef[N * (DEG + 1)], E = 0.0, a, b[M], k[M];
     int status = 0, it = 0;
     for (int j = 0; j < M; j++) u[j] = u_d[j];
+    if (energy) *energy = NAN;
     for (int i = 0; i < N; i++)
         if (!isfinite(x[i]) || !isfinite(x_d[i])) status |= ARCCM_NOT_FINITE;
     for (int j = 0; j < P; j++) if (!isfinite(theta_hat[j])) status |= ARCCM_NOT_FINITE;
     for (int j = 0; j < M; j++) if (!isfinite(u_d[j])) status |= ARCCM_NOT_FINITE;
-    if (!ctx || (status & ARCCM_NOT_FINITE)) return status | ARCCM_NOT_FINITE;
+    if (status & ARCCM_NOT_FINITE) return status;
     if (outside(x, X_LO, X_HI, N) || outside(x_d, X_LO, X_HI, N) ||
         outside(theta_hat, TH_LO, TH_HI, P))
         status |= ARCCM_OUTSIDE;
     nodes_t *ndp = &ctx->nd;
-    freeze(theta_hat, C);
+    const double *C = ctx->C;
+    freeze(theta_hat, ctx->C);
     geodesic(ctx, C, x_d, x, coef, &E, ndp, &it, &status);
-    first_variation(C, coef, x, x_d, u_d, theta_hat, &a, b);
+    if (first_variation(C, coef, x, x_d, u_d, theta_hat, &a, b)) status |= ARCCM_NOT_FINITE;
+    if (status & ARCCM_NOT_FINITE) return status; /* u = u_d */
     double bk = 0.0;
 #if MIN_NORM
     double r = -2.0 * LAM * E, bb = dot(b, b, M);
@@ -417,6 +479,9 @@ int arccm_control_info(arccm_ctx *ctx, const double *x, const double *x_d, const
     feedback(ndp, theta_hat, k);
 #endif
     bk = dot(b, k, M);
+    int finite = isfinite(E) && isfinite(bk);
+    for (int j = 0; j < M; j++) finite = finite && isfinite(u_d[j] + k[j]);
+    if (!finite) return status | ARCCM_NOT_FINITE; /* u = u_d */
     for (int j = 0; j < M; j++) u[j] = u_d[j] + k[j];
     if (energy) *energy = E;
     if (info) {
@@ -429,7 +494,6 @@ int arccm_control_info(arccm_ctx *ctx, const double *x, const double *x_d, const
         for (int q = 0; q < QN; q++) if (outside(ndp->pts[q], X_LO, X_HI, N)) info[3] = 1;
     }
     if (nodes) memcpy(nodes, ndp->pts, sizeof ndp->pts);
-    for (int j = 0; j < M; j++) if (!isfinite(u[j])) status |= ARCCM_NOT_FINITE;
     return status;
 }
 
@@ -446,6 +510,7 @@ static void plant_rate(const double *x, const double *u, const double *th, doubl
 
 int arccm_plant_rk4(const double *x, const double *u, const double *theta, double h,
                     double *x_next) {
+    if (!x || !u || !x_next || (P > 0 && !theta)) return ARCCM_BAD_ARGUMENT;
     double k1[N], k2[N], k3[N], k4[N], xt[N];
     plant_rate(x, u, theta, k1);
     for (int i = 0; i < N; i++) xt[i] = x[i] + 0.5 * h * k1[i];
@@ -471,6 +536,8 @@ int arccm_reference_states(void) { return R_Z; }
  * from the prescribed actuated rows, xdot_d = d_t x_d + sum_l thd_l d_thl x_d */
 int arccm_reference(double t, const double *z, const double *theta_hat,
                     const double *theta_hat_dot, double *x_d, double *u_d) {
+    if (!x_d || !u_d || (R_Z > 0 && !z) || (P > 0 && (!theta_hat || !theta_hat_dot)))
+        return ARCCM_BAD_ARGUMENT;
     double v[R_TERMS > 0 ? R_TERMS : 1];
     ref_terms(t, z, theta_hat, v);
     for (int i = 0; i < R_PRE; i++) x_d[R_PRE_IDX[i]] = v[i];
@@ -506,6 +573,7 @@ int arccm_reference_rk4(double t, double h, const double *theta_hat, double *z) 
     double k1[R_Z1], k2[R_Z1], k3[R_Z1], k4[R_Z1], zt[R_Z1];
     int status = 0;
     if (R_Z == 0) return 0;
+    if (!z || (P > 0 && !theta_hat)) return ARCCM_BAD_ARGUMENT;
     ref_rate(t, z, theta_hat, k1);
     for (int i = 0; i < R_Z; i++) zt[i] = z[i] + h / 2 * k1[i];
     ref_rate(t + h / 2, zt, theta_hat, k2);

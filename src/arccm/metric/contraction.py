@@ -101,6 +101,8 @@ class ContractionMetric:
         self._frozen = None
         #: whether the file's digest matched (None: not loaded from a file); see ``uncertified``
         self.uncertified: str | None = None
+        #: the sha256 the file it was loaded from records (None: not loaded, or uncertified)
+        self.file_digest: str | None = None
         self._spot = None
         self._B_R_inv = np.linalg.inv(self.dynamics.B[self.actuated, :])
         coords = spec.coordinates
@@ -401,6 +403,8 @@ class ContractionMetric:
         spec, exps, coef, fields, uncertified = file_format.read(data, source)
         metric = cls(spec, exps, coef, **fields)
         metric.uncertified = uncertified
+        if uncertified is None:  # the digest the file records (its content matched it)
+            metric.file_digest = data["digest"]["value"]
         return metric
 
 

@@ -97,9 +97,15 @@ def read(data: dict, source: str = "metric"):
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise MetricFileError(f'{source}: not an arccm metric file (no "format": "{FORMAT}")')
     if data.get("version") != VERSION:
+        version = data.get("version")
+        newer = isinstance(version, int) and not isinstance(version, bool) and version > VERSION
         raise MetricFileError(
-            f"{source}: file version {data.get('version')!r}, this arccm reads version {VERSION}; "
-            "re-run 'arccm synthesize' to regenerate it"
+            f"{source}: file version {version!r}, this arccm reads version {VERSION}; "
+            + (
+                "the file was written by a newer arccm: upgrade arccm (pip install -U arccm)"
+                if newer
+                else "re-run 'arccm synthesize' to regenerate it"
+            )
         )
     missing = [k for k in REQUIRED if k not in data]
     if missing:

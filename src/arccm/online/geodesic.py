@@ -116,6 +116,18 @@ class GeodesicSolver:
         grad = 2.0 * wm.T @ self.slopes_Z - (self.w[:, None] * quad).T @ self.values_Z
         return E, grad, (g_pts, g_s, m, speed, W, dW)
 
+    def _trial(self, metric, c_line, z):
+        """:meth:`_evaluate` at a line-search trial; E = inf where the curve is not admissible
+        (W singular or not positive along γ_s at a node, or a non-finite value), so the line
+        search steps back rather than accept an "energy" from outside the metric's domain."""
+        try:
+            E, grad, nodes = self._evaluate(metric, c_line, z)
+        except np.linalg.LinAlgError:
+            return np.inf, None, None
+        if not (np.isfinite(E) and np.all(nodes[3] > 0) and np.all(np.isfinite(grad))):
+            return np.inf, None, None
+        return E, grad, nodes
+
     def solve(self, metric, x_d, x, warm: bool = True) -> Geodesic:
         """Geodesic from x_d to x; warm-starts from the previous call unless ``warm=False``.
 
@@ -137,6 +149,9 @@ class GeodesicSolver:
         x_d = np.asarray(x_d, dtype=float)
         x = np.asarray(x, dtype=float)
         c_line = self._line(x_d, x)
+        if np.array_equal(x, x_d):  # the curve of length 0 is the geodesic: E = 0, converged
+            E, _, (pts, vel, m, speed, W, dW) = self._evaluate(metric, c_line, np.zeros((self.n, self.Z.shape[1])))
+            return Geodesic(c_line, 0.0, pts, vel, m, self.w, W, dW, 0.0, 0, False)
         nz = self.n * self.Z.shape[1]
         if warm and self._z is not None:
             # linear extrapolation of the interior coefficients from the last two solves
@@ -169,7 +184,7 @@ class GeodesicSolver:
                 step = 1.0
                 while True:
                     zn = z + step * p.reshape(z.shape)
-                    En, gn, nodes_n = self._evaluate(metric, c_line, zn)
+                    En, gn, nodes_n = self._trial(metric, c_line, zn)
                     if En <= E + 1e-4 * step * slope or step < 1e-8:
                         break
                     step *= 0.5
