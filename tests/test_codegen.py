@@ -47,7 +47,17 @@ def transformed_metric():
 
 def _compile_strict(source, obj):
     """The contract's compile: ``cc -std=c99 -O2 -Wall -Werror -c``."""
-    command = [*compiler(), "-std=c99", "-O2", "-Wall", "-Werror", "-c", str(source), "-o", str(obj)]
+    command = [
+        *compiler(),
+        "-std=c99",
+        "-O2",
+        "-Wall",
+        "-Werror",
+        "-c",
+        str(source),
+        "-o",
+        str(obj),
+    ]
     return subprocess.run(command, capture_output=True, text=True)
 
 

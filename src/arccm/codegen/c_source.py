@@ -45,9 +45,7 @@ def c_string(text: str) -> str:
     """``text`` as a C string literal: its UTF-8 bytes, every byte outside a small safe set
     (quotes, backslash, ``?`` of trigraphs, ``*``, ``/``, control bytes, NUL, non-ASCII) as a
     three-digit octal escape, so no text can end the literal, splice a line or form a token."""
-    body = "".join(
-        chr(b) if chr(b) in _C_SAFE else f"\\{b:03o}" for b in str(text).encode("utf-8")
-    )
+    body = "".join(chr(b) if chr(b) in _C_SAFE else f"\\{b:03o}" for b in str(text).encode("utf-8"))
     return f'"{body}"'
 
 
@@ -122,9 +120,15 @@ def stack_bytes(metric, solver: GeodesicSolver, source_text: str) -> int:
         2 * (used * (maxdeg + 1) + nt)  # eval_W, arccm_W
         + n * (n + 1)  # solve_n
         + n  # evaluate
-        + 7 * n + 2 * n * n + n * p  # first_variation
-        + n + 5 * n * n + n * p + 3 * m * n  # feedback
-        + n * (deg + 1) + 2 * m  # arccm_control_info
+        + 7 * n
+        + 2 * n * n
+        + n * p  # first_variation
+        + n
+        + 5 * n * n
+        + n * p
+        + 3 * m * n  # feedback
+        + n * (deg + 1)
+        + 2 * m  # arccm_control_info
         + 5 * n  # arccm_plant_rk4
         + len(re.findall(r"const double t\d+ = ", source_text))  # the dynamics' temporaries
     )

@@ -403,7 +403,9 @@ def _fill(buffer: np.ndarray, value, name: str) -> None:
     """``buffer[:] = value`` when ``value`` has exactly ``buffer``'s length, else ValueError."""
     a = np.asarray(value, dtype=float)
     if a.shape != buffer.shape:
-        raise ValueError(f"{name} has shape {a.shape}; the compiled controller needs {buffer.shape}")
+        raise ValueError(
+            f"{name} has shape {a.shape}; the compiled controller needs {buffer.shape}"
+        )
     buffer[:] = a
 
 

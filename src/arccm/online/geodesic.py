@@ -150,7 +150,9 @@ class GeodesicSolver:
         x = np.asarray(x, dtype=float)
         c_line = self._line(x_d, x)
         if np.array_equal(x, x_d):  # the curve of length 0 is the geodesic: E = 0, converged
-            E, _, (pts, vel, m, speed, W, dW) = self._evaluate(metric, c_line, np.zeros((self.n, self.Z.shape[1])))
+            E, _, (pts, vel, m, speed, W, dW) = self._evaluate(
+                metric, c_line, np.zeros((self.n, self.Z.shape[1]))
+            )
             return Geodesic(c_line, 0.0, pts, vel, m, self.w, W, dW, 0.0, 0, False)
         nz = self.n * self.Z.shape[1]
         if warm and self._z is not None:
