@@ -7,7 +7,7 @@ curve (but not from its Hessian estimate). Both are measured in this run on this
 the table reports times, ratios and the optimality residual (so speed costs no accuracy).
 
     python benchmarks/bench_online.py [METRIC] [--t-final 10] [--rate 1000] [--pvtol]
-        [--backend-metrics M ...] [--skip-python-tables]
+        [--backend-metrics M ...] [--skip-python-tables] [--convergence PAIRS]
 """
 
 from __future__ import annotations
@@ -168,6 +168,63 @@ def backend_table(metrics, t_final, rate):
         )
 
 
+class LandedLineSearch(GeodesicSolver):
+    """Baseline of the convergence table: the line search as landed before issue 27, which
+    accepts any trial energy (also one from where W is not positive definite)."""
+
+    def _trial(self, metric, c_line, z):
+        return self._evaluate(metric, c_line, z)
+
+
+def cold_pairs(metric, count, seed=0):
+    """x_d uniform in the middle half of X, x within 10 % of the box's width of it (clipped to
+    X), θ̂ uniform in Θ: a first call, a reset or a jump of the reference."""
+    spec = metric.spec
+    X = np.array([spec.domain[s] for s in spec.states])
+    TH = np.array([spec.parameters[t] for t in spec.parameters]).reshape(-1, 2)
+    rng = np.random.default_rng(seed)
+    mid, width = X.mean(axis=1), X[:, 1] - X[:, 0]
+    for _ in range(count):
+        x_d = mid + 0.5 * width * (rng.random(metric.n) - 0.5)
+        x = np.clip(x_d + 0.1 * width * (2 * rng.random(metric.n) - 1), X[:, 0], X[:, 1])
+        yield x_d, x, TH[:, 0] + (TH[:, 1] - TH[:, 0]) * rng.random(metric.p)
+
+
+def convergence_table(metrics, pairs):
+    """Cold-started geodesics per metric: fallbacks to the straight line of the landed line
+    search and of today's (Python) and of the compiled controller, solves that stopped
+    unconverged, mean iterations, and E against the straight line's energy."""
+    from arccm.codegen.compiled import CompiledController, compiler
+
+    print(f"\ncold geodesics: {pairs} pairs per metric (x within 10 % of the box of x_d)")
+    print(
+        f"{'system':<22} {'fallback landed':>15} {'fallback':>9} {'fallback C':>11} "
+        f"{'unconverged':>12} {'iterations':>11} {'E / E_line':>11}"
+    )
+    for metric in metrics:
+        now, landed = GeodesicSolver(metric.n), LandedLineSearch(metric.n)
+        ctrl = CompiledController(metric) if compiler() else None
+        fb = {"landed": 0, "now": 0, "c": 0}
+        unconverged, iters, ratio = 0, [], []
+        for x_d, x, th in cold_pairs(metric, pairs):
+            frozen = metric.at(th)
+            g = now.solve(frozen, x_d, x, warm=False)
+            fb["now"] += g.fallback
+            fb["landed"] += landed.solve(frozen, x_d, x, warm=False).fallback
+            unconverged += g.iterations >= now.cold_iter
+            iters.append(g.iterations)
+            zero = np.zeros((metric.n, now.Z.shape[1]))
+            ratio.append(g.energy / now._evaluate(frozen, now._line(x_d, x), zero)[0])
+            if ctrl is not None:
+                ctrl.reset()
+                fb["c"] += ctrl(x, x_d, np.zeros(metric.m), th)[1].fallback
+        c = f"{fb['c']:>11d}" if ctrl is not None else f"{'-':>11}"
+        print(
+            f"{metric.spec.name:<22} {fb['landed']:>15d} {fb['now']:>9d} {c} {unconverged:>12d} "
+            f"{np.mean(iters):>11.1f} {np.median(ratio):>11.4f}"
+        )
+
+
 def _pvtol_metric():
     """examples/pvtol.toml synthesised here (about 40 s): the PVTOL has no shipped metric."""
     from arccm import load_spec, synthesize
@@ -190,8 +247,15 @@ def main():
     )
     ap.add_argument("--pvtol", action="store_true", help="synthesise the PVTOL for it too")
     ap.add_argument("--skip-python-tables", action="store_true", help="only the backend table")
+    ap.add_argument("--convergence", type=int, metavar="PAIRS", help="only the cold-geodesic table")
     args = ap.parse_args()
     metric = load_metric(args.metric)
+    if args.convergence:
+        shipped = [
+            ROOT / "examples" / f for f in ("pvtol_drag.metric.json", "quadrotor.metric.json")
+        ]
+        convergence_table([metric] + [load_metric(p) for p in shipped], args.convergence)
+        return
     if not args.skip_python_tables:
         geodesic_table(metric, args.degrees)
         estimator_table(metric)

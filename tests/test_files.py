@@ -83,7 +83,8 @@ def test_simulate_outputs_never_mix_two_runs(toy_metric_file, tmp_path, monkeypa
 
 
 def test_a_full_disk_after_a_solve_keeps_the_metric_elsewhere(tmp_path, monkeypatch):
-    """fault pass U17: ENOSPC on -o lost the solve with a traceback."""
+    """fault pass U17: ENOSPC on -o lost the solve with a traceback; F11 (pass 4): a full disk
+    exits 1, as docs/cli.md says, not 2 (a user mistake)."""
     import arccm.metric.contraction
 
     spec = tmp_path / "toy.toml"
@@ -99,7 +100,7 @@ def test_a_full_disk_after_a_solve_keeps_the_metric_elsewhere(tmp_path, monkeypa
 
     monkeypatch.setattr(arccm.metric.contraction, "write_json_atomic", full_here)
     res = run_cli("synthesize", spec, "-o", out, "--samples", "500", "-q")
-    assert res.returncode == 2 and "the metric was saved to" in res.stderr
+    assert res.returncode == 1 and "the metric was saved to" in res.stderr
     rescued = res.stderr.split("the metric was saved to ")[1].strip()
     assert json.loads(open(rescued).read())["format"] == "arccm-metric"
     assert out.read_text() == "old"

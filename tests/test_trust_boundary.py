@@ -470,19 +470,22 @@ def _cold_pairs(metric, count, seed=0):
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
 def test_cold_geodesics_converge_and_beat_the_straight_line(path):
+    """≥ 99 % of cold pairs converge (fault pass 4, R-G1: 126 of 300 fell back on the PVTOL
+    with drag) and none ends above the straight line's energy."""
     metric = load_metric(path)
     solver = GeodesicSolver(metric.n)
     pairs = 100 if metric.n > 6 else 300
-    fallbacks = 0
+    fallbacks = unconverged = 0
     for x_d, x, th in _cold_pairs(metric, pairs):
         frozen = metric.at(th)
         g = solver.solve(frozen, x_d, x, warm=False)
         fallbacks += g.fallback
+        unconverged += g.iterations >= solver.cold_iter
         line = solver._evaluate(
             frozen, solver._line(x_d, x), np.zeros((metric.n, solver.Z.shape[1]))
         )
         assert g.energy <= line[0] * (1 + 1e-12)
-    assert fallbacks <= 0.01 * pairs
+    assert fallbacks <= 0.01 * pairs and unconverged <= 0.01 * pairs
 
 
 def test_x_equal_to_x_d_is_a_converged_geodesic_of_energy_zero(packaged_metric):

@@ -35,8 +35,11 @@ def dask_client(workers: int, scheduler: str | None):
                 f"one with 'dask worker {scheduler}'"
             ) from None
         return client, None
-    cluster = LocalCluster(
-        n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
+    cluster = LocalCluster(  # the scheduler's HTTP server on a free loopback port: it always
+        n_workers=workers,  # starts, and on a fixed port it meets other clusters
+        threads_per_worker=1,
+        processes=True,
+        dashboard_address="127.0.0.1:0",
     )
     return Client(cluster), cluster
 

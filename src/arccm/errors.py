@@ -39,6 +39,11 @@ class SynthesisFailed(ArccmError):
     """No certified metric was found (an honest negative result: exit code 1, not 2)."""
 
 
+class NotWritten(ArccmError):
+    """An output that could not be written (a full disk): exit code 1, as for any OSError,
+    with a message saying where the work was kept."""
+
+
 class Interrupted(BaseException):
     """SIGTERM or SIGHUP received: leave like Ctrl-C, with exit code 128 + ``signum``."""
 

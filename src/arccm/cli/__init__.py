@@ -10,7 +10,7 @@ import os
 import signal
 import sys
 
-from ..errors import ArccmError, Interrupted, SynthesisFailed, printable
+from ..errors import ArccmError, Interrupted, NotWritten, SynthesisFailed, printable
 from .parser import build_parser
 
 __all__ = ["build_parser", "main"]
@@ -27,7 +27,7 @@ def main(argv=None) -> int:
         signal.signal(sig, _raise_interrupted)
     try:
         return args.func(args)
-    except SynthesisFailed as exc:
+    except (SynthesisFailed, NotWritten) as exc:
         print(f"arccm: {exc}", file=sys.stderr)
         return 1
     except ArccmError as exc:

@@ -8,7 +8,7 @@ import os
 import sys
 from pathlib import Path
 
-from ..errors import ArccmError, printable
+from ..errors import ArccmError, NotWritten, printable
 from ..limits import exceeded, limit
 
 
@@ -27,6 +27,7 @@ def cmd_synthesize(args) -> int:
         return _sweep(args)
     if args.workers is not None or args.scheduler is not None:
         raise ArccmError("--workers and --scheduler run a --lam-sweep; add --lam-sweep LOW:HIGH:N")
+    args.output = "metric.json" if args.output is None else args.output
     check_output_file(args.output)
     spec = load_spec(args.spec)
     parameters_as = args.parameters_as or spec.metric.parameters_as
@@ -79,7 +80,9 @@ def _sweep(args) -> int:
     if args.lam is not None:
         raise ArccmError("give --lam or --lam-sweep, not both")
     lams = parse_sweep(args.lam_sweep)
-    out = Path("sweep" if args.output == "metric.json" else args.output)
+    if args.output is not None and not str(args.output).strip():
+        raise ArccmError("the output folder is empty; give a name, e.g. -o sweep")
+    out = Path("sweep" if args.output is None else args.output)
     check_output_dir(out)
     if args.workers is not None and args.workers > limit("workers"):
         raise ArccmError(exceeded("workers", args.workers, "--workers"))
@@ -128,10 +131,10 @@ def _save(metric, path) -> None:
         try:
             metric.save(rescue)
         except OSError:
-            raise ArccmError(
+            raise NotWritten(
                 f"{path}: cannot be written ({exc.strerror}); the solve is lost"
             ) from None
-        raise ArccmError(
+        raise NotWritten(
             f"{path}: cannot be written ({exc.strerror}); the metric was saved to {rescue}"
         ) from None
 

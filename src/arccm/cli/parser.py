@@ -85,8 +85,9 @@ def _synthesize_arguments(ap) -> None:
         "--out",
         "--output",
         dest="output",
-        default="metric.json",
-        help="coefficient file to write",
+        default=None,
+        help="coefficient file to write (default metric.json); with --lam-sweep, the folder "
+        "of the sweep (default sweep)",
     )
     ap.add_argument(
         "--lam", type=_interval_or_number, help="lam, or LOW,HIGH to bisect (overrides spec)"

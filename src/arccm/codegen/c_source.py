@@ -485,6 +485,7 @@ def source(metric, controller: str, solver: GeodesicSolver) -> str:
         f"#define PP {max(p, 1)}",
         f"#define TOL {solver.tol!r}",
         f"#define MAX_ITER {solver.max_iter}",
+        f"#define COLD_ITER {solver.cold_iter}",
         _metric_tables(metric),
         _geodesic_tables(solver),
         _controller_tables(metric, controller),

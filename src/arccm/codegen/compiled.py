@@ -192,20 +192,26 @@ def _build(metric, controller: str, degree: int, nodes: int | None) -> Path:
     lib = folder / f"arccm_{key}.so"
     if _intact(lib):
         return lib
-    with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
-        (tmp / "arccm_controller.h").write_text(header)
-        (tmp / "arccm_controller.c").write_text(source)
-        target = tmp / "lib.so"
-        _compile(cc + [*FLAGS, str(tmp / "arccm_controller.c"), "-o", str(target), "-lm"])
-        data = target.read_bytes()
-        try:
-            _install(lib, data)
-        except OSError as exc:
-            raise BuildError(
-                f"the compiled controller cannot be written to the cache {folder} "
-                f"({exc.strerror or exc}); free space there or set ARCCM_CACHE"
-            ) from None
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            tmp = Path(tmp)
+            (tmp / "arccm_controller.h").write_text(header)
+            (tmp / "arccm_controller.c").write_text(source)
+            target = tmp / "lib.so"
+            _compile(cc + [*FLAGS, str(tmp / "arccm_controller.c"), "-o", str(target), "-lm"])
+            data = target.read_bytes()
+    except OSError as exc:  # the temporary folder is full or gone
+        raise BuildError(
+            f"the controller cannot be built in the temporary folder ({exc.strerror or exc}); "
+            "free space there or set TMPDIR"
+        ) from None
+    try:
+        _install(lib, data)
+    except OSError as exc:
+        raise BuildError(
+            f"the compiled controller cannot be written to the cache {folder} "
+            f"({exc.strerror or exc}); free space there or set ARCCM_CACHE"
+        ) from None
     return lib
 
 

@@ -254,7 +254,8 @@ static int geodesic(arccm_ctx *ctx, const double *C, const double *x_d, const do
             memset(H, 0, sizeof(double) * NZ * NZ);
             for (int k = 0; k < NZ; k++) H[k * NZ + k] = h0;
         }
-        while (NZ && it < MAX_ITER) {
+        int budget = have_H ? MAX_ITER : COLD_ITER; /* a cold start gets more iterations */
+        while (NZ && it < budget) {
             if (sqrt(dot(g, g, NZ)) <= TOL * sqrt(scale)) { converged = 1; break; }
             for (int i = 0; i < NZ; i++) p[i] = -dot(H + i * NZ, g, NZ);
             double slope = dot(g, p, NZ);

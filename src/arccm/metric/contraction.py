@@ -17,6 +17,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+import scipy.sparse
 
 from ..display import html_table
 from ..errors import ArccmError
@@ -95,8 +96,10 @@ class ContractionMetric:
         # fixed; the last frozen metric is cached as one (θ, FrozenMetric) tuple, replaced
         # whole, so threads sharing this object never see another thread's θ
         x_exps, index = np.unique(self.exps[:, :n], axis=0, return_inverse=True)
-        self._collapse = np.zeros((x_exps.shape[0], len(self.exps)))
-        self._collapse[index.ravel(), np.arange(len(self.exps))] = 1.0
+        terms = len(self.exps)  # sparse: one entry per monomial (dense it is terms² doubles)
+        self._collapse = scipy.sparse.csr_matrix(
+            (np.ones(terms), (index.ravel(), np.arange(terms))), shape=(x_exps.shape[0], terms)
+        )
         self._frozen_structure = _FrozenStructure(x_exps, n)
         self._frozen = None
         #: whether the file's digest matched (None: not loaded from a file); see ``uncertified``
@@ -451,6 +454,8 @@ class FrozenMetric:
         """W (Q, n, n) and ∂W/∂x (Q, n, n, n) at points (Q, n)."""
         s = self._s
         pts = np.asarray(points, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != self.n:
+            raise ValueError(f"points must have shape (Q, n = {self.n}), got {pts.shape}")
         Q = pts.shape[0]
         pw = np.ones((Q, pts.shape[1], s.deg + 1))
         for e in range(1, s.deg + 1):
@@ -465,7 +470,11 @@ class FrozenMetric:
         return out[:, 0], out[:, 1:]
 
     def W(self, points):
-        return self.W_dW(np.atleast_2d(points))[0]
+        """W at points (Q, n) or one point (n,) (then (1, n, n)); the points must be finite."""
+        pts = np.atleast_2d(np.asarray(points, dtype=float))
+        if not np.isfinite(pts).all():
+            raise ValueError("the points must be finite (got NaN or inf)")
+        return self.W_dW(pts)[0]
 
 
 def load_metric(path: str | Path) -> ContractionMetric:

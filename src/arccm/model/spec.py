@@ -292,12 +292,9 @@ def parse_spec(data: dict, source: str = "spec") -> SystemSpec:
 
 # ---- helpers ------------------------------------------------------------------------------
 def _check_identifier(nm, source, fld):
-    if (
-        not isinstance(nm, str)
-        or not nm.isascii()
-        or not nm.isidentifier()
-        or keyword.iskeyword(nm)
-    ):
+    if isinstance(nm, str) and keyword.iskeyword(nm):
+        raise SpecError(source, fld, f"'{nm}' is a Python keyword; choose another name")
+    if not isinstance(nm, str) or not nm.isascii() or not nm.isidentifier():
         raise SpecError(source, fld, f"{nm!r} is not a valid name (ASCII letters, digits, _)")
     if nm in FUNCTIONS or nm in CONSTANTS:
         raise SpecError(source, fld, f"'{nm}' is the name of a function; choose another name")
@@ -409,37 +406,35 @@ def _extract(spec: SystemSpec) -> None:
 
 def _check_affine(expr, lin, spec: SystemSpec, state: str) -> None:
     """``expr`` (expanded) must be affine in the inputs and parameters ``lin`` jointly: a
-    polynomial of total degree at most 1 in them, with any coefficients in the states."""
+    polynomial of total degree at most 1 in them, with any coefficients in the states (checked
+    term by term, in time linear in the expression's size)."""
     if not lin or not expr.free_symbols & set(lin):
         return
-    bad = None
-    try:
-        poly = sympy.Poly(expr, *lin)
-    except sympy.PolynomialError:
-        bad = next((a for a in lin if not _polynomial_in(expr, a)), lin[0])
-        pair = f"'{bad}'"
-    else:
-        for mono in poly.monoms():
-            if sum(mono) > 1:
-                used = [str(a) for a, k in zip(lin, mono, strict=True) if k]
-                pair = f"'{used[0]}'" if len(used) == 1 else f"'{used[0]}' and '{used[1]}' together"
-                bad = used
-                break
-    if bad is not None:
-        raise SpecError(
-            spec.source,
-            "dynamics",
-            f"{state} is not affine in {pair}; the dynamics must have the form "
-            "f(x) + D(x)·theta + B(x)·u",
-        )
+    lin_set = set(lin)
+    for term in sympy.Add.make_args(expr):
+        used = []
+        for factor in sympy.Mul.make_args(term):
+            base, power = factor.as_base_exp()
+            if base in lin_set and power.is_Integer and power > 0:
+                used += [str(base)] * int(power)
+            elif factor.free_symbols & lin_set:  # u inside a function, a root, a quotient
+                bad = sorted(map(str, factor.free_symbols & lin_set))[0]
+                _not_affine(spec, state, f"'{bad}'")
+        if len(used) > 1:
+            used.sort(key=[str(a) for a in lin].index)  # inputs first, in the spec's order
+            pair = (
+                f"'{used[0]}'" if len(set(used)) == 1 else f"'{used[0]}' and '{used[1]}' together"
+            )
+            _not_affine(spec, state, pair)
 
 
-def _polynomial_in(expr, symbol) -> bool:
-    try:
-        sympy.Poly(expr, symbol)
-    except sympy.PolynomialError:
-        return False
-    return True
+def _not_affine(spec: SystemSpec, state: str, what: str):
+    raise SpecError(
+        spec.source,
+        "dynamics",
+        f"{state} is not affine in {what}; the dynamics must have the form "
+        "f(x) + D(x)·theta + B(x)·u",
+    )
 
 
 def _check_finite_on_domain(spec: SystemSpec, f, D) -> None:

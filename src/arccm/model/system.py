@@ -10,6 +10,7 @@ undefined function, ``I``, ``oo`` — is a :class:`SpecError` naming the section
 
 from __future__ import annotations
 
+import math
 import numbers
 
 import sympy
@@ -52,9 +53,19 @@ def _text(value, source: str, field: str, key: str):
     if isinstance(value, str | bool) or value is None:
         return value
     if isinstance(value, numbers.Number) and not isinstance(value, sympy.Basic):
+        if isinstance(value, float) and not math.isfinite(value) and field in _EXPRESSIONS:
+            raise SpecError(source, field, f"{key} = {value}, which is not a finite number")
         return float(value) if not isinstance(value, int) else value
     if isinstance(value, sympy.Basic):
         for node in sympy.preorder_traversal(value):
+            if isinstance(node, sympy.Symbol) and not (
+                node.name.isascii() and node.name.isidentifier()
+            ):  # its name would be read back as an expression of its own
+                raise SpecError(
+                    source, field, f"{key} has the symbol {node.name!r}, which is not a name"
+                )
+            if isinstance(node, sympy.Float) and not math.isfinite(float(node)):
+                raise SpecError(source, field, f"{key} has a number that no float can hold")
             if not isinstance(node, _ALLOWED) and not isinstance(node, _FUNCTION_CLASSES):
                 raise SpecError(
                     source,
@@ -123,6 +134,11 @@ def System(
         language of spec files.
     """
     source = f"System({name!r})"
+    for what, names in (("states", states), ("inputs", inputs)):
+        if isinstance(names, str | sympy.Symbol):
+            raise SpecError(
+                source, what, f"must be a list of names, e.g. [{str(names)!r}], not one string"
+            )
     data: dict = {
         "name": name,
         "states": [_name(s) for s in states],

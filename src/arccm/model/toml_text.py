@@ -15,7 +15,13 @@ _BARE = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
 def _key(k: str) -> str:
-    return k if _BARE.match(k) else json.dumps(k)
+    return k if _BARE.match(k) else _string(k)
+
+
+def _string(text: str) -> str:
+    """A TOML basic string: JSON's escapes for quotes, backslash and control characters, with
+    every other character as itself (JSON's surrogate pairs are not TOML)."""
+    return json.dumps(text, ensure_ascii=False).replace("\x7f", "\\u007f")
 
 
 def _value(v) -> str:
@@ -30,7 +36,7 @@ def _value(v) -> str:
             return "inf" if v > 0 else "-inf"
         return repr(v)
     if isinstance(v, str):
-        return json.dumps(v)  # a TOML basic string: the same escapes
+        return _string(v)
     if isinstance(v, list | tuple):
         return "[" + ", ".join(_value(e) for e in v) + "]"
     if isinstance(v, dict):

@@ -53,3 +53,22 @@ def eb3_series(E0: float, h: float, rho_steps, d0, dmid, d1, gamma: float) -> np
         Eb = ak * Eb + fk
         out[k] = Eb
     return out
+
+
+def sampling_allowance(u, B, w_lo: float, rho_steps, h: float) -> np.ndarray:
+    """s(t_k), the allowance on √E for a control held over each step of length h (ZOH).
+
+    The bounds are those of the continuous-time loop. Held, u differs from the continuous
+    feedback by at most |u_{k+1} − u_k| on [t_k, t_{k+1}] (to first order in h): a disturbance
+    d = B Δu with ‖d‖_M ≤ ‖B Δu‖/√w_lo (M = W⁻¹ ⪯ I/w_lo). Since D⁺√E ≤ −(ρ/2)√E +
+    γ|θ̃|²/(2√E) + ‖d‖_M, √EB + s is a supersolution when ṡ = −(ρ/2)s + ‖d‖_M, so √E ≤ √EB + s with
+    s_{k+1} = e^{−ρ_k h/2} s_k + h ‖B Δu_k‖/√w_lo, s_0 = 0 (ρ_k ≤ 0: no decay). s is O(h): the
+    floor ∝ h² that E shows where EB → 0 (docs/math.md, "Sampled control").
+    """
+    du = np.nan_to_num(np.linalg.norm(np.diff(u, axis=0) @ np.asarray(B).T, axis=1))
+    step = h * du / np.sqrt(w_lo)
+    decay = np.exp(-0.5 * h * np.maximum(np.nan_to_num(np.asarray(rho_steps, float)), 0.0))
+    s = np.zeros(len(u))
+    for k, v in enumerate(step):
+        s[k + 1] = decay[k] * s[k] + v
+    return s

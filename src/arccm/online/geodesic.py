@@ -56,7 +56,11 @@ class GeodesicSolver:
     tol : float
         Tolerance on the gradient of E.
     max_iter : int
-        BFGS iterations before the solve gives up (and falls back to the straight line).
+        BFGS iterations of a warm-started solve before it stops (the curve is kept if it beats
+        the straight line, else the straight line is used).
+    cold_iter : int
+        The same for a cold start (no warm Hessian estimate: a first call, a reset): the
+        9-state quadrotor needs 49 on average from the straight line, p95 53.
     """
 
     def __init__(
@@ -66,6 +70,7 @@ class GeodesicSolver:
         nodes: int | None = None,
         tol: float = 1e-7,
         max_iter: int = 50,
+        cold_iter: int = 200,
     ):
         if degree < 1:
             raise ValueError("geodesic degree must be at least 1")
@@ -90,7 +95,7 @@ class GeodesicSolver:
         self.Z = np.linalg.qr(Zraw)[0] if Zraw.shape[1] else Zraw
         self.values_Z = self.cheb_values @ self.Z  # (Q, N−1)
         self.slopes_Z = self.cheb_slopes @ self.Z
-        self.tol, self.max_iter = tol, max_iter
+        self.tol, self.max_iter, self.cold_iter = tol, max_iter, cold_iter
         self.reset()
 
     def reset(self) -> None:
@@ -167,10 +172,11 @@ class GeodesicSolver:
             E, g, nodes = self._evaluate(metric, c_line, z)
             speed = nodes[3]
             scale = max(E, 1e-300)
+            budget = self.max_iter if H is not None else self.cold_iter
             if H is None and nz:
                 H = np.eye(nz) * 0.5 / max(float(np.mean(np.abs(speed))), 1e-12)
             gf = g.ravel()
-            while nz and it < self.max_iter:
+            while nz and it < budget:
                 if np.linalg.norm(gf) <= self.tol * np.sqrt(scale):
                     converged = True
                     break

@@ -29,7 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cluster import dask_client
+from ..cluster import WAIT_FOR_WORKERS, dask_client
+from ..codegen.compiled import BuildError
 from ..errors import ArccmError
 from ..files import write_atomic, write_json_atomic
 from ..limits import exceeded, limit
@@ -120,6 +121,8 @@ def run_one(metric, settings: Settings, i: int) -> dict:
             **{key: a[key] for key in CAMPAIGN_FIGURES},
             theta_error0=float(np.linalg.norm(run.theta_hat[0] - result.theta_true)),
         )
+    except BuildError as exc:  # the worker, not the run: lost, so --resume runs it again
+        rec.update(status="lost", message=f"this worker cannot run the compiled backend: {exc}")
     except Exception as exc:  # noqa: BLE001 - a failed run is data, recorded with its message
         rec.update(status="failed", message=f"{type(exc).__name__}: {exc}")
     rec["wall_s"] = time.perf_counter() - t0
@@ -227,7 +230,7 @@ def run_campaign(
         build(metric, controller)  # once, into the cache every worker loads it from
     out.mkdir(parents=True, exist_ok=True)
     path, manifest_path = out / "runs.csv", out / "campaign.json"
-    expected = manifest(metric, settings)
+    expected = manifest(metric, settings, out)
     fresh = False
     with Lock(out):
         if (path.exists() or manifest_path.exists()) and not resume:
@@ -302,38 +305,69 @@ def _execute(fn, metric, settings, todo, path, where, say, runs_bar) -> list[dic
         for i in todo:
             record(_guarded(fn, metric, settings, i))
         return records
-    client, cluster = dask_client(min(workers or limit("workers"), len(todo)), scheduler)
+    n = min(workers or limit("workers"), len(todo))
+    client, cluster = dask_client(n, scheduler)
     try:
-        from dask.distributed import as_completed
+        from dask.distributed import wait
 
         payload = (json.dumps(metric.to_dict()), metric.uncertified)
-        attempts = {}
+        attempts, pending = {}, {}
+        queue = iter(todo)
+        window = max(8 * n, 32)  # runs in flight: memory does not grow with --runs
 
         def submit(i):
             attempts[i] = attempts.get(i, 0) + 1
-            fut = client.submit(_task, fn, payload, settings, i, pure=False)
-            pending[fut] = i
-            return fut
+            pending[client.submit(_task, fn, payload, settings, i, pure=False)] = i
 
-        pending = {}
-        queue = as_completed([submit(i) for i in todo])
-        for fut in queue:
-            i = pending.pop(fut)
+        def refill():
+            while len(pending) < window and (i := next(queue, None)) is not None:
+                submit(i)
+
+        refill()
+        idle_since = None
+        while pending:
             try:
-                rec = fut.result()
-            except Exception as exc:  # noqa: BLE001 - the infrastructure failed the run
-                why = f"{type(exc).__name__}: {exc}"
-                if attempts[i] < RETRIES:
-                    say(f"  run {i}: {why}; trying again ({attempts[i]}/{RETRIES})")
-                    queue.add(submit(i))
-                    continue
-                rec = {"run": i, "status": "lost", "message": f"{why} ({RETRIES} attempts)"}
-            record(rec)
+                done = wait(list(pending), timeout=WAIT_FOR_WORKERS, return_when="FIRST_COMPLETED")
+            except TimeoutError:
+                idle_since = _no_workers(client, idle_since)
+                continue
+            idle_since = None
+            for fut in done.done:
+                i = pending.pop(fut)
+                try:
+                    rec = fut.result()
+                except Exception as exc:  # noqa: BLE001 - the infrastructure failed the run
+                    why = f"{type(exc).__name__}: {exc}"
+                    if attempts[i] < RETRIES:
+                        say(f"  run {i}: {why}; trying again ({attempts[i]}/{RETRIES})")
+                        submit(i)
+                        continue
+                    rec = {"run": i, "status": "lost", "message": f"{why} ({RETRIES} attempts)"}
+                record(rec)
+            refill()
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
     return records
+
+
+def _no_workers(client, idle_since: float | None) -> float | None:
+    """Nothing finished for a while: raise when the cluster has had no worker for
+    WAIT_FOR_WORKERS seconds (the runs recorded are kept), else the time it first had none."""
+    try:
+        workers = client.scheduler_info().get("workers", {})
+    except (OSError, TimeoutError):
+        workers = {}
+    if workers:
+        return None
+    now = time.monotonic()
+    if idle_since is not None and now - idle_since >= WAIT_FOR_WORKERS:
+        raise ArccmError(
+            "every Dask worker has gone and none came back; the runs recorded so far are kept: "
+            "start workers (or use --workers) and pass --resume"
+        )
+    return idle_since if idle_since is not None else now
 
 
 def summarize(records: list[dict], settings: Settings) -> dict:

@@ -5,6 +5,7 @@ keeps two campaigns from writing one folder."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import fcntl
 import json
@@ -37,17 +38,27 @@ COLUMNS = (
 _INTEGERS = {"run", "seed"} | {f.key for f in RUN_FIGURES if f.fmt == "{:d}"}
 
 
-def manifest(metric, settings) -> dict:
-    """campaign.json: the format, arccm's version, the metric's digest and the settings."""
+def manifest(metric, settings, out: Path | None = None) -> dict:
+    """campaign.json: the format, arccm's version, the metric's digest and the settings —
+    t_final and rate as the runs use them (the spec's own when not given), the trajectories'
+    folder relative to the campaign's (so a moved folder resumes)."""
     from ..metric.file_format import digest
 
     fields = {k: v for k, v in asdict(settings).items() if k != "runs"}
+    sim = metric.spec.simulation
+    fields["t_final"] = float(sim.t_final if settings.t_final is None else settings.t_final)
+    fields["rate"] = float(sim.rate if settings.rate is None else settings.rate)
+    if settings.trajectories and out is not None:
+        trajectories = Path(settings.trajectories).resolve()
+        with contextlib.suppress(ValueError):
+            fields["trajectories"] = str(trajectories.relative_to(Path(out).resolve()))
     return {
         "format": "arccm-campaign",
         "version": 1,
         "arccm": __version__,
         "metric_digest": digest(metric.to_dict()),
         "settings": fields,
+        "defaults": {"t_final": float(sim.t_final), "rate": float(sim.rate)},
     }
 
 
@@ -68,10 +79,13 @@ def check_manifest(path: Path, expected: dict) -> None:
         )
     old = found.get("settings") if isinstance(found.get("settings"), dict) else {}
     for key, value in expected["settings"].items():
-        if old.get(key) != value:
+        was = old.get(key)
+        if was is None and key in expected["defaults"]:  # an older file: the spec's own
+            was = expected["defaults"][key]
+        if was != value:
             raise ArccmError(
                 f"--resume: {key} = {value!r} differs from the campaign's {key} = "
-                f"{old.get(key)!r} ({path}); resume with the same settings or choose another --out"
+                f"{was!r} ({path}); resume with the same settings or choose another --out"
             )
 
 

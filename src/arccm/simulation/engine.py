@@ -13,7 +13,7 @@ import numpy as np
 
 from ..codegen.compiled import CompiledController, CompiledReference
 from ..model.dynamics import rk4
-from ..online.bounds import eb3_series, energy_bound, rho
+from ..online.bounds import eb3_series, energy_bound, rho, sampling_allowance
 from ..online.controller import make_controller
 from ..progress import bar
 from .results import Run
@@ -117,7 +117,7 @@ def run(name: str, estimator, reference, setup: RunSetup) -> Run:
         estimator.step(t[k], h, xm, u)
         if t[k] + h >= next_report - 1e-12:
             setup.say(
-                f"  {name}: t = {t[k] + h:5.2f} s / {setup.t_final:g} s, "
+                f"  {name}: t = {_seconds(t[k] + h)} s / {setup.t_final:g} s, "
                 f"E = {step.E[k]:.3e}, {time.perf_counter() - wall0:5.1f} s wall"
             )
             next_report += 1.0
@@ -126,10 +126,17 @@ def run(name: str, estimator, reference, setup: RunSetup) -> Run:
     progress_bar.update(max(0.0, t[max(last, 0)] - (next_report - 1.0)))
     progress_bar.close()
     if last < K:
-        setup.say(f"  {name}: a value became non-finite at t = {t[last + 1]:.3f} s; the run stops")
+        setup.say(
+            f"  {name}: a value became non-finite at t = {_seconds(t[last + 1])} s; the run stops"
+        )
     counts = step.counts(last)
     _bounds(rec, setup, last)
     return _finish(name, t, rec, counts, estimator, setup, time.perf_counter() - wall0)
+
+
+def _seconds(t: float) -> str:
+    """A time for a progress line: fixed point where that is short, else 4 significant digits."""
+    return f"{t:5.2f}" if abs(t) < 1e6 else f"{t:.4g}"
 
 
 class _Step:
@@ -222,6 +229,10 @@ def _finish(name, t, rec: Recorder, counts: _Counts, est, setup: RunSetup, wall:
     rate_bound = est.rate_bound(setup.metric_idx)
     E = rec["E"]
     EB2 = energy_bound(t, E[0], metric.lam, metric.mu, metric.gamma, rate_bound, est.a_priori_error)
+    rho_bar = float(rho(metric.lam, metric.mu, rate_bound))  # the slowest decay EB2 and EB3 use
+    sampling = sampling_allowance(
+        rec["u"], metric.dynamics.B, metric.w_lo, np.minimum(rec["rho"][:-1], rho_bar), t[1] - t[0]
+    )
     if counts.fallbacks:
         say(f"  {name}: {counts.fallbacks} geodesic solve(s) fell back to the straight line")
     if counts.outside or counts.geodesic_outside:
@@ -266,6 +277,7 @@ def _finish(name, t, rec: Recorder, counts: _Counts, est, setup: RunSetup, wall:
         set_empty=bool(getattr(est, "empty", False)),
         controller=setup.controller,
         decrease=rec["decrease"],
+        sampling=sampling,
         rate_scale=metric.lam,
         series=rec.series,
         names=metric.spec,

@@ -332,14 +332,14 @@ BACKENDS = ("compiled", "python")
 def resolve_backend(backend: str | None, solver_class=GeodesicSolver) -> str:
     """The controller's backend: as asked, or compiled where a C compiler exists (and the
     geodesic solver is arccm's own), python otherwise."""
-    from ..codegen.compiled import compiler
+    from ..codegen.compiled import BuildError, compiler
 
     if backend is None:
         return "compiled" if compiler() and solver_class is GeodesicSolver else "python"
     if backend not in BACKENDS:
         raise ArccmError(f"backend {backend!r} is not one of {list(BACKENDS)}")
     if backend == "compiled" and compiler() is None:
-        raise ArccmError("--backend compiled needs a C compiler (cc, gcc or clang, or $CC)")
+        raise BuildError("--backend compiled needs a C compiler (cc, gcc or clang, or $CC)")
     if backend == "compiled" and solver_class is not GeodesicSolver:
         raise ArccmError("a custom geodesic_solver runs in the python backend only")
     return backend

@@ -51,6 +51,8 @@ class Run:
     # decrease E ≤ E(0)e^{−2λt}; the min-norm controller imposes it
     decrease: np.ndarray | None = None
     rate_scale: float = 0.0  # λ of the metric (for the tolerance of decrease_violations)
+    #: s(t), the allowance on √E for the control held over each step (bounds.sampling_allowance)
+    sampling: np.ndarray | None = None
     #: every per-step value the loop recorded, by name (arccm.simulation.engine.Recorder)
     series: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
     #: the spec's names (states, inputs, parameters) for the columns of to_dict()
@@ -76,12 +78,21 @@ class Run:
         ok = self.decrease <= RTOL * 2.0 * self.rate_scale * self.E + ATOL
         return int(np.sum(~ok & np.isfinite(self.decrease)))
 
+    def sampled(self, bound: np.ndarray) -> np.ndarray:
+        """The bound the sampled loop obeys: (√bound + s)², s the allowance for the control
+        held over each step (O(h); ``bound`` itself without a recorded allowance)."""
+        if self.sampling is None:
+            return bound
+        return (np.sqrt(np.maximum(bound, 0.0)) + self.sampling) ** 2
+
     def bound_ratio(self, bound: np.ndarray) -> float:
-        """max E/bound over t > 0 (at t = 0 both bounds equal E(0) by construction)."""
-        return float(np.max(self.E[1:] / np.maximum(bound[1:], 1e-300)))
+        """max E/bound over t > 0 with the sampling allowance (at t = 0 both bounds equal E(0)
+        by construction)."""
+        return float(np.max(self.E[1:] / np.maximum(self.sampled(bound)[1:], 1e-300)))
 
     def violations(self, bound: np.ndarray) -> int:
-        return int(np.sum(self.E > bound * (1 + RTOL) + ATOL))
+        """Steps where E exceeds the sampled bound beyond rounding (RTOL, ATOL)."""
+        return int(np.sum(self.E > self.sampled(bound * (1 + RTOL) + ATOL)))
 
     @property
     def ok(self) -> bool:
@@ -204,6 +215,12 @@ RUN_FIGURES = (
         True,
     ),
     Figure("EB_online_violations", None, "{:d}", lambda r, s: r.violations(r.EB_online)),
+    Figure(
+        "max_sampling_allowance",
+        None,
+        "{:.3g}",
+        lambda r, s: float(np.max(r.sampling)) if r.sampling is not None else 0.0,
+    ),
     Figure(
         "final_theta_error",
         "final |theta_hat - theta*|",

@@ -23,7 +23,7 @@ import numpy as np
 
 from ..cluster import dask_client
 from ..errors import ArccmError, printable
-from ..files import staged
+from ..files import write_atomic
 from ..limits import exceeded, limit
 from ..progress import lines
 from ..sos.process import available_cores
@@ -132,9 +132,15 @@ def run_sweep(
     )
     rows = []
     t0 = time.perf_counter()
+    _clear_earlier(out, say)
+    table = {float(lam): {"lam": float(lam), "status": "pending"} for lam in lams}
+    _write_table(table, out)
 
-    def arrived(row):
+    def arrived(row):  # each solve is on disk as it arrives: an interruption keeps it
         rows.append(row)
+        _save_metric(row, out)
+        table[row["lam"]] = row
+        _write_table(table, out)
         what = (
             f"gamma {row['gamma']:.5g}, condition bound {row['condition_bound']:.5g}"
             if "gamma" in row
@@ -169,29 +175,45 @@ def run_sweep(
             if cluster is not None:
                 cluster.close()
     rows.sort(key=lambda r: r["lam"])
-    _write(rows, out)
+    fig = figure(rows)
+    if fig is not None:
+        write_atomic(out / "sweep.png", lambda tmp: fig.savefig(tmp, dpi=150, bbox_inches="tight"))
     return rows
 
 
-def _write(rows, out: Path) -> None:
+def _clear_earlier(out: Path, say) -> None:
+    """Remove an earlier sweep's outputs from ``out`` (the metrics its sweep.csv lists, its
+    table and figure), so the folder never mixes two sweeps; other files stay."""
+    table = out / "sweep.csv"
+    if not table.is_file():
+        return
+    try:
+        listed = [r.get("metric", "") for r in csv.DictReader(io.StringIO(table.read_text()))]
+    except (OSError, UnicodeDecodeError, csv.Error):
+        raise ArccmError(
+            f"{table}: an earlier sweep's table that cannot be read; remove it or choose another -o"
+        ) from None
+    stale = [out / name for name in listed if name and Path(name).name == name]
+    say(f"  replacing the earlier sweep in {out} ({len(stale)} metric files)")
+    for path in [*stale, out / "sweep.png", table]:
+        path.unlink(missing_ok=True)
+
+
+def _save_metric(row: dict, out: Path) -> None:
+    if "file" in row:
+        row["metric"] = f"metric_lam_{row['lam']:.6g}.json"
+        write_atomic(out / row["metric"], lambda tmp: tmp.write_text(_json(row["file"])))
+
+
+def _write_table(table: dict, out: Path) -> None:
+    """sweep.csv: a row per λ, "pending" until its solve arrives (written atomically)."""
     out.mkdir(parents=True, exist_ok=True)
-    with staged() as stage:
-        for r in rows:
-            if "file" in r:
-                r["metric"] = f"metric_lam_{r['lam']:.6g}.json"
-                text = _json(r["file"])
-                stage.write(out / r["metric"], lambda tmp, text=text: tmp.write_text(text))
-        buf = io.StringIO()
-        w = csv.writer(buf, lineterminator="\n")
-        w.writerow(COLUMNS)
-        for r in rows:
-            w.writerow([_cell(r.get(c, "")) for c in COLUMNS])
-        stage.write(out / "sweep.csv", lambda tmp: tmp.write_text(buf.getvalue()))
-        fig = figure(rows)
-        if fig is not None:
-            stage.write(
-                out / "sweep.png", lambda tmp: fig.savefig(tmp, dpi=150, bbox_inches="tight")
-            )
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(COLUMNS)
+    for lam in sorted(table):
+        w.writerow([_cell(table[lam].get(c, "")) for c in COLUMNS])
+    write_atomic(out / "sweep.csv", lambda tmp: tmp.write_text(buf.getvalue()))
 
 
 def _json(data) -> str:
