@@ -200,3 +200,36 @@ def _toml(data) -> str:
         lines.append(f"[{table}]")
         lines += [f"{k} = {json.dumps(v)}" for k, v in data[table].items()]
     return "\n".join(lines) + "\n"
+
+
+def test_the_decoupled_mismatch_is_sound_smaller_and_never_better_than_the_exact_one(
+    rigorous_toy,
+):
+    """a acts on the unactuated row x1 and W depends on it, so the exact C1-R is quadratic
+    in θ̂ and ``auto`` decouples δ = ϑ − θ̂ (a variable of its own in Θ − Θ): the certificate
+    covers a larger set, so its γ is no smaller, it still holds by hand at random points
+    and every corner of X × Θ × Θ, and θ̂ leaves the Gram bases (a smaller program)."""
+    decoupled, rd = rigorous_toy
+    assert decoupled.record["mismatch"]["how"] == "decoupled"
+    exact, re_ = synthesize(toy_spec(mismatch="exact"), progress=quiet)
+    assert exact.record["mismatch"] == {"how": "exact", "why": "mismatch = 'exact'"}
+    rng = np.random.default_rng(5)
+    for metric in (decoupled, exact):
+        pts = [(rng.uniform(*X_BOX.T), rng.uniform(*TH_BOX.T), rng.uniform(*TH_BOX.T))]
+        assert max(c1r_max_eig(metric, *p) for p in [*corners(), *pts * 200]) < 0
+    assert decoupled.gamma >= exact.gamma * (1 - 1e-4)
+    assert rd.problem["columns"] < re_.problem["columns"]
+
+
+def test_a_condition_affine_in_theta_is_checked_at_the_vertices_of_theta(rigorous_toy):
+    """W is affine in the metric parameter a: the bounds and C3 are imposed at a's two
+    vertices as SOS in x1 alone (exact: λ_min of a matrix affine in a is concave in it), and
+    the file says so; the bounds hold at sampled points off the vertices too."""
+    metric, _ = rigorous_toy
+    rec = metric.record["uncertainty"]
+    for name in ("W>=w_lo", "W<=w_hi", "C3+a", "C3-a"):
+        assert rec[name]["indeterminates"]["variables"] == ["x1"], rec[name]  # W(x1, a)
+    x = np.random.default_rng(6).uniform(-1, 1, (2000, 2))
+    th = np.column_stack([np.random.default_rng(7).uniform(0.5, 1.5, 2000), np.zeros(2000)])
+    eig = np.linalg.eigvalsh(metric.W(x, th))
+    assert eig.min() >= metric.w_lo and eig.max() <= metric.w_hi

@@ -229,3 +229,17 @@ def test_clarabel_reports_every_iteration(monkeypatch):
     out = clarabel_backend.solve(prog.build())
     assert out.status == "optimal"
     assert state[0] == out.iterations and 0 <= state[1] < 1e-6
+
+
+def test_the_memory_guard_honours_the_address_space_limit():
+    """`ulimit -v` 4 GB: the memory the guard counts on is at most that, less what the
+    process maps (MemAvailable alone said 19.3 GB under a 6 GB limit)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import resource; resource.setrlimit(resource.RLIMIT_AS, (4 << 30, 4 << 30)); "
+        "from arccm.sos.process import available_memory; print(available_memory())"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert 0 < float(out.stdout) < 4 * 2**30

@@ -74,10 +74,8 @@ def test_domination_is_sound():
     metric, result = solved("dominated")
     report = verify(metric, samples=5000)  # the true sin, corners included
     assert report.ok and report.structured_points > 0
-    assert metric.record["uncertainty"]["C1-R"] == {
-        "treatment": "dominated",
-        "why": "uncertainty = 'dominated'",
-    }
+    rec = metric.record["uncertainty"]["C1-R"]
+    assert (rec["treatment"], rec["why"]) == ("dominated", "uncertainty = 'dominated'")
 
 
 @pytest.mark.slow

@@ -273,6 +273,24 @@ class SynthesisOptions:
         "choice",
         choices=("auto", "vertices", "dominated"),
     )
+    mismatch: str = option(
+        "auto",
+        "rigorous mode: how C1-R covers delta = vartheta - theta_hat of a parameter on an "
+        "unactuated row: exact, decoupled (delta a variable of its own in Theta_i - Theta_i: "
+        "sound, C1-R multi-affine in theta_hat, a much smaller program), or auto (decoupled "
+        "when the exact form is quadratic in theta_hat; the file records why)",
+        "choice",
+        choices=("auto", "exact", "decoupled"),
+    )
+    affine_variables: str = option(
+        "auto",
+        "how a condition covers the states and metric parameters it uses affinely (a state W "
+        "does not depend on, theta where W is affine in it): as SOS indeterminates (sos), like "
+        "its other multi-affine variables (uncertain: fewer indeterminates, smaller Gram "
+        "blocks, more vertices), or auto (the cheaper estimated cost; the file records why)",
+        "choice",
+        choices=("auto", "sos", "uncertain"),
+    )
     symmetry: bool = option(
         True, "exploit sign symmetries of the data (lossless: split Gram blocks)", "bool"
     )

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import resource
 import signal
 import time
 
@@ -27,15 +28,48 @@ def available_cores() -> int:
 
 
 def available_memory() -> float:
-    """MemAvailable from /proc/meminfo in bytes (0 when unknown)."""
+    """The memory this process may still use, in bytes (0 when unknown): MemAvailable from
+    /proc/meminfo, lowered to the address-space limit (``ulimit -v``, less what the process
+    maps already) and to the cgroup's limit (memory.max, less memory.current) when they are
+    tighter."""
+    have = []
     try:
         with open("/proc/meminfo") as fh:
             for line in fh:
                 if line.startswith("MemAvailable:"):
-                    return float(line.split()[1]) * 1024
+                    have.append(float(line.split()[1]) * 1024)
     except OSError:
         pass
-    return 0.0
+    soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+    if soft != resource.RLIM_INFINITY:
+        have.append(max(float(soft) - _mapped_bytes(), 0.0))
+    limit, used = _cgroup_file("memory.max"), _cgroup_file("memory.current")
+    if limit is not None:
+        have.append(max(limit - (used or 0.0), 0.0))
+    return min(have) if have else 0.0
+
+
+def _mapped_bytes() -> float:
+    """The process's virtual size (what RLIMIT_AS counts)."""
+    try:
+        with open("/proc/self/statm") as fh:
+            return float(fh.read().split()[0]) * resource.getpagesize()
+    except (OSError, ValueError, IndexError):
+        return 0.0
+
+
+def _cgroup_file(name: str) -> float | None:
+    """A number of this process's cgroup (v2) file, or None ("max", or no cgroup v2)."""
+    try:
+        with open("/proc/self/cgroup") as fh:
+            path = next((ln.split(":", 2)[2].strip() for ln in fh if ln.startswith("0::")), None)
+        if path is None:
+            return None
+        with open(f"/sys/fs/cgroup{path}/{name}") as fh:
+            text = fh.read().strip()
+    except (OSError, StopIteration):
+        return None
+    return float(text) if text.isdigit() else None
 
 
 def _die_with_parent(parent: int) -> None:

@@ -363,19 +363,23 @@ class Formulation:
             at = f"@{g}" if len(points) > 1 else ""
             Wg = W.subs(point)
             for name, C, rows in self.c1_conditions(Wg, point, lam, beta, damping):
-                uncertainty.impose_negative(self, prog, C, rows, box, f"{name}{at}", eps, md)
+                uncertainty.impose(self, prog, C, rows, box, f"{name}{at}", eps, md)
             eb = margins["bounds"]
-            prog.add_sos(Wg - lo, domain=box, margin=eb, name=f"W>=w_lo{at}", multiplier_degree=md)
-            prog.add_sos(hi - Wg, domain=box, margin=eb, name=f"W<=w_hi{at}", multiplier_degree=md)
+            # P ⪰ εI as −P ⪯ −εI: W affine in θ is then checked at Θ's vertices, in x alone
+            uncertainty.impose(self, prog, lo - Wg, everything, box, f"W>=w_lo{at}", eb, md)
+            uncertainty.impose(self, prog, Wg - hi, everything, box, f"W<=w_hi{at}", eb, md)
             for t, dWt in zip(self.metric_params, dW, strict=True):
                 dg = dWt.subs(point)
                 for sign, label in ((-1.0, "+"), (1.0, "-")):
-                    prog.add_sos(
-                        mu * Wg + sign * dg,
-                        domain=box,
-                        margin=margins["C3"],
-                        name=f"C3{label}{t}{at}",
-                        multiplier_degree=md,
+                    uncertainty.impose(
+                        self,
+                        prog,
+                        -(mu * Wg + sign * dg),
+                        everything,
+                        box,
+                        f"C3{label}{t}{at}",
+                        margins["C3"],
+                        md,
                     )
             if progress and len(points) > 1 and (g + 1) % max(1, len(points) // 10) == 0:
                 progress(f"  formulated grid point {g + 1}/{len(points)}")

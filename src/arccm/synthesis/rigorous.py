@@ -35,17 +35,29 @@ class RigorousFormulation(Formulation):
 
     def __init__(self, spec, parameters: Parameters, lam=None):
         self.sweep = _sweep(spec)
-        super().__init__(
-            spec, parameters, extra_variables=[s["variable"] for s in self.sweep], lam=lam
-        )
+        self.mismatch, self.mismatch_why = _mismatch(spec, self.sweep)
+        if self.mismatch == "decoupled":  # δᵢ = ϑᵢ − θ̂ᵢ as a variable of its own
+            for s in self.sweep:
+                if s["kind"] == "vartheta":
+                    s["delta"] = f"delta.{s['parameter']}"
+        extra = [s["variable"] for s in self.sweep] + [
+            s["delta"] for s in self.sweep if "delta" in s
+        ]
+        super().__init__(spec, parameters, extra_variables=extra, lam=lam)
         for s in self.sweep:
             self.boxes[s["variable"]] = tuple(s["box"])
+            if "delta" in s:
+                width = s["box"][1] - s["box"][0]
+                self.boxes[s["delta"]] = (-width, width)  # Θᵢ − Θᵢ
         x, th = spec.symbols
         theta_dyn, delta = [], []
         for t, s in zip(th, self.sweep, strict=True):
             v = sympy.Symbol(s["variable"])
             theta_dyn.append(v if s["kind"] == "vartheta" else t + v)
-            delta.append(v - t if s["kind"] == "vartheta" else v)
+            if "delta" in s:
+                delta.append(sympy.Symbol(s["delta"]))
+            else:
+                delta.append(v - t if s["kind"] == "vartheta" else v)
         F = spec.drift(theta_dyn)
         Dd = spec.uncertain_term(delta)
         try:
@@ -110,10 +122,32 @@ class RigorousFormulation(Formulation):
         return {
             **super().record(),
             "estimation_error": {s["parameter"]: s["error"] for s in self.sweep},
+            "mismatch": {"how": self.mismatch, "why": self.mismatch_why},
             "swept_at_vertices": {
                 s["parameter"]: {"as": s["kind"], "box": list(s["box"])} for s in self.sweep
             },
         }
+
+
+def _mismatch(spec, sweep) -> tuple[str, str]:
+    """How Δ's δᵢ = ϑᵢ − θ̂ᵢ of a parameter on an unactuated row is covered (``[synthesis]
+    mismatch``): ``exact``, from ϑᵢ and θ̂ᵢ — C1-R then has W(θ̂)·θ̂ terms, quadratic in θ̂ when W
+    depends on θ̂ᵢ, so θ̂ stays an SOS indeterminate; or ``decoupled``, δᵢ a variable of its own
+    in Θᵢ − Θᵢ — every admissible (θ̂, ϑ, ϑ − θ̂) lies in the larger box, so the certificate is
+    sound, and C1-R is multi-affine in θ̂ (W affine in it), so θ̂ leaves the Gram bases. ``auto``
+    decouples exactly when the exact form is quadratic in θ̂ (measured on the paper's example:
+    41 → 9 s, γ 21.27 → 21.81)."""
+    how = spec.synthesis.mismatch
+    unactuated = [s["parameter"] for s in sweep if s["kind"] == "vartheta"]
+    if how != "auto":
+        return how, f"mismatch = {how!r}"
+    quadratic = [t for t in unactuated if t in spec.metric_parameters]
+    if quadratic and spec.metric.parameter_degree >= 1:
+        return "decoupled", (
+            f"auto: decoupled (W depends on {quadratic}, which act on unactuated rows: the exact "
+            "form is quadratic in theta_hat)"
+        )
+    return "exact", "auto: exact (C1-R is multi-affine in theta_hat as it is)"
 
 
 def _sweep(spec) -> list[dict]:

@@ -34,8 +34,42 @@ from . import symmetry
 TREATMENTS = ("auto", "vertices", "dominated")
 
 
+def impose(form, prog, C: PolyMatrix, rows, box: dict, name: str, eps, md) -> str:
+    """Impose C(v) ⪯ −εI, choosing its SOS indeterminates (``[synthesis] affine_variables``):
+    every variable of ``box`` (``sos``), or only those C uses with degree 2 or more, the
+    others — a state W does not depend on, a metric parameter W is affine in — covered like
+    C's other multi-affine variables (``uncertain``: exact at vertices, or dominated). Fewer
+    indeterminates make every Gram block smaller, more vertices make more of them; ``auto``
+    formulates both on a scratch program and keeps the cheaper (the file records why)."""
+    narrow = {v: b for v, b in box.items() if C.exps[:, form.vars.index(v)].max(initial=0) >= 2}
+    how = form.spec.synthesis.affine_variables
+    used = {v for v in box if C.exps[:, form.vars.index(v)].max(initial=0) >= 1}
+    if how == "sos" or set(narrow) == used:
+        chosen, why = box, "sos" if how == "sos" else "every indeterminate used non-affinely"
+    elif how == "uncertain":
+        chosen, why = narrow, "uncertain"
+    else:
+        costs = {}
+        for label, candidate in (("sos", box), ("uncertain", narrow)):
+            scratch = SOSProgram(form.vars, symmetric=prog.symmetric)
+            scratch._templates = prog._templates  # shared cache: the real solve reuses them
+            impose_negative(form, scratch, C, rows, candidate, name, eps, md)
+            costs[label] = _cost(scratch)
+        label = min(costs, key=costs.get)
+        chosen = box if label == "sos" else narrow
+        why = (
+            f"auto: {label} (estimated solver cost: "
+            + ", ".join(f"{k} {v:.2g}" for k, v in costs.items())
+            + ")"
+        )
+    how_covered = impose_negative(form, prog, C, rows, chosen, name, eps, md)
+    form.treatments[name]["indeterminates"] = {"variables": sorted(chosen), "why": why}
+    return how_covered
+
+
 def impose_negative(form, prog, C: PolyMatrix, rows, box: dict, name: str, eps, md) -> str:
-    """Impose C(v) ⪯ −εI (``rows``: the states of C's rows); returns the treatment used."""
+    """Impose C(v) ⪯ −εI (``rows``: the states of C's rows) with ``box`` the SOS
+    indeterminates; returns the treatment used."""
     affine, domain = _split_variables(form, C, box)
     stab = symmetry.stabilizer(C, form.generators, form.vars, form.spec.states, rows)
     dominated, why = _dominated(form, prog, affine, C, rows, domain, box, stab, name, eps, md)
