@@ -70,6 +70,43 @@ def chain_spec(n: int, p: int, k: int, uncertainty: str | None) -> str:
     return "\n".join(lines) + "\n"
 
 
+def states_spec(n: int, w: int, p: int, trig: bool) -> str:
+    """The issue-28 family: n states in a chain x_i' = −x_i + x_{i+1}, x_n' = u, one
+    bilinear term 0.2·x1·x2 in row 3, W of degree 2 in the first ``w`` states and of degree 1
+    in the unmatched parameters; p parameters: the odd ones −θ·x_i on the unactuated rows
+    1, 2, ... (metric parameters), the even ones matched (−θ·x_n); with ``trig``, 0.3·sin(x_i)
+    in rows 1..3."""
+    states = [f"x{i}" for i in range(1, n + 1)]
+    rows = {s: f"-{s} + x{i + 2}" for i, s in enumerate(states[:-1])}
+    rows[states[-1]] = "u"
+    rows["x3"] += " + 0.2*x1*x2"
+    params = {}
+    for j in range(1, p + 1):
+        name = f"theta{j}"
+        params[name] = [0.5, 1.5] if j % 2 else [-0.5, 0.5]
+        if j % 2:
+            row = states[(j // 2) % (n - 1)]
+            rows[row] += f" - {name}*{row}"
+        else:
+            rows[states[-1]] = f"-{name}*{states[-1]} + " + rows[states[-1]]
+    if trig:
+        for s in states[:3]:
+            rows[s] += f" + 0.3*sin({s})"
+    lines = [f'name = "states-n{n}-w{w}-p{p}{"-sin" if trig else ""}"']
+    lines += [f"states = {json.dumps(states)}", 'inputs = ["u"]']
+    lines += ["[parameters]"] + [f"{t} = {v}" for t, v in params.items()]
+    lines += ["[dynamics]"] + [f'{s} = "{rows[s]}"' for s in states]
+    lines += ["[domain]"] + [f"{s} = [-1.0, 1.0]" for s in states]
+    lines += [
+        "[metric]",
+        "degree = 2",
+        "parameter_degree = 1",
+        f"states = {json.dumps(states[:w])}",
+    ]
+    lines += ["[synthesis]", "lam = 0.3", "mu = 0.5", "damping_slack = 0"]
+    return "\n".join(lines) + "\n"
+
+
 def affine_count(spec_text: str) -> int:
     """The variables C1-R is multi-affine in, for the x-axis (this checkout's formulation)."""
     sys.path.insert(0, str(ROOT / "src"))
@@ -105,7 +142,8 @@ def run(spec_text: str, src: Path, timeout: float) -> dict:
         rss = [ln for ln in res.stderr.splitlines() if ln.startswith("MAXRSS_KB=")]
         row = {"seconds": wall, "peak_gb": int(rss[-1].split("=")[1]) / 2**20 if rss else None}
         if not out.exists():
-            row["status"] = res.stderr.strip().splitlines()[-2][:80] if res.stderr else "failed"
+            said = [ln for ln in res.stderr.splitlines() if ln.startswith("arccm:")]
+            row["status"] = said[-1][:100] if said else "failed"  # arccm's own message
             return row
         data = json.loads(out.read_text())
         row["status"] = "ok" if data["verification"]["ok"] else "verify failed"
@@ -139,9 +177,14 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--readme", action="store_true", help="write the examples' table to README")
     ap.add_argument("--out", type=Path, default=Path("bench_scaling"), help="table and plot")
+    ap.add_argument(
+        "--states", action="store_true", help="only the family over n = 4 ... 12 states"
+    )
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []
+    if args.states:
+        return states_family(args)
     for n, p, k in systems(args.quick):
         text = chain_spec(n, p, k, None)
         count = affine_count(text)
@@ -178,6 +221,133 @@ def main(argv=None) -> int:
     if args.readme:
         write_readme(rows, ROOT / "README.md")
     return 0
+
+
+STATES_FAMILY = [
+    (4, 2, 3, False),
+    (6, 3, 3, False),
+    (6, 3, 3, True),
+    (8, 3, 3, False),
+    (10, 3, 3, False),
+    (12, 4, 3, False),
+]  # (n, w, p, trig)
+
+
+def states_family(args) -> int:
+    """``--states``: the family of :func:`states_spec`, the default treatment and (with
+    ``--baseline``) the other code on each, one row per run: time, peak memory, the memory
+    the guard estimated (the solver's, from the program), the largest PSD block and the
+    certified figure; a plot of cost against n."""
+    rows = []
+    family = STATES_FAMILY[:3] if args.quick else STATES_FAMILY
+    for n, w, p, trig in family:
+        text = states_spec(n, w, p, trig)
+        system = f"n={n} w={w} p={p}{' sin' if trig else ''}"
+        for label, src in [("auto", ROOT / "src")] + (
+            [("baseline", args.baseline)] if args.baseline else []
+        ):
+            row = {"system": system, "n": n, "treatment": label}
+            row.update(estimate(text, src, args.timeout))
+            row.update(run(text, src, args.timeout))
+            rows.append(row)
+            print(_states_line(row), flush=True)
+    (args.out / "bench_states.json").write_text(json.dumps(rows, indent=1))
+    table = states_markdown(rows)
+    (args.out / "bench_states.md").write_text(table)
+    print(table)
+    plot_states(rows, args.out / "bench_states.png")
+    return 0
+
+
+def estimate(spec_text: str, src: Path, timeout: float) -> dict:
+    """The program's size as that code formulates it, in a fresh process: its largest PSD
+    block and the guard's memory estimate (arccm.sos.process.kkt_memory), and the time it
+    took to formulate (or why it could not)."""
+    code = (
+        "import sys, time, tomllib, json\n"
+        "from arccm import parse_spec\n"
+        "from arccm.synthesis import formulation\n"
+        "spec = parse_spec(tomllib.loads(sys.stdin.read()), 'bench')\n"
+        "t0 = time.perf_counter()\n"
+        "try:\n"
+        "    form = formulation(spec)\n"
+        "    prog = form.program(spec.synthesis.lam, spec.synthesis.mu, spec.synthesis).sos\n"
+        "    sizes = [b.size for c in prog.constraints for b in c.blocks]\n"
+        "    out = {'largest_block': max(sizes), 'estimate_gb': prog.memory_estimate() / 2**30}\n"
+        "except Exception as exc:\n"
+        "    out = {'largest_block': None, 'estimate_gb': None, 'why': str(exc)[:80]}\n"
+        "out['formulate_s'] = time.perf_counter() - t0\n"
+        "print(json.dumps(out))\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(src)}
+    try:
+        res = subprocess.run(
+            [sys.executable, "-c", code], input=spec_text, capture_output=True, text=True,
+            timeout=timeout, env=env,
+        )  # fmt: skip
+        return json.loads(res.stdout.strip().splitlines()[-1])
+    except subprocess.TimeoutExpired:
+        return {"largest_block": None, "estimate_gb": None, "formulate_s": f"> {timeout:g}"}
+    except (IndexError, json.JSONDecodeError):
+        return {"largest_block": None, "estimate_gb": None, "formulate_s": None}
+
+
+def _states_line(r) -> str:
+    return (
+        f"{r['system']:<18} {r['treatment']:<9} {str(r.get('status')):<28} "
+        f"{_cell(r.get('seconds'), '.1f'):>8} s {_cell(r.get('peak_gb'), '.2f'):>6} GB "
+        f"(estimate {_cell(r.get('estimate_gb'), '.2f')} GB, block {r.get('largest_block')}, "
+        f"formulate {_cell(r.get('formulate_s'), '.1f')} s) gamma {_cell(r.get('gamma'), '.4g')}"
+    )
+
+
+def _cell(v, fmt):
+    if v is None:
+        return "–"
+    return v if isinstance(v, str) else format(v, fmt)
+
+
+def states_markdown(rows) -> str:
+    out = [
+        "| system | code | status | time s | peak GB | estimate GB | largest block | "
+        "formulate s | certified γ |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        out.append(
+            f"| {r['system']} | {r['treatment']} | {r.get('status')} | "
+            f"{_cell(r.get('seconds'), '.1f')} | {_cell(r.get('peak_gb'), '.2f')} | "
+            f"{_cell(r.get('estimate_gb'), '.2f')} | {r.get('largest_block') or '–'} | "
+            f"{_cell(r.get('formulate_s'), '.1f')} | {_cell(r.get('gamma'), '.4g')} |"
+        )
+    return "\n".join(out) + "\n"
+
+
+def plot_states(rows, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(9, 3.4))
+    for label, style in (("auto", "o-"), ("baseline", "s--")):
+        pts = [r for r in rows if r["treatment"] == label and r.get("status") == "ok"]
+        if pts:
+            ax.semilogy([r["n"] for r in pts], [r["seconds"] for r in pts], style, label=label)
+            ax2.semilogy([r["n"] for r in pts], [r["peak_gb"] for r in pts], style, label=label)
+        est = [r for r in rows if r["treatment"] == label and r.get("estimate_gb")]
+        if est:
+            ax2.semilogy([r["n"] for r in est], [r["estimate_gb"] for r in est], style,
+                         alpha=0.4, label=f"{label}: estimate")  # fmt: skip
+    ax.set_xlabel("states n")
+    ax.set_ylabel("synthesis time [s]")
+    ax2.set_xlabel("states n")
+    ax2.set_ylabel("memory [GB]")
+    for a in (ax, ax2):
+        a.grid(True, which="both", alpha=0.3)
+        a.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=150)
 
 
 def write_readme(rows, path: Path) -> None:

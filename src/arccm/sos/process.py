@@ -13,11 +13,15 @@ from ..errors import ArccmError
 from .conic import svec_size
 
 
-def kkt_memory(block_sizes) -> float:
+def kkt_memory(block_sizes, decisions: int = 0) -> float:
     """Bytes an interior-point solve needs for PSD blocks of these sides: each block of side N
-    is a dense N(N+1)/2-square block of the KKT system; 7× that (factor, workspace) matches the
-    peak memory measured with Clarabel on the example (3.3 GB and 8.8 GB runs)."""
-    return 7.0 * 8.0 * sum(float(svec_size(n)) ** 2 for n in block_sizes)
+    is a dense N(N+1)/2-square block of the KKT system, and the ``decisions`` shared by the
+    constraints (W's coefficients, the dominators) become a dense block once the PSD blocks
+    are eliminated; 7× that (factor, workspace) matches the peak memory measured with Clarabel
+    (3.3 GB and 8.8 GB runs of the paper's example; a 6-state aRCCM, 1.58 GB against 0.73 GB
+    without the decisions' block, 1.7 GB with it)."""
+    dense = sum(float(svec_size(n)) ** 2 for n in block_sizes) + float(decisions) ** 2
+    return 7.0 * 8.0 * dense
 
 
 def available_cores() -> int:

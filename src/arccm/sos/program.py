@@ -295,7 +295,7 @@ class SOSProgram:
 
     def memory_estimate(self) -> float:
         """Bytes an interior-point solve of this program needs (:func:`kkt_memory`)."""
-        return kkt_memory(b.size for con in self.constraints for b in con.blocks)
+        return kkt_memory((b.size for con in self.constraints for b in con.blocks), self.ndec)
 
     def build(self) -> ConicProblem:
         """The conic problem: x = [d; svec(Q_1); svec(Q_2); ...]."""

@@ -13,7 +13,10 @@ rows at θ̂ only, so with δ = ϑ − θ̂ the full n × n matrix stays (rows o
 C1-R is affine in ϑ (and in δ), so ϑ and δ are covered at the vertices of their boxes or
 dominated (:mod:`.uncertainty`); a
 parameter acting on the unactuated rows is swept as ϑᵢ ∈ Θᵢ (exact for Θ × Θ) unless a tighter
-eᵢ is declared, the others as δᵢ ∈ [−eᵢ, eᵢ] (exact: θ̂ᵢ enters only through δᵢ). The damping
+eᵢ is declared, the others as δᵢ ∈ [−eᵢ, eᵢ] (exact: θ̂ᵢ enters only through δᵢ). For the
+former, Δ's δᵢ = ϑᵢ − θ̂ᵢ is either computed (``mismatch = "exact"``: W(θ̂)·θ̂ terms, quadratic
+in θ̂) or a variable of its own in Θᵢ − Θᵢ (``"decoupled"``: a box containing every admissible
+pair, so sound, and C1-R multi-affine in θ̂; :func:`_mismatch`). The damping
 c of the matched rows is a decision variable in [0, max_damping], recorded in the file and
 applied online. The objective maximises β = 1/γ (or minimises w_hi); a second solve then
 minimises c keeping γ (or w_hi) within (1 + damping_slack) of the best — the smallest gain
