@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -134,10 +135,19 @@ def run(spec_text: str, src: Path, timeout: float) -> dict:
         cmd = ["/usr/bin/time", "-f", "MAXRSS_KB=%M", sys.executable, "-m", "arccm", "synthesize"]
         cmd += [str(spec), "-o", str(out), "--samples", "2000", "-q"]
         t0 = time.perf_counter()
+        # a session of its own: on a time-out the synthesis and its solver process are killed
+        # together (an orphaned solver would run on and load the rows after it)
+        proc = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+            start_new_session=True,
+        )  # fmt: skip
         try:
-            res = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
+            _, stderr = proc.communicate(timeout=timeout)
         except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
             return {"status": f"timeout {timeout:g} s", "seconds": timeout}
+        res = subprocess.CompletedProcess(cmd, proc.returncode, "", stderr)
         wall = time.perf_counter() - t0
         rss = [ln for ln in res.stderr.splitlines() if ln.startswith("MAXRSS_KB=")]
         row = {"seconds": wall, "peak_gb": int(rss[-1].split("=")[1]) / 2**20 if rss else None}
@@ -180,6 +190,7 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--states", action="store_true", help="only the family over n = 4 ... 12 states"
     )
+    ap.add_argument("--start", type=int, default=0, help="--states: skip the first systems")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -240,7 +251,7 @@ def states_family(args) -> int:
     certified figure; a plot of cost against n."""
     rows = []
     family = STATES_FAMILY[:3] if args.quick else STATES_FAMILY
-    for n, w, p, trig in family:
+    for n, w, p, trig in family[args.start :]:
         text = states_spec(n, w, p, trig)
         system = f"n={n} w={w} p={p}{' sin' if trig else ''}"
         for label, src in [("auto", ROOT / "src")] + (

@@ -148,6 +148,16 @@ def test_the_pool_size_is_set_at_compile_time(tmp_path, toy_metric):
     assert res.returncode == 0, res.stdout
 
 
+@pytest.mark.parametrize("path", [None, ROOT / "examples" / "quadrotor.metric.json"])
+def test_the_header_states_the_contexts_size(tmp_path, toy_metric, path):
+    metric = toy_metric if path is None else load_metric(path)
+    h, _ = export_c(metric, tmp_path)
+    stated = int(h.read_text().split(" bytes each")[0].rsplit(" ", 1)[1])
+    exe = _build_harness(tmp_path)
+    out = subprocess.run([exe, "bytes"], capture_output=True, text=True, check=True)
+    assert int(out.stdout) == stated
+
+
 def test_a_c_file_refuses_a_header_of_another_export(tmp_path, toy_metric, packaged_metric):
     export_c(toy_metric, tmp_path / "a")
     export_c(packaged_metric, tmp_path / "b")

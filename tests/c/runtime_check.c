@@ -116,6 +116,9 @@ int main(int argc, char **argv) {
         int id[2] = {0, 1};
         for (int i = 0; i < 2; i++) pthread_create(&t[i], NULL, race, &id[i]);
         for (int i = 0; i < 2; i++) pthread_join(t[i], NULL);
+    } else if (argc > 1 && strcmp(argv[1], "bytes") == 0) {
+        printf("%d\n", arccm_ctx_bytes());
+        return 0;
     } else if (argc > 1 && strcmp(argv[1], "name") == 0) {
         fwrite(ARCCM_SYSTEM, 1, sizeof(ARCCM_SYSTEM) - 1, stdout);
         return 0;

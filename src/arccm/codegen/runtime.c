@@ -45,6 +45,7 @@ int arccm_dims(int *n, int *m, int *p) {
 }
 int arccm_nodes(void) { return QN; }
 int arccm_pool(void) { return ARCCM_POOL; }
+int arccm_ctx_bytes(void) { return (int)sizeof(arccm_ctx); }
 
 arccm_ctx *arccm_new(void) {
     for (int i = 0; i < ARCCM_POOL; i++)

@@ -231,7 +231,8 @@ class Formulation:
 
         A lower estimate: the Gram basis of W ⪰ w_lo I alone has about
         C(s + ⌈d/2⌉, ⌈d/2⌉)·C(p_m + ⌈d_θ/2⌉, ⌈d_θ/2⌉) monomials per row, s the number of
-        states W depends on.
+        states W depends on (θ counted only when it can stay an indeterminate there: W affine
+        in θ goes to Θ's vertices unless ``affine_variables = "sos"``).
         """
         from math import comb
 
@@ -240,6 +241,8 @@ class Formulation:
         spec = self.spec
         hx, ht = -(-spec.metric.degree // 2), -(-spec.metric.parameter_degree // 2)
         pm = len(self.metric_params) if self.parameters.how == "continuous" else 0
+        if spec.metric.parameter_degree <= 1 and spec.synthesis.affine_variables != "sos":
+            pm = 0
         s = len(spec.metric.states) if spec.metric.states else len(self.U)
         N = spec.n * comb(s + hx, hx) * comb(pm + ht, ht)
         need, have = kkt_memory([N]), available_memory()
