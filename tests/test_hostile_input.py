@@ -182,7 +182,11 @@ def test_simulate_options_are_checked(tmp_path):
 
 # ---- 5. size guard --------------------------------------------------------------------------
 def test_a_program_too_large_for_memory_is_refused_quickly(tmp_path):
-    text = EXAMPLE.read_text().replace("degree = 4 ", "degree = 12 ")  # within the limit
+    text = (
+        EXAMPLE.read_text()  # both within their limits; W quadratic in θ keeps θ in the bases
+        .replace("degree = 4 ", "degree = 12 ")
+        .replace("parameter_degree = 1 ", "parameter_degree = 2 ")
+    )
     t0 = time.perf_counter()
     res, out = synth(tmp_path, text)
     assert "lower the degrees" in one_line_error(res)
