@@ -37,19 +37,27 @@ def test_split_groups_by_character():
         assert len({tuple(c) for c in characters(p, np.array([[1, 0]], dtype=np.uint8))}) == 1
 
 
+def _flips(form):
+    return {tuple(v for v, g in zip(form.vars, gen, strict=True) if g) for gen in form.generators}
+
+
 def test_the_paper_example_is_odd_in_x1_x3_and_delta4():
     """ẋ1 = x3 − θ1x1, ẋ2 = −x2 − θ2x1² are equivariant under (x1, x3) ↦ −(x1, x3); the
-    mismatch −2δ4x1 in the actuated row then needs δ4 ↦ −δ4 (its box is symmetric)."""
-    form = formulation(load_spec(EXAMPLE))
-    flips = {tuple(v for v, g in zip(form.vars, gen, strict=True) if g) for gen in form.generators}
-    assert flips == {("x1", "x3", "delta.theta4")}
+    mismatch −2δ4x1 in the actuated row then needs δ4 ↦ −δ4 (its box is symmetric). With the
+    mismatch decoupled (the default here), θ̂ enters the data nowhere but through W, so θ̂1
+    (its box symmetric) flips alone too: W may be taken even in θ̂1."""
+    spec = load_spec(EXAMPLE)
+    assert _flips(formulation(spec)) == {("x1", "x3", "delta.theta4"), ("theta1",)}
+    spec.synthesis.mismatch = "exact"
+    assert _flips(formulation(spec)) == {("x1", "x3", "delta.theta4")}
 
 
 def test_an_asymmetric_box_or_term_breaks_the_symmetry():
-    data = {**ODD, "domain": {**ODD["domain"], "x1": [-1.0, 2.0]}}
+    exact = {**ODD["synthesis"], "mismatch": "exact"}  # no θ̂-only flip of the decoupled form
+    data = {**ODD, "domain": {**ODD["domain"], "x1": [-1.0, 2.0]}, "synthesis": exact}
     assert formulation(parse_spec(data)).generators.shape[0] == 0
     data = {**ODD, "dynamics": {**ODD["dynamics"], "x2": "-x2 + 0.5*sin(x1) + x3 + 0.1"}}
-    assert formulation(parse_spec(data)).generators.shape[0] == 0
+    assert formulation(parse_spec({**data, "synthesis": exact})).generators.shape[0] == 0
 
 
 @pytest.fixture(scope="module")

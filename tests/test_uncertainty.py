@@ -46,12 +46,14 @@ def test_dominated_constraints_grow_linearly_and_vertices_exponentially():
     counts = {}
     for how in ("vertices", "dominated", "auto"):
         data = json.loads(json.dumps(THREE))
-        data["synthesis"]["uncertainty"] = how
+        data["synthesis"].update(uncertainty=how, mismatch="exact")  # decoupled adds δa, δb
         counts[how] = count_c1(parse_spec(data))
     assert counts["vertices"] == 32
     assert counts["dominated"] <= 1 + 2 * 6
     assert counts["auto"] == counts["dominated"]
-    form = formulation(parse_spec(THREE))
+    three = json.loads(json.dumps(THREE))
+    three["synthesis"]["mismatch"] = "exact"
+    form = formulation(parse_spec(three))
     form.program(0.4, 0.5, form.spec.synthesis)
     record = form.record()["uncertainty"]["C1-R"]
     assert record["treatment"] == "dominated"

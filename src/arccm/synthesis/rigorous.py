@@ -137,9 +137,10 @@ def _mismatch(spec, sweep) -> tuple[str, str]:
     mismatch``): ``exact``, from ϑᵢ and θ̂ᵢ — C1-R then has W(θ̂)·θ̂ terms, quadratic in θ̂ when W
     depends on θ̂ᵢ, so θ̂ stays an SOS indeterminate; or ``decoupled``, δᵢ a variable of its own
     in Θᵢ − Θᵢ — every admissible (θ̂, ϑ, ϑ − θ̂) lies in the larger box, so the certificate is
-    sound, and C1-R is multi-affine in θ̂ (W affine in it), so θ̂ leaves the Gram bases. ``auto``
-    decouples exactly when the exact form is quadratic in θ̂ (measured on the paper's example:
-    41 → 9 s, γ 21.27 → 21.81)."""
+    sound, and C1-R is multi-affine in θ̂ (W affine in it), so θ̂ leaves the Gram bases — and
+    W's dependence on θ̂ buys nothing any more (docs/math.md §5). ``auto`` decouples exactly when
+    the exact form is quadratic in θ̂ (measured on the paper's example: 41 → 8 s, γ 21.27 →
+    21.81)."""
     how = spec.synthesis.mismatch
     unactuated = [s["parameter"] for s in sweep if s["kind"] == "vartheta"]
     if how != "auto":
