@@ -139,7 +139,7 @@ def _mismatch(spec, sweep) -> tuple[str, str]:
     in Θᵢ − Θᵢ — every admissible (θ̂, ϑ, ϑ − θ̂) lies in the larger box, so the certificate is
     sound, and C1-R is multi-affine in θ̂ (W affine in it), so θ̂ leaves the Gram bases — and
     W's dependence on θ̂ buys nothing any more (docs/math.md §5). ``auto`` decouples exactly when
-    the exact form is quadratic in θ̂ (measured on the paper's example: 41 → 8 s, γ 21.27 →
+    the exact form is quadratic in θ̂ (measured on the paper's example: 40.5 → 10.4 s, γ 21.28 →
     21.81)."""
     how = spec.synthesis.mismatch
     unactuated = [s["parameter"] for s in sweep if s["kind"] == "vartheta"]
