@@ -97,10 +97,9 @@ def test_the_injection_reproducer_synthesises_and_simulates_without_running_its_
     tmp_path, monkeypatch
 ):
     spec_path = ROOT.parent / "shared" / "reports" / "fault-pass-4" / "c_name_injection.toml"
-    text = spec_path.read_text() if spec_path.exists() else f"name = {INJECTION!r}\n"
     if not spec_path.exists():
         pytest.skip("the fault pass's reproducer is not beside this checkout")
-    (tmp_path / "evil.toml").write_text(text)
+    (tmp_path / "evil.toml").write_text(spec_path.read_text())
     monkeypatch.chdir(tmp_path)
     assert run_cli("synthesize", "evil.toml", "-o", "evil.json", "-q").returncode == 0
     res = run_cli("simulate", "evil.json", "--out", "s", "--no-figures", "--backend", "compiled")
