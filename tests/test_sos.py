@@ -53,6 +53,33 @@ def test_motzkin_basis_is_the_half_newton_polytope():
     assert prog.build().n_zero == 10
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_newton_filter_is_the_hull_test_of_a_linear_program(seed):
+    """The face restriction and the NNLS test keep exactly the candidates c with 2c in the
+    convex hull of the support that a plain LP over the whole support accepts, also for
+    supports that span only a face (a lower-dimensional hull)."""
+    from scipy.optimize import linprog
+
+    from arccm.sos.basis import newton_filter
+
+    rng = np.random.default_rng(seed)
+    dim = 3 + seed % 2
+    support = rng.integers(0, 7, size=(12, dim))
+    if seed % 3 == 0:
+        support[:, 0] = 2  # all on one face: the hull is lower-dimensional
+    cands = np.unique(rng.integers(0, 4, size=(60, dim)), axis=0)
+
+    def in_hull(p):
+        m = support.shape[0]
+        A = np.vstack([support.T.astype(float), np.ones((1, m))])
+        b = np.concatenate([p.astype(float), [1.0]])
+        return linprog(np.zeros(m), A_eq=A, b_eq=b, bounds=(0, None), method="highs").status == 0
+
+    expected = {tuple(c) for c in cands if in_hull(2 * c)}
+    assert {tuple(c) for c in newton_filter(cands, support)} == expected
+    assert 0 < len(expected) < len(cands) or seed % 3 == 0
+
+
 def test_bpt_377_matrix_sos_needs_three_monomials():
     prog, con = program(BPT_377, variables=("x",))
     assert basis_set(con.blocks[0], "x") == {(0, "1"), (0, "x^1"), (1, "x^1")}

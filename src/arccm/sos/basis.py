@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.optimize import linprog
+from scipy.optimize import linprog, nnls
 
 from . import symmetry
 from .conic import svec_indices
@@ -51,23 +51,38 @@ def newton_filter(cands: np.ndarray, support: np.ndarray) -> np.ndarray:
     if hit is not None:
         return hit
     lo, hi = support.min(axis=0), support.max(axis=0)
+    present = {r.tobytes() for r in support}
     mask = np.zeros(cands.shape[0], dtype=bool)
     for n, c in enumerate(cands):
         target = 2 * c
         if np.any(target < lo) or np.any(target > hi):
             continue
-        mask[n] = bool(np.any(np.all(support == target, axis=1))) or _in_hull(target, support)
+        if target.tobytes() in present:
+            mask[n] = True
+            continue
+        # only the face of the box that holds the target can hold its convex combination:
+        # a coordinate at the box's bound is at that bound in every point used
+        edge = (target == lo) | (target == hi)
+        face = support[np.all(support[:, edge] == target[edge], axis=1)]
+        mask[n] = face.shape[0] > 0 and _in_hull(target, face)
     out = cands[mask]
     _NEWTON_CACHE[key] = out
     return out
 
 
 def _in_hull(point: np.ndarray, pts: np.ndarray) -> bool:
-    """Is ``point`` a convex combination of the rows of ``pts``? (a small LP)"""
-    m = pts.shape[0]
-    A_eq = np.vstack([pts.T.astype(float), np.ones((1, m))])
-    b_eq = np.concatenate([point.astype(float), [1.0]])
-    res = linprog(np.zeros(m), A_eq=A_eq, b_eq=b_eq, bounds=(0, None), method="highs")
+    """Is ``point`` a convex combination of the rows of ``pts``? min ‖[ptsᵀ; 1]λ − [p; 1]‖
+    over λ ≥ 0 (non-negative least squares) is zero exactly when it is; a residual neither
+    clearly zero nor clearly not is settled by the LP."""
+    A = np.vstack([pts.T.astype(float), np.ones((1, pts.shape[0]))])
+    b = np.concatenate([point.astype(float), [1.0]])
+    scale = max(1.0, float(np.abs(b).max()))
+    residual = nnls(A, b)[1]
+    if residual <= 1e-10 * scale:
+        return True
+    if residual >= 1e-6 * scale:
+        return False
+    res = linprog(np.zeros(A.shape[1]), A_eq=A, b_eq=b, bounds=(0, None), method="highs")
     return res.status == 0
 
 
@@ -76,23 +91,22 @@ def diagonal_consistency(basis: np.ndarray, support: np.ndarray) -> np.ndarray:
 
     Then Q_ii = 0 in every Gram matrix, so row and column i vanish (Q ⪰ 0).
     """
-    sup = {tuple(r) for r in support}
+
+    def rows(a):
+        return {r.tobytes() for r in np.ascontiguousarray(a, dtype=np.int64)}
+
+    sup = rows(support)
     keep = np.ones(basis.shape[0], dtype=bool)
-    changed = True
-    while changed:
-        changed = False
+    while True:
         idx = np.nonzero(keep)[0]
         cur = basis[idx]
-        sums: dict[tuple, int] = {}
-        for a in range(len(idx)):
-            for b in range(a + 1, len(idx)):
-                t = tuple(cur[a] + cur[b])
-                sums[t] = sums.get(t, 0) + 1
-        for a, i in enumerate(idx):
-            sq = tuple(2 * cur[a])
-            if sq not in sup and sq not in sums:
-                keep[i] = False
-                changed = True
+        a, b = np.triu_indices(len(idx), 1)
+        reachable = sup | rows(cur[a] + cur[b])
+        squares = np.ascontiguousarray(2 * cur, dtype=np.int64)
+        drop = [i for i, sq in zip(idx, squares, strict=True) if sq.tobytes() not in reachable]
+        if not drop:
+            break
+        keep[drop] = False
     return basis[keep]
 
 
