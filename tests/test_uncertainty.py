@@ -167,3 +167,41 @@ def test_a_sweep_on_two_local_workers_gives_the_serial_table(tmp_path):
     serial, dask = tables
     assert [r[:2] for r in serial] == [r[:2] for r in dask]
     assert all(abs(a[2] - b[2]) <= 1e-6 * a[2] for a, b in zip(serial, dask, strict=True))
+
+
+def dominated_three(degree):
+    data = json.loads(json.dumps(THREE))
+    data["synthesis"].update(uncertainty="dominated", dominator_degree=degree)
+    return parse_spec(data)
+
+
+def test_the_dominators_degree_is_capped_where_asked_and_recorded():
+    """Fewer decision variables with each lower cap, the default is the full degree, and the
+    file says which degree and how many coefficients the full degree would have had."""
+    ndec, records, counts = {}, {}, {}
+    for degree in ("full", 2, 0, None):
+        spec = dominated_three(degree) if degree is not None else parse_spec(THREE)
+        form = formulation(spec)
+        ndec[degree] = form.program(0.4, 0.5, form.spec.synthesis).sos.ndec
+        treated = form.record()["uncertainty"]
+        records[degree] = treated["C1-R"].get("dominator_degree")
+        counts[degree] = sum(  # every dominated condition's coefficients at full degree
+            int(re.search(r"; (\d+) coefficients", t["dominator_degree"]["why"]).group(1))
+            for t in treated.values()
+            if "dominator_degree" in t
+        )
+    assert ndec[0] < ndec[2] < ndec["full"]
+    assert records[0]["degree"] == 0 and records[2]["degree"] == 2
+    assert records["full"]["degree"] == "full"
+    assert records[0]["why"].startswith("dominator_degree = 0; ")
+    assert records[None] in (None, records["full"])  # the default is the full degree
+    assert counts[0] == counts["full"] > ndec["full"] - ndec[0] > 0
+
+
+def test_constant_dominators_still_certify_and_never_beat_the_full_degree():
+    """A restriction of the dominators is still a certificate (the true sin, corners), and
+    its γ is no better than the full degree's."""
+    full, _ = synthesize(dominated_three("full"), progress=lambda s: None)
+    capped, _ = synthesize(dominated_three(0), progress=lambda s: None)
+    assert verify(capped, samples=5000).ok
+    assert capped.gamma >= full.gamma * (1 - 1e-3)

@@ -57,6 +57,7 @@ LIMITS = {
         Limit("w_degree", 12, "[metric] degree of W in the states"),
         Limit("parameter_degree", 8, "[metric] parameter_degree of W"),
         Limit("multiplier_degree", 16, "[synthesis] multiplier_degree"),
+        Limit("dominator_degree", 16, "[synthesis] dominator_degree"),
         Limit("surrogate_degree", 20, "[metric] surrogate_degree"),
         Limit("grid_points", 10_000, "the number of grid points of the metric parameters"),
         Limit("bisection_steps", 60, "[synthesis] bisection_steps"),

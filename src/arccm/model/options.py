@@ -79,11 +79,19 @@ def _read_integer(k, v, spec=None):
     return v
 
 
-def _read_multiplier(k, v, spec=None):
+def _read_degree_choice(k, v, spec=None):
     if v in ("full", "auto"):
         return None if v == "full" else "auto"  # None: the largest degree
     if not _integer(v):
         raise ValueError(f'{k} must be a non-negative integer (or "auto" or "full")')
+    return v
+
+
+def _read_degree_or_full(k, v, spec=None):
+    if v == "full":
+        return None  # None: the largest degree
+    if not _integer(v):
+        raise ValueError(f'{k} must be a non-negative integer or "full"')
     return v
 
 
@@ -149,7 +157,8 @@ KINDS = {
     "choice": ("one of", None),
     "bool": ("true or false", _read_bool),
     "integer": ("integer >= 0", _read_integer),
-    "multiplier": ('integer >= 0, "auto" or "full"', _read_multiplier),
+    "degree choice": ('integer >= 0, "auto" or "full"', _read_degree_choice),
+    "degree or full": ('integer >= 0 or "full"', _read_degree_or_full),
     "number": ("number >= 0", _read_number),
     "positive": ("number > 0", _read_positive),
     "theta": ("table parameter = number in Theta", _read_theta),
@@ -263,7 +272,7 @@ class SynthesisOptions:
         "auto",
         "degree of the Putinar multipliers: auto (per row, from the degree d of the polynomial "
         "certified: 2*max(1, floor(d/4)), at most d - 2), full (d - 2) or a number",
-        "multiplier",
+        "degree choice",
         limit="multiplier_degree",
     )
     uncertainty: str = option(
@@ -290,6 +299,15 @@ class SynthesisOptions:
         "blocks, more vertices), or auto (the cheaper estimated cost; the file records why)",
         "choice",
         choices=("auto", "sos", "uncertain"),
+    )
+    dominator_degree: int | None = option(
+        None,
+        "degree of a dominator S_m >= +-E_m (uncertainty dominated) in the SOS "
+        "indeterminates: full (the default: E_m's degree) or a number (at most that: fewer decision "
+        "variables, a restriction that is still a certificate; its price depends on the "
+        "system, docs/math.md section 5)",
+        "degree or full",
+        limit="dominator_degree",
     )
     symmetry: bool = option(
         True, "exploit sign symmetries of the data (lossless: split Gram blocks)", "bool"

@@ -73,14 +73,17 @@ def impose_negative(form, prog, C: PolyMatrix, rows, box: dict, name: str, eps, 
     affine, domain = _split_variables(form, C, box)
     stab = symmetry.stabilizer(C, form.generators, form.vars, form.spec.states, rows)
     dominated, why = _dominated(form, prog, affine, C, rows, domain, box, stab, name, eps, md)
-    how = _impose(form, prog, C, rows, affine, dominated, domain, box, stab, name, eps, md)
+    how, degree = _impose(form, prog, C, rows, affine, dominated, domain, box, stab, name, eps, md)
     form.treatments[name] = {"treatment": how, "why": why}
+    if degree is not None:
+        form.treatments[name]["dominator_degree"] = degree
     return how
 
 
-def _impose(form, prog, C, rows, affine, dominated, domain, box, stab, name, eps, md) -> str:
+def _impose(form, prog, C, rows, affine, dominated, domain, box, stab, name, eps, md):
     """The constraints of one treatment: ``dominated`` variables dominated, the rest of
-    ``affine`` at their vertices (one per orbit)."""
+    ``affine`` at their vertices (one per orbit); returns (the treatment, the dominators'
+    degree and why, or None without dominators)."""
     at_vertices = [v for v in affine if v not in dominated]
     if not dominated:
         how = "vertices"
@@ -106,7 +109,7 @@ def _impose(form, prog, C, rows, affine, dominated, domain, box, stab, name, eps
 
     if not dominated:
         each_vertex(C, stab, name, negate=True)
-        return how
+        return how, None
     centre = np.zeros(len(form.vars))
     radius = np.ones(len(form.vars))
     for v in dominated:
@@ -117,12 +120,19 @@ def _impose(form, prog, C, rows, affine, dominated, domain, box, stab, name, eps
     zero = (0,) * len(dominated)
     total = parts.pop(zero) if zero in parts else PolyMatrix.constant(np.zeros(C.shape), form.vars)
     state_of = np.array(rows)
+    terms = {}  # key -> (rows J, S_m's monomials, which of their entries are invariant)
     for key, E in parts.items():
-        # S_m ⪰ ±E_m at every vertex of the rest; S_m shared by them, invariant
         J = _support_rows(E)
         mons = _dominator_monomials(form, E, box)
         rows_J = list(state_of[J])
-        mask = symmetry.mask(mons, stab, rows_J, rows_J, form.vars, form.spec.states)
+        terms[key] = J, mons, symmetry.mask(mons, stab, rows_J, rows_J, form.vars, form.spec.states)
+    cap, degree = _dominator_cap(form, terms)
+    for key, E in parts.items():
+        # S_m ⪰ ±E_m at every vertex of the rest; S_m shared by them, invariant
+        J, mons, mask = terms[key]
+        rows_J = list(state_of[J])
+        if cap is not None:
+            mons, mask = mons[mons.sum(axis=1) <= cap], mask[mons.sum(axis=1) <= cap]
         S = form.unit(prog.new_poly(mons, (len(J), len(J)), symmetric=True, mask=mask))
         total = total + _embed(S, J, C.shape[0], form.vars)
         label = "*".join(
@@ -133,7 +143,7 @@ def _impose(form, prog, C, rows, affine, dominated, domain, box, stab, name, eps
         for sign, tag in ((1.0, "+"), (-1.0, "-"))[: 1 if flipped else 2]:
             each_vertex(S + sign * E[J, J], stab, f"{name}:S[{label}]{tag}E", rows_J, part=label)
     each_vertex(total, stab, name + "(dominated)", negate=True, part="")
-    return how
+    return how, degree
 
 
 def _split_variables(form, C: PolyMatrix, box: dict):
@@ -203,6 +213,18 @@ def _dominated(
 def _cost(prog) -> float:
     """An estimate of a program's solver cost (Σ over Gram blocks of svec(N)^COST_POWER)."""
     return sum(float(svec_size(b.size)) ** COST_POWER for c in prog.constraints for b in c.blocks)
+
+
+def _dominator_cap(form, terms: dict) -> tuple[int | None, dict]:
+    """(the largest total degree of a dominator's monomials, None for E_m's own; the record:
+    that degree and the decision variables the dominators bring at their full degree —
+    those join W's and Y's in the one dense block of every interior-point step)."""
+    cap = form.spec.synthesis.dominator_degree
+    count = sum(int(np.triu(m).sum()) for _, _, m in terms.values())  # S_m's coefficients
+    why = (
+        f"dominator_degree = {'full' if cap is None else cap}; {count} coefficients at full degree"
+    )
+    return cap, {"degree": "full" if cap is None else cap, "why": why}
 
 
 def _support_rows(E: PolyMatrix) -> np.ndarray:
