@@ -132,7 +132,8 @@ def _impose(form, prog, C, rows, affine, dominated, domain, box, stab, name, eps
         J, mons, mask = terms[key]
         rows_J = list(state_of[J])
         if cap is not None:
-            mons, mask = mons[mons.sum(axis=1) <= cap], mask[mons.sum(axis=1) <= cap]
+            low = mons.sum(axis=1) <= cap
+            mons, mask = mons[low], mask[low]
         S = form.unit(prog.new_poly(mons, (len(J), len(J)), symmetric=True, mask=mask))
         total = total + _embed(S, J, C.shape[0], form.vars)
         label = "*".join(
