@@ -63,10 +63,16 @@ def cmd_synthesize(args) -> int:
         else f"matched damping c = {metric.matched_damping:.4g}"
     )
     bound = metric.record.get("solver", {}).get("condition_bound")
+    tube_text = "".join(
+        f"tube {name} = {t['tube']:.4g} (alpha {t['alpha']:.4g}), "
+        for name, t in metric.record.get("tubes", {}).items()
+        if "tube" in t
+    )
     print(
         f"lam = {metric.lam:g}, mu = {metric.mu:g}, gamma = alpha^2 = {metric.gamma:.6g} "
         f"(alpha = {metric.gamma**0.5:.6g}), "
         + (f"condition bound {bound:.5g} (certified), " if bound else "")
+        + tube_text
         + f"{feedback}; synthesis {result.timings['total_s']:.1f} s; wrote {args.output}"
     )
     return 0 if report.ok else 1
@@ -201,6 +207,7 @@ def cmd_simulate(args) -> int:
         ),
         noise=args.noise,
         seed=args.seed,
+        disturbance=args.disturbance,
         x2d0=args.x2d0,
         degree=args.degree,
         nodes=args.nodes,

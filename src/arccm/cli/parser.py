@@ -198,6 +198,12 @@ def _simulate_arguments(ap) -> None:
         "--noise", type=float, default=0.0, help="measurement noise, uniform in [-A, A]"
     )
     ap.add_argument("--seed", type=int, default=0, help="seed of the measurement noise")
+    ap.add_argument(
+        "--disturbance",
+        choices=("zero", "sine", "random"),
+        help="w(t) on the plant over the declared [disturbances] bounds (default: "
+        "[simulation] disturbance, else zero)",
+    )
     ap.add_argument("--degree", type=int, default=6, help="Chebyshev degree of the geodesic")
     ap.add_argument("--nodes", type=int, help="quadrature nodes (default degree + 2)")
     ap.add_argument("--no-figures", action="store_true", help="skip energy.png/pdf and states.png")

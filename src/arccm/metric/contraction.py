@@ -317,7 +317,8 @@ class ContractionMetric:
         return np.linalg.inv(self.W(x, theta))
 
     def c1_terms(self, x, theta, W=None, dW=None):
-        """−∂_{F_θ(x,0)}W + He(A_θ W) + 2λW + (1/γ) D Dᵀ (C1 without the B Y terms): (N, n, n).
+        """−∂_{F_θ(x,0)}W + He(A_θ W) + 2λW + (1/γ) D Dᵀ (C1 without the B Y terms; D is
+        [D, B_w] with disturbances): (N, n, n).
 
         Parameters
         ----------
@@ -333,7 +334,9 @@ class ContractionMetric:
         W = self._eval(self.exps, self.coefficients, pts) if W is None else W
         dW = self.dW_dx(xs, th).reshape(-1, self.n, self.n, self.n) if dW is None else dW
         F, A, D = self.dynamics.drift_jacobian_D(xs, th)
-        DDt = self.beta * D @ np.swapaxes(D, 1, 2) if self.p else None
+        if self.spec.q:  # the channel (θ̃, w): D_aug = [D, B_w]
+            D = np.concatenate([D, self.dynamics.Bw(xs)], axis=2)
+        DDt = self.beta * D @ np.swapaxes(D, 1, 2) if self.p or self.spec.q else None
         dW_F = np.einsum("nk,nkij->nij", F, dW)
         return c1_terms(W, A @ W, dW_F, self.lam, DDt, lambda X: np.swapaxes(X, 1, 2))
 

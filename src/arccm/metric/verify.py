@@ -4,7 +4,8 @@ Every condition is re-evaluated from the metric's W, ∂W, Y and the *true* dyna
 sech², …), with the Jacobian by complex-step differentiation rather than sympy's (docs/math.md):
 
     C1    −∂_F W + He(A W + B Y) + 2λW + (1/γ) D Dᵀ ⪯ 0        (θ the same everywhere)
-    C1-R  the same with A_ϑ, F_ϑ in the dynamics slots, ϑ ∈ Θ, |ϑᵢ − θ̂ᵢ| ≤ eᵢ  (§4)
+    C1-R  the same with A_ϑ, F_ϑ in the dynamics slots, ϑ ∈ Θ, |ϑᵢ − θ̂ᵢ| ≤ eᵢ  (§4), and
+          with disturbances F + B_w(x) w, A + ∂(B_w w)/∂x for w in its box, D = [D, B_w]
     C2    ∂_{b_j} W = 0 along every column b_j of B (value: the largest row sum of |∂_{b_j} W|
           over 1 + max |W_ij|); with weak C2, of the unactuated block W_UU only, and C1 is
           its B⊥ form: the UU block of −∂_F W + He(A W) + 2λW (no Y)
@@ -12,7 +13,7 @@ sech², …), with the Jacobian by complex-step differentiation rather than symp
     bounds  w_lo I ⪯ W ⪯ w_hi I
 
 Points: ``samples`` uniform in X × Θ (× the ϑ box), then a deterministic set where worst
-cases sit — every corner of X × Θ × ϑ-box, every point with one coordinate at its midpoint
+cases sit — every corner of X × Θ × ϑ-box (× the disturbance box), every point with one coordinate at its midpoint
 and the rest at corners, and the centre (a seeded subset of them when there are more than
 ``max_structured``). A non-finite value or a W that is not positive definite is a violation,
 never skipped. Realised λ: ½ min of the smallest generalised eigenvalue of (−C1₀, W),
@@ -231,11 +232,11 @@ class _Checker:
         self.lam_min, self.mu_max = np.inf, 0.0
         self.not_pd = 0
 
-    def __call__(self, x, th, vth):
+    def __call__(self, x, th, vth, w=None):
         with np.errstate(all="ignore"):  # a non-finite value is a violation, not a warning
-            self._check(x, th, vth)
+            self._check(x, th, vth, w)
 
-    def _check(self, x, th, vth):
+    def _check(self, x, th, vth, w):
         metric, dyn = self.metric, self.metric.dynamics
         N, n = x.shape
         W = metric.W(x, th).reshape(N, n, n)
@@ -254,16 +255,16 @@ class _Checker:
         scale = 1.0 + np.abs(W).max(axis=(1, 2))
         c2 = np.abs(dBW).sum(axis=-1).max(axis=(1, 2)) if metric.m else np.zeros(N)
         self._record("C2", c2 / scale)
-        D = dyn.D(x)
+        D = np.concatenate([dyn.D(x), dyn.Bw(x)], axis=2)  # the channel (θ̃, w)
         DDt = metric.beta * D @ np.swapaxes(D, 1, 2)
         common = 2 * metric.lam * W + DDt
         if not weak:  # strong C2: C1 with the feedback's B Y; weak: its B⊥ form (below)
             BY = dyn.B @ metric.Y(x, th).reshape(N, metric.m, n)
             common = common + BY + np.swapaxes(BY, 1, 2)
         perp = np.ix_(U, U) if weak else (slice(None), slice(None))
-        for name, theta_dyn in (("C1", th), ("C1-R", vth)):
-            A = dyn.A_complex_step(x, theta_dyn)
-            F = dyn.drift(x, theta_dyn)
+        for name, theta_dyn, w_dyn in (("C1", th, None), ("C1-R", vth, w)):
+            A = dyn.A_complex_step(x, theta_dyn, w=w_dyn)
+            F = dyn.drift(x, theta_dyn, w_dyn)
             AW = A @ W
             C = -np.einsum("nk,nkij->nij", F, dW) + AW + np.swapaxes(AW, 1, 2) + common
             C = C[:, perp[0], perp[1]]
@@ -358,6 +359,7 @@ def verify(
     rng = np.random.default_rng(seed)
     X = [spec.domain[s] for s in spec.states]
     TH = [spec.parameters[t] for t in spec.parameters]
+    WB = [(-b, b) for b in spec.disturbances.values()]  # the disturbance box (C1-R)
     lo = np.array([b[0] for b in TH])
     hi = np.array([b[1] for b in TH])
     err = np.array([metric.estimation_error[t] for t in spec.parameters])
@@ -369,18 +371,25 @@ def verify(
         th = sample_box(rng, TH, N)
         vlo, vhi = _dynamics_box(th, lo, hi, err)
         vth = vlo + (vhi - vlo) * rng.random(th.shape)
-        check(x, th, vth)
+        check(x, th, vth, sample_box(rng, WB, N) if spec.q else None)
         done += N
     random_worst, random_bad = check.take()
-    n, p = spec.n, spec.p
-    S = structured_points(n + 2 * p, max_structured, rng)
+    n, p, q = spec.n, spec.p, spec.q
+    S = structured_points(n + 2 * p + q, max_structured, rng)
     xlo, xhi = np.array([b[0] for b in X]), np.array([b[1] for b in X])
     x = xlo + (xhi - xlo) * S[:, :n]
     th = lo + (hi - lo) * S[:, n : n + p]
     vlo, vhi = _dynamics_box(th, lo, hi, err)
-    vth = vlo + (vhi - vlo) * S[:, n + p :]
+    vth = vlo + (vhi - vlo) * S[:, n + p : n + 2 * p]
+    wb = np.array([b for b in spec.disturbances.values()])
+    w = -wb + 2 * wb * S[:, n + 2 * p :] if q else None
     for k in range(0, S.shape[0], chunk):
-        check(x[k : k + chunk], th[k : k + chunk], vth[k : k + chunk])
+        check(
+            x[k : k + chunk],
+            th[k : k + chunk],
+            vth[k : k + chunk],
+            None if w is None else w[k : k + chunk],
+        )
     corner_worst, corner_bad = check.take()
     rigorous = metric.mode == "rigorous"
     conditions = []

@@ -71,6 +71,7 @@ class Coordinates:
         z.__dict__.pop("input_coordinates", None)  # a cached view of the original
         z.f = sympy.expand(T * spec.f.xreplace(back))
         z.D = sympy.expand(T * spec.D.xreplace(back)) if spec.p else spec.D
+        z.Bw = sympy.expand(T * spec.Bw.xreplace(back)) if spec.q else spec.Bw
         z.B = sympy.Matrix(np.round(self.T @ np.array(spec.B, dtype=float), 15))
         for i in range(spec.n):
             for j in range(spec.m):

@@ -1,4 +1,5 @@
-"""Numeric dynamics F_θ(x, u) = f(x) + D(x)θ + B u of a spec, vectorised over points."""
+"""Numeric dynamics F_θ(x, u) = f(x) + D(x)θ + B u (+ B_w(x) w) of a spec, vectorised over
+points."""
 
 from __future__ import annotations
 
@@ -28,12 +29,13 @@ def _lambdify_matrix(expr: sympy.Matrix, args):
 
 
 class Dynamics:
-    """f, D, B, F and the Jacobian A_θ(x) = ∂F/∂x of a spec (docs/math.md)."""
+    """f, D, B, B_w, F and the Jacobian A_θ(x) = ∂F/∂x of a spec (docs/math.md)."""
 
     def __init__(self, spec: SystemSpec):
         self.spec = spec
         x, th = spec.symbols
-        self.n, self.m, self.p = spec.n, spec.m, spec.p
+        self.n, self.m, self.p, self.q = spec.n, spec.m, spec.p, spec.q
+        self._Bw = _lambdify_matrix(spec.Bw, list(x)) if spec.q else None
         self.B = np.array(spec.B, dtype=float)
         F0 = spec.drift(th)
         self._D = _lambdify_matrix(spec.D, list(x)) if spec.p else None
@@ -66,11 +68,22 @@ class Dynamics:
             return np.zeros((x.shape[0], self.n, 0))
         return self._D(x)
 
-    def drift(self, x, theta) -> np.ndarray:
-        """F_θ(x, 0) = f(x) + D(x)θ: (N, n)."""
+    def Bw(self, x) -> np.ndarray:
+        """B_w(x): (N, n, q) (q = 0 without disturbances)."""
+        x = self._batch(x, self.n)
+        if not self.q:
+            return np.zeros((x.shape[0], self.n, 0))
+        return self._Bw(x)
+
+    def drift(self, x, theta, w=None) -> np.ndarray:
+        """F_θ(x, 0) = f(x) + D(x)θ (+ B_w(x) w with disturbances ``w``): (N, n)."""
         x = self._batch(x, self.n)
         th = np.broadcast_to(self._batch(theta, self.p), (x.shape[0], self.p))
-        return self._F0(x, th)[:, :, 0]
+        F = self._F0(x, th)[:, :, 0]
+        if w is not None and self.q:
+            w = np.broadcast_to(self._batch(w, self.q), (x.shape[0], self.q))
+            F = F + np.einsum("nij,nj->ni", self._Bw(x), w)
+        return F
 
     def drift_point(self, x, theta) -> np.ndarray:
         """F_θ(x, 0) at a single point (n,): the fast path for integrating the plant."""
@@ -99,8 +112,9 @@ class Dynamics:
         out = self._FAD(x, th)
         return out[:, :, 0], out[:, :, 1 : 1 + self.n], out[:, :, 1 + self.n :]
 
-    def A_complex_step(self, x, theta, h: float = 1e-30) -> np.ndarray:
-        """∂F/∂x by complex-step differentiation (exact to rounding, independent of sympy's)."""
+    def A_complex_step(self, x, theta, h: float = 1e-30, w=None) -> np.ndarray:
+        """∂F/∂x (with disturbances ``w``: of F + B_w(x) w) by complex-step differentiation
+        (exact to rounding, independent of sympy's)."""
         x = self._batch(x, self.n).astype(float)
         N = x.shape[0]
         th = np.broadcast_to(self._batch(theta, self.p), (N, self.p))
@@ -108,7 +122,7 @@ class Dynamics:
         for j in range(self.n):
             xc = x.astype(complex)
             xc[:, j] += 1j * h
-            out[:, :, j] = self._F0(xc, th.astype(complex))[:, :, 0].imag / h
+            out[:, :, j] = self.drift(xc, th.astype(complex), w).imag / h
         return out
 
 

@@ -120,6 +120,22 @@ def _read_state_vector(k, v, spec):
     return [float(e) for e in v]
 
 
+def _read_disturbance(k, v, spec):
+    from .expressions import ExpressionError, parse
+
+    declared = list(spec.disturbances) if spec is not None else []
+    texts = isinstance(v, dict) and all(isinstance(e, str) or is_number(e) for e in v.values())
+    if not texts or set(v) - set(declared):
+        raise ValueError(f'{k} must be a table name = "expression in t" of {declared}')
+    out = {w: e if isinstance(e, str) else repr(float(e)) for w, e in v.items()}
+    for w, e in out.items():
+        try:
+            parse(e, ["t"])
+        except ExpressionError as exc:
+            raise ValueError(f"{k}.{w} {str(exc).replace('a declared name', 't')}") from None
+    return out
+
+
 def _read_positive(k, v, spec=None):
     if not (is_number(v) and v > 0):
         raise ValueError(f"{k} must be a number > 0")
@@ -165,6 +181,7 @@ KINDS = {
     "state vector": ("list of n numbers", _read_state_vector),
     "window": ("[start, end], seconds", _read_window),
     "estimator options": ("table option = number > 0", _read_estimator_options),
+    "disturbance signals": ('table disturbance = "expression in t"', _read_disturbance),
 }
 
 
@@ -263,9 +280,10 @@ class SynthesisOptions:
     objective: str | None = option(
         None,
         "gamma: max beta = 1/gamma (default with unmatched parameters); condition: min w_hi "
-        "with w_lo fixed, the tube-size objective (default without)",
+        "with w_lo fixed (default without); tube: min alpha, the outputs' peak gain from "
+        "[disturbances] (default with disturbances and outputs in the states)",
         "choice",
-        choices=("gamma", "condition"),
+        choices=("gamma", "condition", "tube"),
     )
     solver: str = option("clarabel", SOLVERS.help(), "choice", choices=SOLVERS.names)
     multiplier_degree: int | str | None = option(
@@ -340,6 +358,12 @@ class SimulationOptions:
     )
     estimator_options: dict | None = option(
         None, "the estimator's options (arccm.registry.ESTIMATORS)", "estimator options"
+    )
+    disturbance: dict | None = option(
+        None,
+        "w(t) acting on the plant, per declared disturbance (default 0; beyond the bound "
+        "the tubes are not certified)",
+        "disturbance signals",
     )
     controller: str | None = option(
         None,

@@ -1,4 +1,5 @@
-"""System specs (TOML): ẋ = f(x) + D(x)θ + B u, the state box X, metric and synthesis options.
+"""System specs (TOML): ẋ = f(x) + D(x)θ + B u + B_w(x) w, the state box X, outputs
+z = C x + D_z u, metric and synthesis options.
 
 Reading a spec extracts f, D and B symbolically (docs/math.md) and checks everything a later
 step relies on, so that a mistake is reported once, as one line naming the file, the field
@@ -23,6 +24,7 @@ from . import toml_text
 from .coordinates import Coordinates
 from .expressions import CONSTANTS, FUNCTIONS, ExpressionError, parse
 from .options import MetricOptions, SynthesisOptions, check_options, is_number, read_options
+from .outputs import read_disturbances, read_outputs
 from .surrogates import find as find_surrogates
 
 
@@ -52,7 +54,15 @@ class SystemSpec:
     reference, simulation : ReferenceSpec, SimulationOptions
         The ``[reference]`` and ``[simulation]`` sections.
     f, D, B : sympy.Matrix
-        ẋ = f(x) + D(x)θ + B u.
+        ẋ = f(x) + D(x)θ + B u (+ B_w(x) w).
+    disturbances : dict
+        ``{name: w̄}``: the box |wᵢ| ≤ w̄ᵢ of the external disturbances (``[disturbances]``).
+    Bw : sympy.Matrix
+        B_w(x), n × (number of disturbances): the column of each disturbance.
+    outputs : dict
+        ``{name: expression text}``: the outputs z = C x + D_z u whose tubes are certified.
+    output_matrices : dict
+        ``{name: (c, d)}``: each output's row of C (n,) and of D_z (m,), as arrays.
     coordinates : Coordinates or None
         z = T x when B acts on more than m rows.
     transformed_by : Coordinates or None
@@ -80,6 +90,10 @@ class SystemSpec:
     # on a spec already transformed to z: the Coordinates it came from (the bounds on W hold
     # for W_x = T⁻¹ W T⁻ᵀ)
     transformed_by: object = field(repr=False, default=None)
+    disturbances: dict[str, float] = field(default_factory=dict)
+    Bw: sympy.Matrix = field(repr=False, default=None)
+    outputs: dict[str, str] = field(default_factory=dict)
+    output_matrices: dict = field(repr=False, default_factory=dict)
 
     @property
     def n(self) -> int:
@@ -92,6 +106,16 @@ class SystemSpec:
     @property
     def p(self) -> int:
         return len(self.parameters)
+
+    @property
+    def q(self) -> int:
+        """The number of external disturbances."""
+        return len(self.disturbances)
+
+    @property
+    def disturbance_norm(self) -> float:
+        """w̄ = max |w|₂ over the disturbance box (its corner)."""
+        return math.sqrt(sum(b * b for b in self.disturbances.values()))
 
     @property
     def symbols(self):
@@ -219,6 +243,8 @@ def parse_spec(data: dict, source: str = "spec") -> SystemSpec:
         "synthesis",
         "reference",
         "simulation",
+        "disturbances",
+        "outputs",
     }
     extra = sorted(set(data) - known)
     if extra:
@@ -239,9 +265,15 @@ def parse_spec(data: dict, source: str = "spec") -> SystemSpec:
             raise SpecError(source, key, exceeded(top, count))
     parameters = {k: _interval(v, source, "parameters", k) for k, v in params_raw.items()}
     for k in parameters:
-        _check_identifier(k, source, "parameters")
+        check_identifier(k, source, "parameters")
+    disturbances = read_disturbances(data.get("disturbances", {}), source)
     seen: dict[str, str] = {}
-    for kind, names in (("state", states), ("input", inputs), ("parameter", list(parameters))):
+    for kind, names in (
+        ("state", states),
+        ("input", inputs),
+        ("parameter", list(parameters)),
+        ("disturbance", list(disturbances)),
+    ):
         for nm in names:
             if nm in seen:
                 raise SpecError(source, "", f"'{nm}' is declared as {seen[nm]} and as {kind}")
@@ -279,8 +311,10 @@ def parse_spec(data: dict, source: str = "spec") -> SystemSpec:
         metric=metric,
         synthesis=synthesis,
         raw=data,
+        disturbances=disturbances,
     )
     _extract(spec)
+    read_outputs(spec, data.get("outputs", {}))
     check_options(spec)
     from .scenario import parse_reference, parse_simulation
 
@@ -291,7 +325,7 @@ def parse_spec(data: dict, source: str = "spec") -> SystemSpec:
 
 
 # ---- helpers ------------------------------------------------------------------------------
-def _check_identifier(nm, source, fld):
+def check_identifier(nm, source, fld):
     if isinstance(nm, str) and keyword.iskeyword(nm):
         raise SpecError(source, fld, f"'{nm}' is a Python keyword; choose another name")
     if not isinstance(nm, str) or not nm.isascii() or not nm.isidentifier():
@@ -309,7 +343,7 @@ def _names(data, key, source, required):
     if not isinstance(val, list) or not val:
         raise SpecError(source, key, "must be a non-empty list of names")
     for nm in val:
-        _check_identifier(nm, source, key)
+        check_identifier(nm, source, key)
     if len(set(val)) != len(val):
         raise SpecError(source, key, "names must be unique")
     return list(val)
@@ -332,13 +366,16 @@ def _interval(v, source, fld, key):
 
 
 def _parse(expr_text, spec: SystemSpec, state: str):
-    names = spec.states + spec.inputs + list(spec.parameters)
+    names = spec.states + spec.inputs + list(spec.parameters) + list(spec.disturbances)
     try:
         return parse(expr_text, names)
     except ExpressionError as exc:
         msg = str(exc)
         if "which is not a declared name" in msg:
-            msg = msg.replace("a declared name", "a declared state, input or parameter")
+            kinds = (
+                "state, input, parameter or disturbance" if spec.q else "state, input or parameter"
+            )
+            msg = msg.replace("a declared name", f"a declared {kinds}")
         raise SpecError(spec.source, "dynamics", f"{state} {msg}") from None
 
 
@@ -346,10 +383,12 @@ def _extract(spec: SystemSpec) -> None:
     """f, D, B from the dynamics; checks affinity in u and θ and the supported structure."""
     u = sympy.symbols(spec.inputs)
     th = sympy.symbols(list(spec.parameters)) if spec.p else []
-    lin = list(u) + list(th)
+    w = sympy.symbols(list(spec.disturbances)) if spec.q else []
+    lin = list(u) + list(th) + list(w)
     f = sympy.zeros(spec.n, 1)
     D = sympy.zeros(spec.n, spec.p)
     B = sympy.zeros(spec.n, spec.m)
+    Bw = sympy.zeros(spec.n, spec.q)
     for i, s in enumerate(spec.states):
         expr = sympy.expand(_parse(spec.dynamics[s], spec, s))
         _check_affine(expr, lin, spec, s)
@@ -357,6 +396,8 @@ def _extract(spec: SystemSpec) -> None:
             B[i, j] = sympy.diff(expr, a)
         for j, a in enumerate(th):
             D[i, j] = sympy.diff(expr, a)
+        for j, a in enumerate(w):
+            Bw[i, j] = sympy.diff(expr, a)
         f[i] = sympy.expand(expr.subs({a: 0 for a in lin}))
     for i in range(spec.n):
         for j in range(spec.m):
@@ -367,7 +408,7 @@ def _extract(spec: SystemSpec) -> None:
                     f"input '{spec.inputs[j]}' enters {spec.states[i]} with the state-dependent "
                     f"factor {B[i, j]}; arccm needs a constant input matrix B",
                 )
-    spec.f, spec.D, spec.B = f, D, B
+    spec.f, spec.D, spec.B, spec.Bw = f, D, B, Bw
     for j, name in enumerate(spec.inputs):
         if all(B[i, j] == 0 for i in range(spec.n)):
             raise SpecError(
@@ -380,7 +421,14 @@ def _extract(spec: SystemSpec) -> None:
             spec.warnings.append(
                 f"{spec.source}: [parameters] {t} appears in no right-hand side; it has no effect"
             )
-    _check_finite_on_domain(spec, f, D)
+    for j, t in enumerate(spec.disturbances):
+        if all(Bw[i, j] == 0 for i in range(spec.n)):
+            raise SpecError(
+                spec.source,
+                "disturbances",
+                f"'{t}' appears in no right-hand side; remove it or add it to [dynamics]",
+            )
+    _check_finite_on_domain(spec, f, sympy.Matrix.hstack(D, Bw))
     try:
         spec.coordinates = Coordinates.for_input_matrix(np.array(B, dtype=float))
     except ValueError:
@@ -392,9 +440,11 @@ def _extract(spec: SystemSpec) -> None:
         ) from None
     # the structure below is that of the coordinates in which B acts on m rows
     f, D = spec.input_coordinates.f, spec.input_coordinates.D
+    Bw = spec.input_coordinates.Bw
     for i in spec.unactuated:
         try:  # θ·g(x) too: a parameter factor's non-polynomial terms get surrogates as f's
-            find_surrogates([f[i], *(D[i, j] for j in range(spec.p))], spec.states)
+            parts = [f[i], *(D[i, j] for j in range(spec.p)), *(Bw[i, j] for j in range(spec.q))]
+            find_surrogates(parts, spec.states)
         except ValueError as exc:
             where = " (in z = T x, where B acts on m rows)" if spec.coordinates else ""
             raise SpecError(spec.source, "dynamics", f"{spec.states[i]}{where}: {exc}") from None
@@ -433,7 +483,7 @@ def _not_affine(spec: SystemSpec, state: str, what: str):
         spec.source,
         "dynamics",
         f"{state} is not affine in {what}; the dynamics must have the form "
-        "f(x) + D(x)·theta + B(x)·u",
+        "f(x) + D(x)·theta + B(x)·u" + (" + B_w(x)·w" if spec.q else ""),
     )
 
 
@@ -446,7 +496,7 @@ def _check_finite_on_domain(spec: SystemSpec, f, D) -> None:
     corners = lo + (hi - lo) * ((np.arange(2 ** min(spec.n, 12))[:, None] >> np.arange(spec.n)) & 1)
     pts = np.vstack([corners, 0.5 * (lo + hi), lo + (hi - lo) * rng.random((4096, spec.n))])
     for i, s in enumerate(spec.states):
-        for part in [f[i], *(D[i, j] for j in range(spec.p))]:
+        for part in [f[i], *(D[i, j] for j in range(D.shape[1]))]:
             if not part.free_symbols:
                 continue
             fn = sympy.lambdify(x, part, modules="numpy")

@@ -45,7 +45,7 @@ class _Printer(StrPrinter):
 
 
 #: sections whose values are expressions (a sympy number stays an expression there)
-_EXPRESSIONS = ("dynamics", "reference")
+_EXPRESSIONS = ("dynamics", "reference", "outputs")
 
 
 def _text(value, source: str, field: str, key: str):
@@ -100,6 +100,8 @@ def System(
     synthesis: dict | None = None,
     reference: dict | None = None,
     simulation: dict | None = None,
+    disturbances: dict | None = None,
+    outputs: dict | None = None,
 ) -> SystemSpec:
     """A system spec from Python: the content of a spec file, section by section.
 
@@ -120,6 +122,12 @@ def System(
         The ``[metric]``, ``[synthesis]`` and ``[simulation]`` options (docs/spec.md).
     reference : dict, optional
         ``{state or input: expression in t or number}`` (the spec's ``[reference]``).
+    disturbances : dict, optional
+        ``{name: bound}``: external disturbances |wᵢ| ≤ bound, used in ``dynamics``
+        affinely (``[disturbances]``).
+    outputs : dict, optional
+        ``{name: expression}``: outputs linear in the states and inputs whose tubes are
+        certified (``[outputs]``).
 
     Returns
     -------
@@ -152,6 +160,8 @@ def System(
         "synthesis": synthesis,
         "reference": reference,
         "simulation": simulation,
+        "disturbances": disturbances,
+        "outputs": outputs,
     }
     for section, table in sections.items():
         if table is None:

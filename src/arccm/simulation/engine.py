@@ -41,6 +41,7 @@ class RunSetup:
     controller: str = "geodesic"
     show_bar: bool = False  # a progress bar over the simulated time (arccm.progress)
     backend: str = "python"  # the controller's: "python" or "compiled" (arccm.codegen)
+    disturbance: object = None  # w(t) -> (q,) on the plant, or None
 
     @property
     def steps(self) -> int:
@@ -78,7 +79,7 @@ def run(name: str, estimator, reference, setup: RunSetup) -> Run:
         ctrl = CompiledController(metric, setup.controller, setup.degree, setup.nodes)
         reference = CompiledReference.wrap(ctrl.lib, reference, metric.spec)
 
-        def plant_step(xx, uu):
+        def plant_step(xx, uu, tk):
             return ctrl.plant_step(xx, uu, setup.theta_true, h)
     else:
         ctrl = make_controller(
@@ -89,8 +90,17 @@ def run(name: str, estimator, reference, setup: RunSetup) -> Run:
             solver_class=setup.solver_class,
         )
 
-        def plant_step(xx, uu):  # the plant is time-invariant: t is not read
-            return rk4(lambda _, v: dyn.drift_point(v, setup.theta_true) + dyn.B @ uu, 0.0, xx, h)
+        def plant_step(xx, uu, tk):
+            if setup.disturbance is None:  # time-invariant: t is not read
+                return rk4(
+                    lambda _, v: dyn.drift_point(v, setup.theta_true) + dyn.B @ uu, tk, xx, h
+                )
+
+            def rhs(t, v):
+                w = setup.disturbance(t)
+                return dyn.drift_point(v, setup.theta_true) + dyn.B @ uu + dyn.Bw(v)[0] @ w
+
+            return rk4(rhs, tk, xx, h)
 
     rng = np.random.default_rng([setup.seed, 0 if name == "adaptive" else 1])
 
@@ -111,7 +121,7 @@ def run(name: str, estimator, reference, setup: RunSetup) -> Run:
         u = step(k, t[k], x, xm)
         if u is None or k == K or not np.isfinite(u).all():  # diverged (the run stops), or over
             break
-        x = plant_step(x, u)
+        x = plant_step(x, u, t[k])
         reference.advance(t[k], h, step.theta)
         xm = measure(x)
         estimator.step(t[k], h, xm, u)
@@ -217,9 +227,16 @@ def _bounds(rec: Recorder, setup: RunSetup, steps: int) -> None:
     TH, B, R = rec["theta_hat"][: steps + 1], rec["bound"][: steps + 1], rec["rho"][: steps + 1]
     err = np.sum((TH - setup.theta_true) ** 2, axis=1)
     mid = np.sum((0.5 * (TH[:-1] + TH[1:]) - setup.theta_true) ** 2, axis=1)
+    w2 = w2_mid = 0.0  # the disturbance's share |w|² of the forcing (EB1 with d = (θ̃, w))
+    if setup.disturbance is not None:
+        t = np.arange(steps + 1) * h
+        w2 = np.array([np.sum(setup.disturbance(tk) ** 2) for tk in t])
+        w2_mid = np.array([np.sum(setup.disturbance(tk + h / 2) ** 2) for tk in t[:-1]])
+        err, mid = err + w2, mid + w2_mid
     rec["EB3"][: steps + 1] = eb3_series(E[0], h, R[:-1], err[:-1], mid, err[1:], gamma)
-    o0, o1 = B[:-1] ** 2, B[1:] ** 2
-    om = (0.5 * (B[:-1] + B[1:])) ** 2
+    wbar2 = setup.metric.spec.disturbance_norm**2  # online, only the bound of w is known
+    o0, o1 = B[:-1] ** 2 + wbar2, B[1:] ** 2 + wbar2
+    om = (0.5 * (B[:-1] + B[1:])) ** 2 + wbar2
     rec["EB_online"][: steps + 1] = eb3_series(E[0], h, R[:-1], o0, om, o1, gamma)
 
 
@@ -228,7 +245,9 @@ def _finish(name, t, rec: Recorder, counts: _Counts, est, setup: RunSetup, wall:
     metric, say = setup.metric, setup.say
     rate_bound = est.rate_bound(setup.metric_idx)
     E = rec["E"]
-    EB2 = energy_bound(t, E[0], metric.lam, metric.mu, metric.gamma, rate_bound, est.a_priori_error)
+    # EB2 with d = (θ̃, w): |d|² ≤ θ̃̄² + w̄² (w̄ the corner of the disturbance box)
+    d_bar = float(np.hypot(est.a_priori_error, metric.spec.disturbance_norm))
+    EB2 = energy_bound(t, E[0], metric.lam, metric.mu, metric.gamma, rate_bound, d_bar)
     rho_bar = float(rho(metric.lam, metric.mu, rate_bound))  # the slowest decay EB2 and EB3 use
     sampling = sampling_allowance(
         rec["u"], metric.dynamics.B, metric.w_lo, np.minimum(rec["rho"][:-1], rho_bar), t[1] - t[0]
@@ -248,6 +267,10 @@ def _finish(name, t, rec: Recorder, counts: _Counts, est, setup: RunSetup, wall:
             f"at {counts.outside_error} step(s); C1-R and the energy bounds are not certified there"
         )
     has_set = hasattr(est, "set_lo")
+    sampled = (np.sqrt(np.maximum(EB2, 0.0)) + sampling) ** 2
+    ratio = max_tube_ratio(metric, rec["x"], rec["x_d"], sampled)
+    if ratio > 1.0 + 1e-6:
+        say(f"  warning: {name}: |z - z_d| left its certified tube (ratio {ratio:.4g})")
     return Run(
         name=name,
         t=t,
@@ -281,4 +304,33 @@ def _finish(name, t, rec: Recorder, counts: _Counts, est, setup: RunSetup, wall:
         rate_scale=metric.lam,
         series=rec.series,
         names=metric.spec,
+        tube_ratio=ratio,
     )
+
+
+def output_gains(metric) -> dict:
+    """``{name: (c, g)}``: the outputs' rows c and certified gains g ≥ max cᵀWc from the file
+    (``tubes``), else every state's (``state_gains``, else w_hi — what every metric certifies)."""
+    spec = metric.spec
+    tubes = metric.record.get("tubes") or {}
+    out = {
+        k: (spec.output_matrices[k][0], t["gain"])
+        for k, t in tubes.items()
+        if t.get("certified") and k in spec.output_matrices
+    }
+    if out:
+        return out
+    gains = metric.record.get("state_gains") or {}
+    eye = np.eye(spec.n)
+    return {s: (eye[i], float(gains.get(s, metric.w_hi))) for i, s in enumerate(spec.states)}
+
+
+def max_tube_ratio(metric, x, x_d, energy_bound) -> float:
+    """max over outputs and time of |cᵀ(x − x_d)| / √(g · EB(t)) (≤ 1 when the bound holds,
+    docs/math.md "Tubes"); t = 0 included."""
+    worst = 0.0
+    band = np.sqrt(np.maximum(energy_bound, 1e-300))
+    for c, g in output_gains(metric).values():
+        z = np.abs((x - x_d) @ c)
+        worst = max(worst, float(np.nanmax(z / (np.sqrt(g) * band))))
+    return worst

@@ -83,10 +83,11 @@ def ccm_energy_figure(result):
 
     run = next(iter(result.runs.values()))
     lam = result.metric.lam
-    bound = run.E[0] * np.exp(-2.0 * lam * run.t)
+    bound = run.EB2  # E(0)e^{−2λt}, plus γw̄²(1 − e^{−2λt})/(2λ) with disturbances
     fig, (ax, axr) = plt.subplots(1, 2, figsize=(10, 3.8), gridspec_kw={"width_ratios": [2.2, 1]})
     ax.semilogy(run.t, run.E, color=COLORS["adaptive"], lw=1.6, label="E(t)")
-    ax.semilogy(run.t, bound, color="k", lw=1.1, ls="--", label="E(0) exp(-2 lam t)")
+    label = "EB2 (with the disturbance bound)" if result.metric.spec.q else "E(0) exp(-2 lam t)"
+    ax.semilogy(run.t, bound, color="k", lw=1.1, ls="--", label=label)
     ax.set_xlabel("time t [s]")
     ax.set_ylabel("Riemannian energy E(t)")
     ax.set_xlim(0, run.t[-1])
@@ -101,7 +102,7 @@ def ccm_energy_figure(result):
     axr.plot(run.t, run.E / np.maximum(bound, 1e-300), color=COLORS["adaptive"], lw=1.4)
     axr.axhline(1.0, color="k", lw=1.0, ls="--")
     axr.set_xlabel("time t [s]")
-    axr.set_ylabel("E(t) / (E(0) exp(-2 lam t))")
+    axr.set_ylabel("E(t) / EB2(t)")
     axr.grid(True, alpha=0.25)
     axr.set_title("the certified decay: ratio <= 1", fontsize=9)
     fig.tight_layout()
@@ -109,12 +110,15 @@ def ccm_energy_figure(result):
 
 
 def states_figure(result):
-    """One panel per state (with its reference) and per input; with adaptation (left) and
-    without (right). Labels are the spec's names."""
+    """One panel per state (with its reference and its certified band x_d ± √(g·EB2(t)),
+    docs/math.md "Tubes") and per input; with adaptation (left) and without (right). Labels
+    are the spec's names."""
     import matplotlib.pyplot as plt
 
     spec = result.metric.spec
     names = [n for n in ("adaptive", "frozen") if n in result.runs]
+    stored = result.metric.record.get("state_gains") or {}
+    gains = {s: float(stored.get(s, result.metric.w_hi)) for s in spec.states}
     rows = len(spec.states) + len(spec.inputs)
     fig, axes = plt.subplots(
         rows, len(names), figsize=(4.6 * len(names), 1.9 * rows), sharex=True, squeeze=False
@@ -125,6 +129,16 @@ def states_figure(result):
             ax = axes[i, j]
             ax.plot(run.t, run.x[:, i], color=COLORS[name], lw=1.5, label=s)
             ax.plot(run.t, run.x_d[:, i], color="k", lw=1.0, ls="--", label=f"{s} reference")
+            half = np.sqrt(gains[s] * run.sampled(run.EB2))
+            ax.fill_between(
+                run.t,
+                run.x_d[:, i] - half,
+                run.x_d[:, i] + half,
+                color="0.6",
+                alpha=0.25,
+                lw=0,
+                label="certified band",
+            )
             ax.set_ylabel(s)
             if i == 0:
                 ax.set_title(f"states {LABELS[name]}", fontsize=10)

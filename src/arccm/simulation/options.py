@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+import sympy
 
 from ..errors import ArccmError
 from ..limits import exceeded, limit
@@ -205,6 +206,7 @@ class RunOptions:
     controller: str | None = None
     verbose: bool = True
     backend: str | None = None
+    disturbance: object = None
     window: tuple[float, float] = field(init=False, default=(0.0, 0.0))
     given_estimator_options: dict | None = field(init=False, default=None)
 
@@ -226,6 +228,8 @@ class RunOptions:
             self.estimator_options = sim.estimator_options
         if self.estimator is None:
             self.estimator = sim.estimator
+        if self.disturbance is None:
+            self.disturbance = sim.disturbance
 
 
 def prepare(metric: ContractionMetric, o: RunOptions, say) -> tuple[RunSetup, dict]:
@@ -286,6 +290,15 @@ def prepare(metric: ContractionMetric, o: RunOptions, say) -> tuple[RunSetup, di
     }
     if settings["estimator"] == "schedule":
         settings["adaptation_window"] = list(o.window)
+    w_of_t = disturbance_signal(spec, o.disturbance, o.seed)
+    if w_of_t is not None:
+        settings["disturbance"] = o.disturbance
+        if settings["backend"] == "compiled":
+            if o.backend == "compiled":
+                raise ArccmError(
+                    "a disturbed plant runs on the python backend; use --backend python"
+                )
+            settings["backend"] = "python"
     setup = RunSetup(
         metric=metric,
         x0=x0,
@@ -305,8 +318,52 @@ def prepare(metric: ContractionMetric, o: RunOptions, say) -> tuple[RunSetup, di
         controller=controller,
         show_bar=o.verbose and o.progress is None,
         backend=_built(metric, controller, o, settings, say),
+        disturbance=w_of_t,
     )
     return setup, settings
+
+
+#: the named disturbance signals of ``--disturbance`` (besides a table of expressions)
+SIGNALS = ("zero", "sine", "random")
+HOLD_S = 0.5  # how long a "random" disturbance holds each value
+
+
+def disturbance_signal(spec, given, seed: int):
+    """w(t) → (q,) for the plant, or None (no disturbance): a table of expressions in t, or
+    one of :data:`SIGNALS` over the declared bounds w̄."""
+    if given is None or given == "zero":
+        return None
+    if not spec.q:
+        raise ArccmError(
+            f"{spec.source}: a disturbance is simulated only for declared [disturbances]; "
+            "add them to the spec (and synthesise with them)"
+        )
+    wbar = np.array(list(spec.disturbances.values()))
+    if given == "sine":
+        return lambda t: wbar * np.sin(t + np.arange(wbar.size))
+    if given == "random":
+        rng = np.random.default_rng([seed, 2])
+        levels = {}
+
+        def held(t):
+            k = int(t // HOLD_S)
+            if k not in levels:
+                levels[k] = rng.uniform(-wbar, wbar)
+            return levels[k]
+
+        return held
+    if isinstance(given, str):
+        raise ArccmError(
+            f'disturbance {given!r} is not one of {list(SIGNALS)} or a table name = "expression in t"'
+        )
+    from ..model.expressions import parse
+    from ..model.scenario import TIME
+
+    fns = []
+    for name in spec.disturbances:
+        expr = parse(str(given.get(name, "0")), ["t"])
+        fns.append(sympy.lambdify(TIME, expr, modules="numpy"))
+    return lambda t: np.array([float(f(t)) for f in fns])
 
 
 def _built(metric, controller: str, o: RunOptions, settings: dict, say) -> str:

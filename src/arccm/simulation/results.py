@@ -57,6 +57,8 @@ class Run:
     series: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
     #: the spec's names (states, inputs, parameters) for the columns of to_dict()
     names: object = field(default=None, repr=False)
+    #: max |z − z_d| / tube over the outputs (or the states) and time: ≤ 1 (docs/math.md)
+    tube_ratio: float = 0.0
 
     def __repr__(self) -> str:
         return (
@@ -96,13 +98,14 @@ class Run:
 
     @property
     def ok(self) -> bool:
-        """Every energy bound held, θ̂ stayed within the certified error, the min-norm law kept
-        its decrease, and every value stayed finite."""
+        """Every energy bound held, every output stayed in its tube, θ̂ stayed within the
+        certified error, the min-norm law kept its decrease, and every value stayed finite."""
         return (
             self.violations(self.EB2) == 0
             and self.violations(self.EB3) == 0
             and self.violations(self.EB_online) == 0
             and self.outside_estimation_error == 0
+            and self.tube_ratio <= 1.0 + RTOL
             and (self.controller != "min-norm" or self.decrease_violations() == 0)
             and bool(np.isfinite(self.E).all())
             and bool(np.isfinite(self.x).all())
@@ -215,6 +218,7 @@ RUN_FIGURES = (
         True,
     ),
     Figure("EB_online_violations", None, "{:d}", lambda r, s: r.violations(r.EB_online)),
+    Figure("max_tube_ratio", "max |z - z_d| / tube", "{:.4f}", lambda r, s: r.tube_ratio, True),
     Figure(
         "max_sampling_allowance",
         None,

@@ -56,6 +56,7 @@ def simulate(
     controller: str | None = None,
     verbose: bool = True,
     backend: str | None = None,
+    disturbance=None,
 ) -> SimulationResult:
     """Simulate the adaptive controller and the frozen baseline on the spec's scenario.
 
@@ -112,6 +113,10 @@ def simulate(
         The controller's implementation: the generated C code (:mod:`arccm.codegen`, compiled
         once per metric and cached) or the Python one; default compiled where a C compiler
         exists. ``summary.json`` records which ran.
+    disturbance : dict or str, optional
+        w(t) on the plant: ``{name: "expression in t"}``, or "zero", "sine" (w̄ᵢ sin(t)) or
+        "random" (a value uniform in the box, held 0.5 s, from ``seed``); default
+        ``[simulation] disturbance`` (else zero). Needs declared ``[disturbances]``.
 
     Returns
     -------

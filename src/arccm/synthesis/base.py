@@ -42,8 +42,9 @@ class Program:
     beta: PolyMatrix | None  # β = 1/γ (None: no unmatched uncertainty)
     damping: PolyMatrix | float  # c (a decision variable in rigorous mode)
     w_hi: PolyMatrix | float  # upper bound of W (a decision variable for "condition")
-    objective: str  # "gamma" (max β) or "condition" (min w_hi, w_lo fixed)
+    objective: str  # "gamma" (max β), "condition" (min w_hi, w_lo fixed) or "tube" (min α)
     margins: dict  # ε of each kind of constraint ("bounds", "C1", "C3")
+    alpha: PolyMatrix | None = None  # α ≥ 1/β and cᵀWc ≤ 2λα per output ("tube")
 
 
 class Parameters:
@@ -133,7 +134,9 @@ class Formulation:
         x, th = spec.symbols
         F = spec.drift(th)
         self.F_U, self.A_U = self.drift_and_jacobian(F.extract(self.U, [0]))
-        DU = spec.D.extract(self.U, list(range(spec.p))) if spec.p else None
+        # the channel d = (θ̃, w) of EB1: D_aug = [D, B_w] (one β = 1/γ for both)
+        D_aug = sympy.Matrix.hstack(spec.D, spec.Bw) if spec.q else spec.D
+        DU = D_aug.extract(self.U, list(range(D_aug.shape[1]))) if D_aug.shape[1] else None
         self.DDt = self.outer_bound(DU) if DU is not None and any(DU) else None
         #: the states' boxes the conditions are SOS in: the unactuated states (and, with weak
         #: C2, the actuated states W depends on)
@@ -148,9 +151,9 @@ class Formulation:
             self.boxes[sur.derivative_variable] = (-sur.derivative_bound, sur.derivative_bound)
 
     def surrogate_sources(self) -> list:
-        """The expressions whose non-polynomial terms get surrogates: the unactuated rows of f
-        and of D (θ·g(x) terms)."""
-        D = self.spec.D
+        """The expressions whose non-polynomial terms get surrogates: the unactuated rows of f,
+        of D (θ·g(x) terms) and of B_w."""
+        D = sympy.Matrix.hstack(self.spec.D, self.spec.Bw) if self.spec.q else self.spec.D
         return [self.spec.f[i] for i in self.U] + [
             D[i, j] for i in self.U for j in range(D.shape[1])
         ]
@@ -281,9 +284,15 @@ class Formulation:
                 "C1 in its B_perp form with weak C2 (W's unactuated block independent of the "
                 "actuated states; a plain CCM: the min-norm feedback) and bounds, for all x in X"
             )
+        w = ", ".join(f"|{k}| <= {b:g}" for k, b in self.spec.disturbances.items())
         if not self.spec.p:
+            if self.spec.q:
+                return (
+                    f"C1-R of a robust CCM (dynamics at every disturbance {w}, channel gain "
+                    "gamma) and bounds, for all x in X"
+                )
             return "C1 (a plain CCM: no parameters) and bounds, for all x in X"
-        return self.describe_basis()
+        return self.describe_basis() + (f", and every disturbance {w}" if self.spec.q else "")
 
     def describe_basis(self) -> str:
         raise NotImplementedError
@@ -306,9 +315,19 @@ class Formulation:
 
     # ---- the program --------------------------------------------------------------------
     def objective_name(self, opts) -> str:
-        """``objective`` of the spec, default "gamma" with unmatched uncertainty, else "condition"."""
-        uncertain = self.spec.p > 0
-        name = opts.objective or ("gamma" if uncertain else "condition")
+        """``objective`` of the spec: default "tube" with disturbances and outputs, "gamma"
+        with parameters or disturbances, else "condition"."""
+        spec = self.spec
+        uncertain = spec.p > 0 or spec.q > 0
+        tube_outputs = self.tube_outputs()
+        default = "tube" if spec.q and tube_outputs else "gamma" if uncertain else "condition"
+        name = opts.objective or default
+        if name == "tube" and not (spec.q and tube_outputs):
+            raise ArccmError(
+                f'{spec.source}: objective = "tube" needs [disturbances] and [outputs] in the '
+                "states (the tube is the outputs' peak gain from the disturbances); declare "
+                'them or use objective = "gamma"'
+            )
         if name == "gamma" and not uncertain:
             raise ArccmError(
                 f'{self.spec.source}: objective = "gamma" needs parameters (gamma bounds '
@@ -316,10 +335,22 @@ class Formulation:
             )
         if name == "condition" and uncertain:
             raise ArccmError(
-                f'{self.spec.source}: objective = "condition" with parameters is not '
-                'supported (gamma must be bounded too); use "gamma"'
+                f'{self.spec.source}: objective = "condition" with parameters or disturbances '
+                'is not supported (gamma must be bounded too); use "gamma"'
             )
         return name
+
+    def tube_outputs(self) -> dict:
+        """``{output: c_z}``: the outputs in the states alone (D_z = 0), as rows in the
+        coordinates of the formulation (c_z = T⁻ᵀ c when z = T x), whose cᵀWc the "tube"
+        objective bounds."""
+        spec = self.spec
+        T = spec.transformed_by
+        return {
+            name: (c if T is None else T.T_inv.T @ c)
+            for name, (c, d) in spec.output_matrices.items()
+            if not np.any(d)
+        }
 
     def program(self, lam: float, mu: float, opts, progress=None, bound=None) -> Program:
         """The SOS program for fixed (λ, μ).
@@ -344,7 +375,7 @@ class Formulation:
         objective = self.objective_name(opts)
         # β = 1/γ whenever there are parameters: the D δθ term of EB1 needs it in every row
         # (Y cancels its actuated rows with the same β); None only for a plain CCM
-        beta = prog.new_scalar() if self.spec.p else None
+        beta = prog.new_scalar() if self.spec.p or self.spec.q else None
         damping = self.new_damping(prog, opts)
         md = opts.multiplier_degree
         margins = self.margins(opts, lam, mu)
@@ -394,8 +425,31 @@ class Formulation:
                 auxiliary=True,
             )
         program = Program(prog, W, beta, damping, w_hi, objective, margins)
+        if objective == "tube":
+            program.alpha = self.tube_constraints(prog, W, beta, lam, box)
         self.set_objective(program, bound)
         return program
+
+    def tube_constraints(self, prog, W, beta, lam, box) -> PolyMatrix:
+        """α with α ≥ 1/β (as [α 1; 1 β] ⪰ 0) and cᵀW c ≤ 2λα on X × Θ for every output:
+        then |z − z_d|² ≤ cᵀWc·E ≤ 2λα·γ w̄²/(2λ) ≤ α² w̄² (docs/math.md, "Tubes"). Auxiliary:
+        the tubes the file reports are certified afterwards with W fixed
+        (:mod:`arccm.metric.tubes`)."""
+        alpha = prog.new_scalar()
+        one = PolyMatrix.constant(1.0, self.vars)
+        prog.add_sos(
+            PolyMatrix.block([[alpha, one], [one, beta]]), name="alpha>=1/beta", auxiliary=True
+        )
+        for name, c in self.tube_outputs().items():
+            cc = PolyMatrix.constant(np.asarray(c, float)[None, :], self.vars)
+            prog.add_sos(
+                2.0 * lam * alpha - cc @ W @ cc.T,
+                domain=box,
+                name=f"tube:{name}",
+                multiplier_degree=self.spec.synthesis.multiplier_degree,
+                auxiliary=True,
+            )
+        return alpha
 
     def margins(self, opts, lam: float, mu: float) -> dict[str, float]:
         """ε of each kind of constraint (P ⪰ εI), relative to the scale it protects: the
@@ -405,10 +459,12 @@ class Formulation:
         return {"bounds": rel * w, "C1": rel * 2 * lam * w, "C3": rel * max(mu, 1e-3) * w}
 
     def set_objective(self, program: Program, bound=None) -> None:
-        """Maximise β = 1/γ ("gamma") or minimise w_hi ("condition"); with ``bound``, keep
-        that objective within it and minimise c."""
+        """Maximise β = 1/γ ("gamma"), minimise w_hi ("condition") or α ("tube"); with
+        ``bound``, keep that objective within it and minimise c."""
         prog = program.sos
-        primary = program.beta if program.objective == "gamma" else program.w_hi
+        primary = {"gamma": program.beta, "condition": program.w_hi, "tube": program.alpha}[
+            program.objective
+        ]
         if bound is None or isinstance(program.damping, float):
             (prog.maximize if program.objective == "gamma" else prog.minimize)(primary)
             return

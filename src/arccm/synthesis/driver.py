@@ -11,6 +11,7 @@ import numpy as np
 from ..display import html_table
 from ..errors import ArccmError, SynthesisFailed, printable
 from ..limits import check as check_limit
+from ..metric import tubes
 from ..metric.contraction import ContractionMetric
 from ..model.options import PARAMETERS_AS, check_rates
 from ..model.spec import SystemSpec
@@ -226,7 +227,22 @@ def synthesize(
         f"within its margin (worst deficit {result.sos_certificate['worst_deficit']:.2e}); "
         f"gamma = {gamma:.5g}, c = {verdict.damping:.4g}"
     )
-    return _metric(spec, form, program, res, verdict, result), result
+    metric = _metric(spec, form, program, res, verdict, result)
+    metric.record["state_gains"] = tubes.state_gains(metric)
+    if spec.outputs:
+        metric.record["tubes"] = tubes.tubes(metric)
+        for name, t in metric.record["tubes"].items():
+            say(
+                f"  tube of {name}: gain {t['gain']:.5g}"
+                + (
+                    f", alpha {t['alpha']:.5g}, tube {t['tube']:.5g} ({t['how']})"
+                    if "tube" in t
+                    else ""
+                )
+                if t["certified"]
+                else f"  tube of {name}: not reported ({t['why']})"
+            )
+    return metric, result
 
 
 def _search_and_solve(session, lam, mu, rate):
@@ -341,7 +357,9 @@ class _Session:
         objective = (
             f"min c, {program.objective} within {bound:.6g}"
             if bound
-            else {"gamma": "max beta", "condition": "min w_hi"}[program.objective]
+            else {"gamma": "max beta", "condition": "min w_hi", "tube": "min alpha"}[
+                program.objective
+            ]
         )
         threads = res.output.info.get("threads")  # the solver's own (Clarabel's) choice
         self.steps.append(

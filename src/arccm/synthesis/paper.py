@@ -11,11 +11,20 @@ when the true θ differs from θ̂ (docs/math.md) — see :mod:`arccm.synthesis.
 
 from __future__ import annotations
 
+from ..errors import ArccmError
 from .base import Formulation
 
 
 class PaperFormulation(Formulation):
     mode = "paper"
+
+    def __init__(self, spec, parameters, lam=None):
+        if spec.q:
+            raise ArccmError(
+                f"{spec.source}: [disturbances] are certified in rigorous mode (C1-R with the "
+                'disturbance in the dynamics slots); remove mode = "paper"'
+            )
+        super().__init__(spec, parameters, lam=lam)
 
     def c1_conditions(self, W, point, lam, beta, damping):
         return [("C1", self.unmatched_block(W, self.A_U, self.F_U, point, lam, beta), self.U)]

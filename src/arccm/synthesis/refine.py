@@ -46,9 +46,12 @@ def certified(session, program, verdict) -> tuple[float, float]:
 
 
 def _figure(session, program, res, verdict) -> float:
-    """The certified figure the objective minimises: γ = 1/β, or the condition bound."""
+    """The figure the objective minimises: γ = 1/β, the condition bound, or α (the tubes are
+    then certified with W fixed, :mod:`arccm.metric.tubes`)."""
     if program.objective == "gamma":
         return 1.0 / verdict.beta if verdict.beta else np.inf
+    if program.objective == "tube":
+        return res.scalar(program.alpha)
     w_lo, w_hi = certified(session, program, verdict)
     return w_hi / w_lo
 
@@ -63,6 +66,9 @@ def refine_damping(session, lam: float, mu: float, first):
     slack = 1.0 + opts.damping_slack
     if program.objective == "gamma":
         bound, what = verdict.beta / slack, f"gamma <= {slack / verdict.beta:.5g}"
+    elif program.objective == "tube":
+        alpha = res.scalar(program.alpha)
+        bound, what = alpha * slack, f"alpha <= {alpha * slack:.5g}"
     else:
         bound, what = verdict.w_hi * slack, f"w_hi <= {verdict.w_hi * slack:.5g}"
     session.say(f"  smallest matched damping c with {what} (best + {100 * opts.damping_slack:g} %)")

@@ -16,7 +16,10 @@ parameter acting on the unactuated rows is swept as ϑᵢ ∈ Θᵢ (exact for �
 eᵢ is declared, the others as δᵢ ∈ [−eᵢ, eᵢ] (exact: θ̂ᵢ enters only through δᵢ). For the
 former, Δ's δᵢ = ϑᵢ − θ̂ᵢ is either computed (``mismatch = "exact"``: W(θ̂)·θ̂ terms, quadratic
 in θ̂) or a variable of its own in Θᵢ − Θᵢ (``"decoupled"``: a box containing every admissible
-pair, so sound, and C1-R multi-affine in θ̂; :func:`_mismatch`). The damping
+pair, so sound, and C1-R multi-affine in θ̂; :func:`_mismatch`). An external disturbance
+w (``[disturbances]``) enters like a parameter whose estimate is 0: the dynamics slots get
+B_w(x) w, Δ gets B_w w in D δ's place, w ∈ [−w̄, w̄] at the vertices of its box (C1-R is
+affine in it), and its channel shares β with θ̃ (D_aug = [D, B_w], docs/math.md "Tubes"). The damping
 c of the matched rows is a decision variable in [0, max_damping], recorded in the file and
 applied online. The objective maximises β = 1/γ (or minimises w_hi); a second solve then
 minimises c keeping γ (or w_hi) within (1 + damping_slack) of the best — the smallest gain
@@ -43,10 +46,15 @@ class RigorousFormulation(Formulation):
             for s in self.sweep:
                 if s["kind"] == "vartheta":
                     s["delta"] = f"delta.{s['parameter']}"
+        self.disturbance_variables = [f"disturbance.{w}" for w in spec.disturbances]
         extra = [s["variable"] for s in self.sweep] + [
             s["delta"] for s in self.sweep if "delta" in s
         ]
-        super().__init__(spec, parameters, extra_variables=extra, lam=lam)
+        super().__init__(
+            spec, parameters, extra_variables=extra + self.disturbance_variables, lam=lam
+        )
+        for v, bound in zip(self.disturbance_variables, spec.disturbances.values(), strict=True):
+            self.boxes[v] = (-bound, bound)
         for s in self.sweep:
             self.boxes[s["variable"]] = tuple(s["box"])
             if "delta" in s:
@@ -61,8 +69,9 @@ class RigorousFormulation(Formulation):
                 delta.append(sympy.Symbol(s["delta"]))
             else:
                 delta.append(v - t if s["kind"] == "vartheta" else v)
-        F = spec.drift(theta_dyn)
-        Dd = spec.uncertain_term(delta)
+        w = sympy.Matrix(sympy.symbols(self.disturbance_variables)) if spec.q else None
+        F = spec.drift(theta_dyn) + (spec.Bw * w if spec.q else sympy.zeros(spec.n, 1))
+        Dd = spec.uncertain_term(delta) + (spec.Bw * w if spec.q else sympy.zeros(spec.n, 1))
         try:
             self.Fv_U, self.Av_U = self.drift_and_jacobian(F.extract(self.U, [0]))
             Dd_value, self.dA = self.drift_and_jacobian(Dd)
@@ -74,12 +83,13 @@ class RigorousFormulation(Formulation):
             ) from None
 
     def surrogate_sources(self) -> list:
-        """Also the actuated rows of D: the mismatch D δ and its Jacobian enter C1-R there."""
-        D = self.spec.D
+        """Also the actuated rows of D and B_w: the mismatch D δ + B_w w and its Jacobian enter
+        C1-R there."""
+        D = sympy.Matrix.hstack(self.spec.D, self.spec.Bw) if self.spec.q else self.spec.D
         return super().surrogate_sources() + [D[i, j] for i in self.R for j in range(D.shape[1])]
 
     def new_damping(self, prog, opts):
-        if not self.sweep:
+        if not self.sweep and not self.spec.q:
             return float(opts.matched_damping)  # no parameters: C1-R = C1 = diag(Q_UU, −c)
         c = prog.new_scalar()
         prog.add_sos(c, name="c>=0", auxiliary=True)
@@ -93,8 +103,8 @@ class RigorousFormulation(Formulation):
     def c1_conditions(self, W, point, lam, beta, damping):
         U, R = self.U, self.R
         T = self.unmatched_block(W, self.Av_U, self.Fv_U, point, lam, beta)
-        if not self.sweep:
-            return [("C1-R", T, U)]
+        if (not self.sweep and not self.spec.q) or self.spec.metric.c2 == "weak":
+            return [("C1-R", T, U)]  # weak C2: the B_perp form is the UU block
         dA = self.dA.subs(point)
         WR = W[R, :]
         Delta = dA[R, :] @ W + WR @ dA.T
@@ -128,7 +138,8 @@ class RigorousFormulation(Formulation):
             "mismatch": {"how": self.mismatch, "why": self.mismatch_why},
             "swept_at_vertices": {
                 s["parameter"]: {"as": s["kind"], "box": list(s["box"])} for s in self.sweep
-            },
+            }
+            | {w: {"as": "disturbance", "box": [-b, b]} for w, b in self.spec.disturbances.items()},
         }
 
 

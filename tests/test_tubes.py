@@ -1,0 +1,158 @@
+"""Disturbances and certified tubes: the spec, the robust condition, the gains, simulation."""
+
+import numpy as np
+import pytest
+
+import arccm
+from arccm.errors import ArccmError, SpecError
+from arccm.metric.tubes import gain
+
+W_BAR = 0.5
+
+
+def _system(**extra):
+    """x1' = −x1 + x2 + (1 + 0.2 x1²)·w, x2' = −x1³ + u: w enters an unactuated row with a
+    state-dependent B_w(x)."""
+    args = dict(
+        dynamics={"x1": "-x1 + x2 + (1 + 0.2*x1**2)*w", "x2": "-x1**3 + u"},
+        domain={"x1": (-2, 2), "x2": (-2, 2)},
+        metric={"degree": 2},
+        synthesis={"lam": 0.5},
+        disturbances={"w": W_BAR},
+        outputs={"z": "x1", "y": "x1 + 0.5*x2"},
+        reference={"x1": "0.5*sin(t)", "x2": "0.5*cos(t) + 0.5*sin(t)"},
+        simulation={"t_final": 5.0, "rate": 500},
+    )
+    args.update(extra)
+    return arccm.System("disturbed", ["x1", "x2"], ["u"], **args)
+
+
+@pytest.fixture(scope="module")
+def robust():
+    metric, _ = arccm.synthesize(_system(), verbose=False)
+    return metric
+
+
+def test_disturbances_and_outputs_are_read_with_their_matrices():
+    spec = _system()
+    assert spec.q == 1 and spec.disturbance_norm == W_BAR
+    assert str(spec.Bw[0]) == "0.2*x1**2 + 1" and spec.Bw[1] == 0
+    assert str(spec.f[0]) == "-x1 + x2"  # w is not part of f
+    c, d = spec.output_matrices["y"]
+    assert c.tolist() == [1.0, 0.5] and d.tolist() == [0.0]
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"disturbances": {"w": -1.0}}, "positive number"),
+        ({"outputs": {"z": "x1**2"}}, "not linear"),
+        ({"outputs": {"z": "x1 + 1"}}, "not linear"),
+        ({"outputs": {"z": "x1 + theta"}}, "not a state or an input"),
+        ({"dynamics": {"x1": "-x1 + x2 + w**2", "x2": "u"}}, "not affine in 'w'"),
+        ({"disturbances": {"v": 1.0, "w": 1.0}}, "'v' appears in no right-hand side"),
+        ({"simulation": {"disturbance": {"v": "sin(t)"}}}, "disturbance must be a table"),
+        ({"simulation": {"disturbance": {"w": "sin(x1)"}}}, "not t"),
+    ],
+)
+def test_bad_disturbances_and_outputs_name_the_problem(change, message):
+    with pytest.raises(SpecError, match=message):
+        _system(**change)
+
+
+def test_tube_objective_needs_disturbances_and_outputs():
+    spec = _system(disturbances=None, dynamics={"x1": "-x1 + x2", "x2": "-x1**3 + u"})
+    spec.synthesis.objective = "tube"
+    with pytest.raises(ArccmError, match="needs \\[disturbances\\]"):
+        arccm.synthesize(spec, verbose=False)
+
+
+def _own_c1(metric, x, w, h=1e-6):
+    """C1 with the disturbance, from our own dynamics and central differences:
+    −∂_F W + He(A W + B Y) + 2λW + β B_w B_wᵀ at (x, w), Y from the metric (at w = 0)."""
+
+    def F(v):  # the drift with the disturbance, written out here, not taken from arccm
+        return np.array([-v[0] + v[1] + (1 + 0.2 * v[0] ** 2) * w, -(v[0] ** 3)])
+
+    A = np.column_stack([(F(x + h * e) - F(x - h * e)) / (2 * h) for e in np.eye(2)])
+    W = metric.W(x, [])
+    dW = [(metric.W(x + h * e, []) - metric.W(x - h * e, [])) / (2 * h) for e in np.eye(2)]
+    dWF = sum(Fk * dWk for Fk, dWk in zip(F(x), dW, strict=True))
+    B = np.array([[0.0], [1.0]])
+    BY = B @ metric.Y(x, [])
+    Bw = np.array([[1 + 0.2 * x[0] ** 2], [0.0]])
+    AW = A @ W
+    return -dWF + AW + AW.T + BY + BY.T + 2 * metric.lam * W + metric.beta * Bw @ Bw.T
+
+
+def test_the_robust_condition_holds_off_the_grid_with_our_own_dynamics(robust):
+    rng = np.random.default_rng(3)
+    worst = -np.inf
+    corners = [np.array([a, b]) for a in (-1.99, 1.99) for b in (-1.99, 1.99)]
+    for x in [*rng.uniform(-2, 2, (300, 2)), *corners]:
+        for w in (-W_BAR, 0.0, W_BAR):
+            worst = max(worst, np.linalg.eigvalsh(_own_c1(robust, x, w)).max())
+    assert worst < 0
+    # and the disturbance channel is what the certificate pays for: without β B_w B_wᵀ the
+    # condition has room to spare, with a β 10x larger it fails somewhere
+    robust.beta *= 10
+    try:
+        assert (
+            max(
+                np.linalg.eigvalsh(_own_c1(robust, x, W_BAR)).max()
+                for x in rng.uniform(-2, 2, (300, 2))
+            )
+            > 0
+        )
+    finally:
+        robust.beta /= 10
+
+
+def test_gains_bound_the_metric_on_the_box_and_are_tight(robust):
+    c = np.array([1.0, 0.5])
+    g, how = gain(robust, c)
+    assert how.startswith("SOS")
+    grid = np.stack(np.meshgrid(np.linspace(-2, 2, 81), np.linspace(-2, 2, 81)), -1).reshape(-1, 2)
+    sampled = max(c @ robust.W(x, []) @ c for x in grid)
+    assert sampled <= g <= 1.01 * sampled + 1e-9
+    tube = robust.record["tubes"]["y"]
+    assert tube["gain"] == pytest.approx(g, rel=1e-6)
+    assert tube["alpha"] == pytest.approx(np.sqrt(g * robust.gamma / (2 * robust.lam)))
+    assert tube["tube"] == pytest.approx(tube["alpha"] * W_BAR)
+
+
+def _ratio(metric, w_text):
+    result = arccm.simulate(
+        metric,
+        x_offset=[0.0, 0.0],
+        disturbance={"w": w_text},
+        controllers=("adaptive",),
+        verbose=False,
+    )
+    return result.runs["adaptive"]
+
+
+@pytest.mark.parametrize("w_text", [f"{W_BAR}", f"{-W_BAR}", f"{W_BAR}*sin(2*t)"])
+def test_disturbed_runs_stay_in_their_tubes(robust, w_text):
+    run = _ratio(robust, w_text)
+    assert run.ok and run.tube_ratio <= 1.0
+    assert run.bound_ratio(run.EB2) <= 1.0
+
+
+def test_a_disturbance_beyond_the_bound_leaves_the_tube(robust):
+    """The tube is not vacuous: twice the declared bound, held, leaves it."""
+    inside = _ratio(robust, f"{W_BAR}")
+    outside = _ratio(robust, f"{2 * W_BAR}")
+    assert inside.tube_ratio > 0.5  # the bound is within a factor 2 of what a constant w does
+    assert outside.tube_ratio > 1.0 and not outside.ok
+
+
+def test_the_summary_and_the_file_carry_the_tubes(robust, tmp_path):
+    robust.save(tmp_path / "m.json")
+    again = arccm.load_metric(tmp_path / "m.json")
+    assert set(again.record["tubes"]) == {"z", "y"}
+    assert set(again.record["state_gains"]) == {"x1", "x2"}
+    result = arccm.simulate(again, disturbance="random", controllers=("adaptive",), verbose=False)
+    summary = result.summary()
+    assert 0 < summary["adaptive"]["max_tube_ratio"] <= 1.0
+    assert result.settings["disturbance"] == "random"
