@@ -26,11 +26,25 @@ STRUCTURE = [
     (
         "[dynamics]",
         'state = "expression"',
-        "xdot_i for every state: f(x) + D(x) theta + B u, affine in theta and u with constant "
+        "xdot_i for every state: f(x) + D(x) theta + B u (+ B_w(x) w), affine in theta, u "
+        "and w with constant "
         f"B; the functions {', '.join(sorted(FUNCTIONS))} and the constant pi are allowed "
         "(non-polynomial terms get surrogates with certified remainder bounds)",
     ),
     ("[domain]", "state = [low, high]", "the box X on which the certificate holds"),
+    (
+        "[disturbances]",
+        "name = bound",
+        "external disturbances w with abs(w_i) <= bound_i (a box), used in [dynamics] affinely with "
+        "a coefficient that may depend on x (B_w(x)); certified in rigorous mode (docs/math.md "
+        "sec. 4b)",
+    ),
+    (
+        "[outputs]",
+        'name = "expression"',
+        "outputs z = c x + d u, linear in the states and inputs, whose tubes are certified "
+        "(the file's \"tubes\"); outputs with an input part are recorded but not yet certified",
+    ),
     (
         "[reference]",
         'state = "expression in t" or a number',

@@ -156,3 +156,41 @@ def test_the_summary_and_the_file_carry_the_tubes(robust, tmp_path):
     summary = result.summary()
     assert 0 < summary["adaptive"]["max_tube_ratio"] <= 1.0
     assert result.settings["disturbance"] == "random"
+
+
+def test_the_worst_case_disturbance_pushes_the_energy_up_and_stays_in_the_tube(robust):
+    """The box's maximiser of Ė: at least as bad as any held constant or random signal
+    at the bound, and inside the tube."""
+
+    def peak(disturbance):
+        run = arccm.simulate(
+            robust, disturbance=disturbance, controllers=("adaptive",), verbose=False
+        ).runs["adaptive"]
+        return run, float(run.E.max())
+
+    worst, e_worst = peak("worst")
+    assert worst.ok and worst.tube_ratio <= 1.0
+    for other in ({"w": f"{W_BAR}"}, {"w": f"{-W_BAR}"}, "random", "sine"):
+        assert e_worst >= peak(other)[1] * (1 - 1e-6)
+
+
+def test_campaign_runs_draw_their_own_disturbances_and_report_the_tube(robust):
+    from arccm.simulation.campaign import Settings, run_one, summarize
+
+    settings = Settings(runs=3, seed=4, t_final=2.0, rate=250.0)
+    records = [run_one(robust, settings, i) for i in range(3)]
+    assert all(r["status"] == "ok" for r in records), records
+    ratios = [r["max_tube_ratio"] for r in records]
+    assert all(0 < v <= 1.0 for v in ratios) and len(set(ratios)) == 3
+    assert summarize(records, settings)["max_tube_ratio"]["worst"] == max(ratios)
+
+
+def test_the_c_header_carries_the_certified_tubes(robust):
+    from arccm.codegen.c_source import generate
+    from arccm.online.geodesic import GeodesicSolver
+
+    h, _ = generate(robust, "geodesic", GeodesicSolver(robust.n, degree=6))
+    tube = robust.record["tubes"]["z"]
+    assert f"#define ARCCM_GAIN_z {tube['gain']!r}" in h
+    assert f"#define ARCCM_TUBE_z {tube['tube']!r}" in h
+    assert "#define ARCCM_STATE_GAINS {" in h

@@ -253,6 +253,7 @@ def cmd_campaign(args) -> int:
         uncertified=args.uncertified,
         controller=args.controller,
         backend=args.backend,
+        disturbance=args.disturbance,
     )
     records = run_campaign(
         metric,
@@ -273,7 +274,7 @@ def cmd_campaign(args) -> int:
             else ""
         )
     )
-    for key in ("max_E_over_EB2", "max_E_over_EB3", "max_E_over_EB_online"):
+    for key in ("max_E_over_EB2", "max_E_over_EB3", "max_E_over_EB_online", "max_tube_ratio"):
         if key in summary:
             w = summary[key]
             print(f"  worst {key}: {w['worst']:.4f} (run {w['worst_run']})")

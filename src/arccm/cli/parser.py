@@ -200,9 +200,9 @@ def _simulate_arguments(ap) -> None:
     ap.add_argument("--seed", type=int, default=0, help="seed of the measurement noise")
     ap.add_argument(
         "--disturbance",
-        choices=("zero", "sine", "random"),
-        help="w(t) on the plant over the declared [disturbances] bounds (default: "
-        "[simulation] disturbance, else zero)",
+        choices=("zero", "sine", "random", "worst"),
+        help="w(t) on the plant over the declared [disturbances] bounds; worst: the box's "
+        "maximiser of dE/dt at each step (default: [simulation] disturbance, else zero)",
     )
     ap.add_argument("--degree", type=int, default=6, help="Chebyshev degree of the geodesic")
     ap.add_argument("--nodes", type=int, help="quadrature nodes (default degree + 2)")
@@ -261,6 +261,12 @@ def _campaign_arguments(ap) -> None:
     ap.add_argument("--noise", type=_non_negative_float, default=0.0, help="measurement noise A")
     ap.add_argument(
         "--controller", choices=CONTROLLERS.names(), help="the feedback law (see simulate)"
+    )
+    ap.add_argument(
+        "--disturbance",
+        choices=("zero", "sine", "random", "worst"),
+        help="each run's disturbance (see simulate; default with [disturbances]: random, a "
+        "signal of its own per run)",
     )
     ap.add_argument("--t-final", type=float, help="seconds per run (default: the spec's)")
     ap.add_argument("--rate", type=float, help="control rate in Hz (default: the spec's)")

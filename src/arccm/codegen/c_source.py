@@ -370,6 +370,7 @@ def header(metric, controller: str, solver: GeodesicSolver, source_text: str, pa
 #ifndef ARCCM_POOL
 #define ARCCM_POOL {POOL}
 #endif
+{_tube_defines(metric)}
 
 /* the status the functions return: 0 when all is well (for arccm_control: the geodesic
  * converged), else an OR of these bits. On ARCCM_NOT_FINITE and ARCCM_BAD_ARGUMENT,
@@ -425,6 +426,30 @@ int arccm_f_D(const double *x, double *f, double *D);
 {_reference_header(spec)}
 #endif
 """
+
+
+def _tube_defines(metric) -> str:
+    """The certified tubes (docs/math.md §4b) as constants: per output z (an identifier, so
+    safe in a macro name) ARCCM_GAIN_Z with |c_z^T (x - x_d)| <= sqrt(gain * E) for the energy
+    E arccm_control returns, and with disturbances ARCCM_ALPHA_Z and the steady ARCCM_TUBE_Z;
+    the states' gains as ARCCM_STATE_GAINS (n values)."""
+    rec = metric.record
+    lines = [
+        "/* certified tubes (docs/math.md sec. 4b): |c^T (x - x_d)| <= sqrt(gain * E), E the",
+        " * energy arccm_control returns; with disturbances, from E(0) = 0: |z - z_d| <= tube */",
+    ]
+    gains = rec.get("state_gains") or {}
+    values = [float(gains.get(st, metric.w_hi)) for st in metric.spec.states]
+    lines.append(f"#define ARCCM_STATE_GAINS {{{', '.join(repr(v) for v in values)}}}")
+    for name, t in (rec.get("tubes") or {}).items():
+        if not (t.get("certified") and name.isascii() and name.isidentifier()):
+            continue
+        key = name  # case kept: two outputs differing in case stay two macros
+        lines.append(f"#define ARCCM_GAIN_{key} {float(t['gain'])!r}")
+        if "tube" in t:
+            lines.append(f"#define ARCCM_ALPHA_{key} {float(t['alpha'])!r}")
+            lines.append(f"#define ARCCM_TUBE_{key} {float(t['tube'])!r}")
+    return "\n".join(lines)
 
 
 def _reference_header(spec) -> str:

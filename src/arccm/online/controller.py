@@ -113,9 +113,8 @@ def make_controller(name: str, metric: ContractionMetric, **kwargs) -> ArccmCont
     return CONTROLLERS.get(name).load()(metric, **kwargs)
 
 
-def first_variation(metric, geo: Geodesic, x, x_d, u_d, theta_hat) -> tuple[float, np.ndarray]:
-    """(a, b) with Ė = a + bᵀk for u = u_d + k under the model at θ̂ (θ̂ held):
-    Ė = 2γ_s(1)ᵀM(x)(f(x) + B(u_d + k)) − 2γ_s(0)ᵀM(x_d)(f(x_d) + Bu_d), M = W_θ̂⁻¹."""
+def end_covectors(metric, geo: Geodesic, x, x_d, theta_hat) -> tuple[np.ndarray, np.ndarray]:
+    """(M(x_d)γ_s(0), M(x)γ_s(1)): the geodesic's end covectors, M = W_θ̂⁻¹."""
     # γ(s) = Σ c_k T_k(2s − 1): γ_s(1) = 2Σ k² c_k, γ_s(0) = 2Σ (−1)^{k+1} k² c_k
     c = geo.coefficients
     k2 = np.arange(c.shape[1], dtype=float) ** 2
@@ -123,6 +122,13 @@ def first_variation(metric, geo: Geodesic, x, x_d, u_d, theta_hat) -> tuple[floa
     v1, v0 = 2.0 * c @ k2, 2.0 * c @ (sign * k2)
     W = metric.at(theta_hat).W(np.array([x_d, x], dtype=float))
     m0, m1 = np.linalg.solve(W, np.stack([v0, v1])[:, :, None])[:, :, 0]
+    return m0, m1
+
+
+def first_variation(metric, geo: Geodesic, x, x_d, u_d, theta_hat) -> tuple[float, np.ndarray]:
+    """(a, b) with Ė = a + bᵀk for u = u_d + k under the model at θ̂ (θ̂ held):
+    Ė = 2γ_s(1)ᵀM(x)(f(x) + B(u_d + k)) − 2γ_s(0)ᵀM(x_d)(f(x_d) + Bu_d), M = W_θ̂⁻¹."""
+    m0, m1 = end_covectors(metric, geo, x, x_d, theta_hat)
     dyn, u_d = metric.dynamics, np.asarray(u_d, dtype=float)
     th = np.asarray(theta_hat, dtype=float)
     f1 = dyn.drift_point(np.asarray(x, dtype=float), th) + dyn.B @ u_d

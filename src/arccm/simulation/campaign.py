@@ -64,6 +64,9 @@ class Settings:
     uncertified: bool = False  # run a metric that is not certified (simulate's --uncertified)
     controller: str | None = None  # the feedback law (default: the spec's [simulation] one)
     backend: str | None = None  # the controller's: compiled or python (default: compiled if cc)
+    #: each run's disturbance (simulate's --disturbance; default with [disturbances]: random,
+    #: a signal of its own per run from the run's seed)
+    disturbance: str | None = None
 
 
 def sample(spec, settings: Settings, i: int) -> dict:
@@ -109,6 +112,7 @@ def run_one(metric, settings: Settings, i: int) -> dict:
             checked=True,
             controller=settings.controller,
             backend=settings.backend,
+            disturbance=disturbance_of(metric.spec, settings),
         )
         a = result.summary()["adaptive"]
         run = result["adaptive"]
@@ -158,6 +162,11 @@ def _task(fn, payload, settings: Settings, i: int) -> dict:
     return _guarded(fn, _metric_from_text(*payload), settings, i)
 
 
+def disturbance_of(spec, settings: Settings) -> str | None:
+    """The runs' disturbance: the one asked for, else random when the spec declares any."""
+    return settings.disturbance or ("random" if spec.q else None)
+
+
 def replay_command(metric_path, settings: Settings, rec: dict, spec) -> str:
     """The ``arccm simulate`` command that replays run ``rec`` alone (shell-quoted)."""
     s = sample(spec, settings, rec["run"])
@@ -180,6 +189,8 @@ def replay_command(metric_path, settings: Settings, rec: dict, spec) -> str:
         parts += ["--controller", settings.controller]
     if settings.backend:
         parts += ["--backend", settings.backend]
+    if disturbance_of(spec, settings):
+        parts += ["--disturbance", disturbance_of(spec, settings)]
     return shlex.join(parts)
 
 
@@ -381,7 +392,8 @@ def summarize(records: list[dict], settings: Settings) -> dict:
         "lost": sum(r["status"] == "lost" for r in records),
         "settings": asdict(settings),
     }
-    for key in ("max_E_over_EB2", "max_E_over_EB3", "max_E_over_EB_online", "final_energy"):
+    keys = ("max_E_over_EB2", "max_E_over_EB3", "max_E_over_EB_online", "max_tube_ratio")
+    for key in (*keys, "final_energy"):
         vals = [
             (r[key], r["run"]) for r in records if r.get(key) is not None and math.isfinite(r[key])
         ]

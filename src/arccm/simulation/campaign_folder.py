@@ -26,6 +26,7 @@ CAMPAIGN_FIGURES = (
     "max_E_over_EB3",
     "max_E_over_EB_online",
     "final_energy",
+    "max_tube_ratio",
     "peak_abs_u",
     "geodesic_fallbacks",
     "steps_outside_domain",

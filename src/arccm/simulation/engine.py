@@ -108,7 +108,9 @@ def run(name: str, estimator, reference, setup: RunSetup) -> Run:
         return xx + rng.uniform(-setup.noise, setup.noise, metric.n) if setup.noise else xx
 
     n, m, p = metric.n, metric.m, metric.p
-    rec = Recorder(K, x=n, x_d=n, u=m, theta_hat=p, theta_hat_dot=p, set_lo=p, set_hi=p)
+    rec = Recorder(
+        K, x=n, x_d=n, u=m, theta_hat=p, theta_hat_dot=p, set_lo=p, set_hi=p, w_squared=3
+    )
     t = np.arange(K + 1) * h
     x = setup.x0.copy()
     xm = measure(x)
@@ -160,6 +162,7 @@ class _Step:
             rec[k] for k in names
         )
         self.IT, self.DEC, self.MS = rec["iterations"], rec["decrease"], rec["geodesic_ms"]
+        self.W2 = rec["w_squared"]
         self.SLO, self.SHI = (
             (rec["set_lo"], rec["set_hi"]) if hasattr(est, "set_lo") else (None, None)
         )
@@ -186,6 +189,11 @@ class _Step:
         if self.SLO is not None:
             self.SLO[k], self.SHI[k] = self.est.set_lo, self.est.set_hi
         self.E[k], self.RES[k], self.IT[k] = geo.energy, geo.residual, geo.iterations
+        w = self.setup.disturbance
+        if w is not None:  # |w|² at the step's start, middle and end (the worst case answers)
+            w.respond(self.setup.metric, geo, x, xd, th)
+            h = 1.0 / self.setup.rate
+            self.W2[k] = [float(np.sum(w(tk + a * h) ** 2)) for a in (0.0, 0.5, 1.0 - 1e-9)]
         self.DEC[k] = self.ctrl.decrease
         self.fallbacks += geo.fallback
         self.geodesic_outside += left
@@ -227,13 +235,11 @@ def _bounds(rec: Recorder, setup: RunSetup, steps: int) -> None:
     TH, B, R = rec["theta_hat"][: steps + 1], rec["bound"][: steps + 1], rec["rho"][: steps + 1]
     err = np.sum((TH - setup.theta_true) ** 2, axis=1)
     mid = np.sum((0.5 * (TH[:-1] + TH[1:]) - setup.theta_true) ** 2, axis=1)
-    w2 = w2_mid = 0.0  # the disturbance's share |w|² of the forcing (EB1 with d = (θ̃, w))
-    if setup.disturbance is not None:
-        t = np.arange(steps + 1) * h
-        w2 = np.array([np.sum(setup.disturbance(tk) ** 2) for tk in t])
-        w2_mid = np.array([np.sum(setup.disturbance(tk + h / 2) ** 2) for tk in t[:-1]])
-        err, mid = err + w2, mid + w2_mid
-    rec["EB3"][: steps + 1] = eb3_series(E[0], h, R[:-1], err[:-1], mid, err[1:], gamma)
+    start, end = err[:-1], err[1:]
+    if setup.disturbance is not None:  # |w|² joins |θ̃|² in the forcing (EB1 with d = (θ̃, w))
+        W2 = rec["w_squared"][:steps]
+        start, mid, end = start + W2[:, 0], mid + W2[:, 1], end + W2[:, 2]
+    rec["EB3"][: steps + 1] = eb3_series(E[0], h, R[:-1], start, mid, end, gamma)
     wbar2 = setup.metric.spec.disturbance_norm**2  # online, only the bound of w is known
     o0, o1 = B[:-1] ** 2 + wbar2, B[1:] ** 2 + wbar2
     om = (0.5 * (B[:-1] + B[1:])) ** 2 + wbar2

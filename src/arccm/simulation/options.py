@@ -10,7 +10,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import sympy
 
 from ..errors import ArccmError
 from ..limits import exceeded, limit
@@ -19,6 +18,7 @@ from ..model.options import is_number
 from ..online.geodesic import GeodesicSolver
 from ..online.reference import SpecReference
 from ..registry import CONTROLLERS, ESTIMATORS
+from .disturbances import disturbance_signal
 from .engine import RunSetup
 
 MAX_DEGREE, MAX_NODES = 40, 200  # beyond these one geodesic solve takes far longer than a step
@@ -290,7 +290,7 @@ def prepare(metric: ContractionMetric, o: RunOptions, say) -> tuple[RunSetup, di
     }
     if settings["estimator"] == "schedule":
         settings["adaptation_window"] = list(o.window)
-    w_of_t = disturbance_signal(spec, o.disturbance, o.seed)
+    w_of_t = disturbance_signal(metric, o.disturbance, o.seed)
     if w_of_t is not None:
         settings["disturbance"] = o.disturbance
         if settings["backend"] == "compiled":
@@ -321,49 +321,6 @@ def prepare(metric: ContractionMetric, o: RunOptions, say) -> tuple[RunSetup, di
         disturbance=w_of_t,
     )
     return setup, settings
-
-
-#: the named disturbance signals of ``--disturbance`` (besides a table of expressions)
-SIGNALS = ("zero", "sine", "random")
-HOLD_S = 0.5  # how long a "random" disturbance holds each value
-
-
-def disturbance_signal(spec, given, seed: int):
-    """w(t) → (q,) for the plant, or None (no disturbance): a table of expressions in t, or
-    one of :data:`SIGNALS` over the declared bounds w̄."""
-    if given is None or given == "zero":
-        return None
-    if not spec.q:
-        raise ArccmError(
-            f"{spec.source}: a disturbance is simulated only for declared [disturbances]; "
-            "add them to the spec (and synthesise with them)"
-        )
-    wbar = np.array(list(spec.disturbances.values()))
-    if given == "sine":
-        return lambda t: wbar * np.sin(t + np.arange(wbar.size))
-    if given == "random":
-        rng = np.random.default_rng([seed, 2])
-        levels = {}
-
-        def held(t):
-            k = int(t // HOLD_S)
-            if k not in levels:
-                levels[k] = rng.uniform(-wbar, wbar)
-            return levels[k]
-
-        return held
-    if isinstance(given, str):
-        raise ArccmError(
-            f'disturbance {given!r} is not one of {list(SIGNALS)} or a table name = "expression in t"'
-        )
-    from ..model.expressions import parse
-    from ..model.scenario import TIME
-
-    fns = []
-    for name in spec.disturbances:
-        expr = parse(str(given.get(name, "0")), ["t"])
-        fns.append(sympy.lambdify(TIME, expr, modules="numpy"))
-    return lambda t: np.array([float(f(t)) for f in fns])
 
 
 def _built(metric, controller: str, o: RunOptions, settings: dict, say) -> str:
