@@ -19,7 +19,7 @@ def _system(**extra):
         metric={"degree": 2},
         synthesis={"lam": 0.5},
         disturbances={"w": W_BAR},
-        outputs={"z": "x1", "y": "x1 + 0.5*x2"},
+        outputs={"z": "x1", "y": "x1 + 0.5*x2", "both": ["x1", "x2"]},
         reference={"x1": "0.5*sin(t)", "x2": "0.5*cos(t) + 0.5*sin(t)"},
         simulation={"t_final": 5.0, "rate": 500},
     )
@@ -39,7 +39,7 @@ def test_disturbances_and_outputs_are_read_with_their_matrices():
     assert str(spec.Bw[0]) == "0.2*x1**2 + 1" and spec.Bw[1] == 0
     assert str(spec.f[0]) == "-x1 + x2"  # w is not part of f
     c, d = spec.output_matrices["y"]
-    assert c.tolist() == [1.0, 0.5] and d.tolist() == [0.0]
+    assert c.tolist() == [[1.0, 0.5]] and d.tolist() == [[0.0]]
 
 
 @pytest.mark.parametrize(
@@ -121,6 +121,17 @@ def test_gains_bound_the_metric_on_the_box_and_are_tight(robust):
     assert tube["tube"] == pytest.approx(tube["alpha"] * W_BAR)
 
 
+def test_a_channel_of_outputs_bounds_the_euclidean_norm(robust):
+    """["x1", "x2"] is one channel: its gain bounds λ_max(W) on the box, at least the gain
+    of each of its rows."""
+    both = robust.record["tubes"]["both"]
+    grid = np.stack(np.meshgrid(np.linspace(-2, 2, 41), np.linspace(-2, 2, 41)), -1).reshape(-1, 2)
+    sampled = max(np.linalg.eigvalsh(robust.W(x, [])).max() for x in grid)
+    assert sampled <= both["gain"] <= 1.01 * sampled + 1e-9
+    assert both["gain"] >= robust.record["tubes"]["z"]["gain"]
+    assert both["gain"] <= robust.w_hi  # never worse than the bound every metric has
+
+
 def _ratio(metric, w_text):
     result = arccm.simulate(
         metric,
@@ -150,7 +161,7 @@ def test_a_disturbance_beyond_the_bound_leaves_the_tube(robust):
 def test_the_summary_and_the_file_carry_the_tubes(robust, tmp_path):
     robust.save(tmp_path / "m.json")
     again = arccm.load_metric(tmp_path / "m.json")
-    assert set(again.record["tubes"]) == {"z", "y"}
+    assert set(again.record["tubes"]) == {"z", "y", "both"}
     assert set(again.record["state_gains"]) == {"x1", "x2"}
     result = arccm.simulate(again, disturbance="random", controllers=("adaptive",), verbose=False)
     summary = result.summary()

@@ -1,10 +1,11 @@
 """Certified output tubes (docs/math.md, "Tubes").
 
-For an output z = cᵀx, Cauchy–Schwarz in the metric along the geodesic γ from x_d to x gives
+For an output z = C x (a row, or a channel of k rows), Cauchy–Schwarz in the metric along the
+geodesic γ from x_d to x gives
 
-    |cᵀ(x − x_d)| ≤ ∫₀¹ √(cᵀW(γ)c) · √(γ_sᵀ M γ_s) ds ≤ √(g_c · E),   g_c ≥ max_{X×Θ} cᵀW_θ(x)c,
+    |C(x − x_d)| ≤ ∫₀¹ ‖C W(γ)^{1/2}‖ · √(γ_sᵀ M γ_s) ds ≤ √(g · E),   g ≥ max λ_max(C W_θ(x) Cᵀ),
 
-with g_c certified by SOS (min t with t − cᵀWc ⪰ 0 on X × Θ, Gram matrices checked as every
+with g certified by SOS (min g with g I − C W Cᵀ ⪰ 0 on X × Θ, Gram matrices checked as every
 certificate is). So every energy bound EB(t) is a tube √(g_c·EB(t)) per output. With
 disturbances, EB1 reads Ė ≤ −2λE + γ|w|² (no adaptation), so from E(0) = 0 the energy stays
 below γ w̄²/(2λ) and the peak gain from w to z is α_c = √(g_c γ / (2λ)): the steady tube is
@@ -24,30 +25,34 @@ from ..sos.poly import PolyMatrix
 GAIN_MARGIN = 1e-6
 
 
-def gain(metric, c) -> tuple[float, str]:
-    """(g_c, how): a certified upper bound of cᵀW_θ(x)c over X × Θ, by SOS, or the bound
-    w_hi·|c|² the synthesis certified when the SOS certificate does not check."""
-    c = np.asarray(c, dtype=float)
+def gain(metric, C) -> tuple[float, str]:
+    """(g, how): a certified upper bound of λ_max(C W_θ(x) Cᵀ) over X × Θ (C a row c or a
+    k × n channel), by SOS (g I − C W Cᵀ ⪰ 0 on the box, min g), or the bound w_hi·‖C‖²
+    the synthesis certified when the SOS certificate does not check."""
+    C = np.atleast_2d(np.asarray(C, dtype=float))
     spec = metric.spec
-    fallback = float(metric.w_hi * c @ c)
+    k = C.shape[0]
+    fallback = float(metric.w_hi * np.linalg.norm(C, 2) ** 2)
     variables = spec.states + list(spec.parameters)
-    quad = np.einsum("i,tij,j->t", c, metric.coefficients, c)
-    keep = np.abs(quad) > 0
-    P = PolyMatrix.from_terms(metric.exps[keep], quad[keep][:, None, None], variables)
+    quad = np.einsum("ai,tij,bj->tab", C, metric.coefficients, C)
+    keep = np.abs(quad).max(axis=(1, 2)) > 0
+    P = PolyMatrix.from_terms(metric.exps[keep], quad[keep], variables)
     prog = SOSProgram(variables)
     t = prog.new_scalar()
     box = {**spec.domain, **spec.parameters}
     eps = GAIN_MARGIN * fallback
-    con = prog.add_sos(t - P, domain=box, margin=eps, name="gain")
+    con = prog.add_sos(
+        t * PolyMatrix.constant(np.eye(k), variables) - P, domain=box, margin=eps, name="gain"
+    )
     prog.minimize(t)
     res = prog.solve()
     if res.output.x is None:
-        return fallback, f"w_hi*|c|^2 (the SOS solve failed: {res.status})"
+        return fallback, f"w_hi*|C|^2 (the SOS solve failed: {res.status})"
     cert = res.certificate(con)
     value = res.scalar(t)
     if not cert["certified"] or not value < fallback:
-        return fallback, "w_hi*|c|^2 (no tighter SOS certificate)"
-    return float(value), f"SOS: t - c^T W c >= 0 on X x Theta (deficit {cert['deficit']:.1e})"
+        return fallback, "w_hi*|C|^2 (no tighter SOS certificate)"
+    return float(value), f"SOS: g I - C W C^T >= 0 on X x Theta (deficit {cert['deficit']:.1e})"
 
 
 def tubes(metric) -> dict:

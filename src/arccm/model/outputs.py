@@ -37,38 +37,48 @@ def read_disturbances(raw, source) -> dict[str, float]:
 
 
 def read_outputs(spec, raw) -> None:
-    """``[outputs]``: name = "expression" linear in the states and inputs (z = c x + d u)."""
+    """``[outputs]``: name = "expression" linear in the states and inputs (z = c x + d u), or
+    a list of them: one channel z = C x + D u whose tube bounds |z − z_d|₂."""
     from .spec import check_identifier
 
     if not isinstance(raw, dict):
         raise SpecError(spec.source, "outputs", 'must be a table of name = "expression"')
     x, u = sympy.symbols(spec.states), sympy.symbols(spec.inputs)
-    for name, text in raw.items():
+    for name, value in raw.items():
         check_identifier(name, spec.source, "outputs")
-        if not isinstance(text, str):
+        texts = value if isinstance(value, list) and value else [value]
+        if not all(isinstance(t, str) for t in texts):
             raise SpecError(
                 spec.source,
                 "outputs",
-                f'{name} must be an expression as a string, e.g. "{spec.states[0]}"',
+                f'{name} must be an expression as a string, e.g. "{spec.states[0]}", or a list '
+                "of them (one channel, its Euclidean norm)",
             )
-        try:
-            expr = sympy.expand(parse(text, spec.states + spec.inputs))
-        except ExpressionError as exc:
-            msg = str(exc).replace("a declared name", "a state or an input")
-            raise SpecError(spec.source, "outputs", f"{name} {msg}") from None
-        poly = expr.as_poly(*x, *u) if expr.free_symbols else None
-        if (
-            expr.free_symbols
-            and (poly is None or poly.total_degree() > 1)
-            or expr.subs({a: 0 for a in (*x, *u)}) != 0
-        ):
-            raise SpecError(
-                spec.source,
-                "outputs",
-                f"{name} = {text!r} is not linear in the states and inputs; an output is "
-                'c1*x1 + ... + d1*u1 + ..., e.g. "x1" or "x1 - 0.5*u"',
-            )
-        c = np.array([float(expr.diff(a)) for a in x])
-        d = np.array([float(expr.diff(a)) for a in u])
-        spec.outputs[name] = text
-        spec.output_matrices[name] = (c, d)
+        rows = [_linear_row(spec, name, t, x, u) for t in texts]
+        spec.outputs[name] = value
+        spec.output_matrices[name] = (
+            np.array([c for c, _ in rows]),
+            np.array([d for _, d in rows]),
+        )
+
+
+def _linear_row(spec, name, text, x, u):
+    """(c, d) of one expression c·x + d·u, or a SpecError."""
+    try:
+        expr = sympy.expand(parse(text, spec.states + spec.inputs))
+    except ExpressionError as exc:
+        msg = str(exc).replace("a declared name", "a state or an input")
+        raise SpecError(spec.source, "outputs", f"{name} {msg}") from None
+    poly = expr.as_poly(*x, *u) if expr.free_symbols else None
+    if (
+        expr.free_symbols
+        and (poly is None or poly.total_degree() > 1)
+        or expr.subs({a: 0 for a in (*x, *u)}) != 0
+    ):
+        raise SpecError(
+            spec.source,
+            "outputs",
+            f"{name} = {text!r} is not linear in the states and inputs; an output is "
+            'c1*x1 + ... + d1*u1 + ..., e.g. "x1" or "x1 - 0.5*u"',
+        )
+    return [float(expr.diff(a)) for a in x], [float(expr.diff(a)) for a in u]

@@ -315,7 +315,7 @@ def _finish(name, t, rec: Recorder, counts: _Counts, est, setup: RunSetup, wall:
 
 
 def output_gains(metric) -> dict:
-    """``{name: (c, g)}``: the outputs' rows c and certified gains g ≥ max cᵀWc from the file
+    """``{name: (C, g)}``: the outputs' rows C and certified gains g ≥ max λ_max(CWCᵀ) from the file
     (``tubes``), else every state's (``state_gains``, else w_hi — what every metric certifies)."""
     spec = metric.spec
     tubes = metric.record.get("tubes") or {}
@@ -328,15 +328,17 @@ def output_gains(metric) -> dict:
         return out
     gains = metric.record.get("state_gains") or {}
     eye = np.eye(spec.n)
-    return {s: (eye[i], float(gains.get(s, metric.w_hi))) for i, s in enumerate(spec.states)}
+    return {
+        s: (eye[i : i + 1], float(gains.get(s, metric.w_hi))) for i, s in enumerate(spec.states)
+    }
 
 
 def max_tube_ratio(metric, x, x_d, energy_bound) -> float:
-    """max over outputs and time of |cᵀ(x − x_d)| / √(g · EB(t)) (≤ 1 when the bound holds,
+    """max over outputs and time of |C(x − x_d)| / √(g · EB(t)) (≤ 1 when the bound holds,
     docs/math.md "Tubes"); t = 0 included."""
     worst = 0.0
     band = np.sqrt(np.maximum(energy_bound, 1e-300))
-    for c, g in output_gains(metric).values():
-        z = np.abs((x - x_d) @ c)
+    for C, g in output_gains(metric).values():
+        z = np.linalg.norm((x - x_d) @ np.atleast_2d(C).T, axis=1)
         worst = max(worst, float(np.nanmax(z / (np.sqrt(g) * band))))
     return worst

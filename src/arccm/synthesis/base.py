@@ -341,14 +341,14 @@ class Formulation:
         return name
 
     def tube_outputs(self) -> dict:
-        """``{output: c_z}``: the outputs in the states alone (D_z = 0), as rows in the
-        coordinates of the formulation (c_z = T⁻ᵀ c when z = T x), whose cᵀWc the "tube"
+        """``{output: C_z}``: the outputs in the states alone (D_z = 0), as rows in the
+        coordinates of the formulation (C_z = C T⁻¹ when z = T x), whose C W Cᵀ the "tube"
         objective bounds."""
         spec = self.spec
         T = spec.transformed_by
         return {
-            name: (c if T is None else T.T_inv.T @ c)
-            for name, (c, d) in spec.output_matrices.items()
+            name: (C if T is None else C @ T.T_inv)
+            for name, (C, d) in spec.output_matrices.items()
             if not np.any(d)
         }
 
@@ -431,8 +431,8 @@ class Formulation:
         return program
 
     def tube_constraints(self, prog, W, beta, lam, box) -> PolyMatrix:
-        """α with α ≥ 1/β (as [α 1; 1 β] ⪰ 0) and cᵀW c ≤ 2λα on X × Θ for every output:
-        then |z − z_d|² ≤ cᵀWc·E ≤ 2λα·γ w̄²/(2λ) ≤ α² w̄² (docs/math.md, "Tubes"). Auxiliary:
+        """α with α ≥ 1/β (as [α 1; 1 β] ⪰ 0) and C W Cᵀ ⪯ 2λα I on X × Θ for every output:
+        then |z − z_d|² ≤ λ_max(CWCᵀ)·E ≤ 2λα·γ w̄²/(2λ) ≤ α² w̄² (docs/math.md §4b). Auxiliary:
         the tubes the file reports are certified afterwards with W fixed
         (:mod:`arccm.metric.tubes`)."""
         alpha = prog.new_scalar()
@@ -440,10 +440,11 @@ class Formulation:
         prog.add_sos(
             PolyMatrix.block([[alpha, one], [one, beta]]), name="alpha>=1/beta", auxiliary=True
         )
-        for name, c in self.tube_outputs().items():
-            cc = PolyMatrix.constant(np.asarray(c, float)[None, :], self.vars)
+        for name, C in self.tube_outputs().items():
+            cc = PolyMatrix.constant(np.atleast_2d(C), self.vars)
+            k = cc.shape[0]
             prog.add_sos(
-                2.0 * lam * alpha - cc @ W @ cc.T,
+                2.0 * lam * alpha * PolyMatrix.constant(np.eye(k), self.vars) - cc @ W @ cc.T,
                 domain=box,
                 name=f"tube:{name}",
                 multiplier_degree=self.spec.synthesis.multiplier_degree,
