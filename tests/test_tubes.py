@@ -205,3 +205,59 @@ def test_the_c_header_carries_the_certified_tubes(robust):
     assert f"#define ARCCM_GAIN_z {tube['gain']!r}" in h
     assert f"#define ARCCM_TUBE_z {tube['tube']!r}" in h
     assert "#define ARCCM_STATE_GAINS {" in h
+
+
+def test_set_membership_keeps_the_true_theta_under_a_disturbance(monkeypatch):
+    """The disturbance enters the regression as noise: η widened by max|B_w|·w̄ keeps θ* in
+    the consistent set; without that term the set excludes θ* (the estimator's bound fails)."""
+    from arccm.online import estimators
+
+    spec = arccm.System(
+        "adaptive-disturbed",
+        ["x1", "x2"],
+        ["u"],
+        parameters={"a": (0.0, 1.0)},
+        dynamics={"x1": "-x1 + a*x2 + w", "x2": "u"},
+        domain={"x1": (-1, 1), "x2": (-1, 1)},
+        metric={"degree": 2},
+        disturbances={"w": 0.3},
+        reference={"x1": 0.0, "x2": "0.8*sin(t)"},
+        simulation={"theta_true": {"a": 0.7}, "x0_offset": [0.1, -0.1], "t_final": 5.0},
+    )
+    metric, _ = arccm.synthesize(spec, verbose=False)
+
+    def consistent_sets():
+        run = arccm.simulate(
+            metric,
+            estimator="set-membership",
+            rate=200,
+            disturbance={"w": "0.3*sin(2*t)"},
+            controllers=("adaptive",),
+            verbose=False,
+        ).runs["adaptive"]
+        return run.set_lo[:, 0], run.set_hi[:, 0], run
+
+    lo, hi, run = consistent_sets()
+    assert np.all((lo <= 0.7) & (hi >= 0.7)) and not run.set_empty and run.ok
+    assert hi[-1] - lo[-1] < 1.0  # it still learns something
+    original = estimators.SetMembership.__init__
+
+    def without_disturbance(self, *args, **kwargs):
+        original(self, *args, **kwargs)
+        self.wmax = np.zeros_like(self.wmax)
+
+    monkeypatch.setattr(estimators.SetMembership, "__init__", without_disturbance)
+    lo, hi, _ = consistent_sets()
+    assert not np.all((lo <= 0.7) & (hi >= 0.7))
+
+
+def test_a_sweep_row_reports_the_output_tubes_and_picks_the_smallest():
+    from arccm.synthesis.sweep import best, solve_one
+
+    spec = _system()
+    rows = [solve_one(spec.raw, spec.source, lam, 2000, 0) for lam in (0.3, 0.6)]
+    for r in rows:
+        assert r["status"] == "certified"
+        assert r["output_tube"] == max(r["output_tube_values"].values())
+        assert set(r["output_tube_values"]) == {"z", "y", "both"}
+    assert best(rows)["output_tube"] == min(r["output_tube"] for r in rows)

@@ -109,12 +109,17 @@ def _sweep(args) -> int:
         seed=args.seed,
         progress=print_line if not args.quiet else (lambda s: None),
     )
-    print(f"{'lam':>8} {'status':>14} {'gamma':>10} {'cond':>10} {'tube':>10} {'c':>8} {'s':>7}")
+    outputs = any("output_tube" in r for r in rows)  # the certified output tubes
+    head = f"{'output tube':>12} " if outputs else ""
+    print(
+        f"{'lam':>8} {'status':>14} {'gamma':>10} {'cond':>10} {'tube':>10} {head}{'c':>8} {'s':>7}"
+    )
     for r in rows:
+        cell = f"{r.get('output_tube', float('nan')):>12.4g} " if outputs else ""
         print(
             f"{r['lam']:>8.4g} {r['status']:>14} {r.get('gamma', float('nan')):>10.5g} "
             f"{r.get('condition_bound', float('nan')):>10.5g} {r.get('tube', float('nan')):>10.4g} "
-            f"{r.get('matched_damping', float('nan')):>8.4g} {r['seconds']:>7.1f}"
+            f"{cell}{r.get('matched_damping', float('nan')):>8.4g} {r['seconds']:>7.1f}"
         )
     choice = best(rows)
     if choice is None:

@@ -249,10 +249,17 @@ class SetMembership(Gradient):
             Dmax = np.array(
                 [[intervals.abs_bound(spec.D[i, j], X) for j in range(p)] for i in range(n)]
             )
+            wbar = np.array(list(spec.disturbances.values()))
+            Bwmax = np.array(
+                [[intervals.abs_bound(spec.Bw[i, j], X) for j in range(spec.q)] for i in range(n)]
+            ).reshape(n, spec.q)
         except ValueError as exc:
             raise ArccmError(f"set membership: {exc}; give noise_bound explicitly") from None
         self.thmax = np.maximum(np.abs(self.lo), np.abs(self.hi))
-        self.vmax = fmax + Dmax @ self.thmax  # |ẋ| ≤ vmax + |B u|
+        #: |B_w(x) w| ≤ wmax row by row: the disturbance enters the regression as noise does
+        #: (a low-pass filter keeps the bound), so it widens η and the rate bound
+        self.wmax = Bwmax @ wbar if spec.q else np.zeros(n)
+        self.vmax = fmax + Dmax @ self.thmax + self.wmax  # |ẋ| ≤ vmax + |B u|
         if noise_bound is not None and not (np.isfinite(noise_bound) and noise_bound > 0):
             raise ArccmError(f"set membership: noise_bound = {noise_bound!r} must be a number > 0")
         self.noise_bound = None if noise_bound is None else float(noise_bound)
@@ -272,13 +279,14 @@ class SetMembership(Gradient):
         self.e_xf, self.e_q, self.e_Phi = np.zeros(n), np.zeros(n), np.zeros((n, p))
 
     def eta(self) -> np.ndarray:
-        """ηᵢ ≥ |z̃ᵢ − Φ̃ᵢθ| for the true θ (the declared noise_bound when given)."""
+        """ηᵢ ≥ |z̃ᵢ − Φ̃ᵢθ| for the true θ, with the filtered B_w w among the errors (the
+        declared noise_bound when given)."""
         if self.noise_bound is not None:
             return np.full(self.dyn.n, self.noise_bound)
         A = self.noise
         ez = 2 * A / self.tau + self.e_xf / self.tau + self.e_q + self.Lf.sum(axis=1) * A
         eP = self.e_Phi + self.LD.sum(axis=2) * A
-        return ez + eP @ self.thmax
+        return ez + eP @ self.thmax + self.wmax
 
     def step(self, t, h, x, u) -> None:
         x, u = self._advance(h, x, u)

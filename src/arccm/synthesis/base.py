@@ -431,7 +431,10 @@ class Formulation:
         return program
 
     def tube_constraints(self, prog, W, beta, lam, box) -> PolyMatrix:
-        """α with α ≥ 1/β (as [α 1; 1 β] ⪰ 0) and C W Cᵀ ⪯ 2λα I on X × Θ for every output:
+        """α with α ≥ 1/β (as [α 1; 1 β] ⪰ 0) and C W Cᵀ ⪯ 2λα I on X × Θ for every output
+        (W ⪯ w_hi I stays, w_hi fixed: without it α falls by high gain — a tube of a state
+        another state drives shrinks as the feedback grows without bound, measured 16× at
+        a peak |u| of 2·10⁵ on examples/disturbed.toml; docs/math.md §4b):
         then |z − z_d|² ≤ λ_max(CWCᵀ)·E ≤ 2λα·γ w̄²/(2λ) ≤ α² w̄² (docs/math.md §4b). Auxiliary:
         the tubes the file reports are certified afterwards with W fixed
         (:mod:`arccm.metric.tubes`)."""

@@ -35,6 +35,8 @@ COLUMNS = (
     "condition_bound",
     "rho_bar",
     "tube",
+    "output_tube",
+    "output_tubes",
     "matched_damping",
     "verified",
     "seconds",
@@ -97,16 +99,26 @@ def solve_one(
         file=metric.to_dict(),
         objective=result.solver["objective"],
     )
+    tubes = {k: t["tube"] for k, t in (metric.record.get("tubes") or {}).items() if "tube" in t}
+    if tubes:  # the certified steady tubes α·d̄ per output (docs/math.md §4b)
+        row.update(
+            output_tube=max(tubes.values()),
+            output_tubes="; ".join(f"{k}={v:.6g}" for k, v in tubes.items()),
+            output_tube_values=tubes,
+        )
     return row
 
 
 def best(rows: list[dict]) -> dict | None:
-    """The certified row with the smallest tube (condition) or γ/ρ̄ (gamma objective)."""
+    """The certified row with the smallest tube (condition), the smallest largest output tube
+    (tube objective) or γ/ρ̄ (gamma objective)."""
     ok = [r for r in rows if r["status"] == "certified"]
     if not ok:
         return None
     if ok[0]["objective"] == "condition":
         return min(ok, key=lambda r: r["tube"])
+    if ok[0]["objective"] == "tube":
+        return min(ok, key=lambda r: r.get("output_tube", math.inf))
     positive = [r for r in ok if r["rho_bar"] > 0]
     return min(positive, key=lambda r: r["gamma"] / r["rho_bar"]) if positive else None
 
@@ -231,7 +243,8 @@ def _cell(v):
 
 
 def figure(rows):
-    """The certified figure against λ (left) and the tube size √cond/λ (right)."""
+    """The certified figure against λ (left) and the tube (right): each output's certified
+    tube α·d̄ with disturbances and outputs, else the size √cond/λ."""
     ok = [r for r in rows if r["status"] == "certified"]
     if not ok:
         return None
@@ -251,19 +264,27 @@ def figure(rows):
         ax.set_ylabel("certified condition bound w_hi/w_lo")
     ax.set_xlabel("lambda (distance rate)")
     ax.grid(True, alpha=0.3)
-    ax2.plot(lam, [r["tube"] for r in ok], "s-", color="tab:orange")
+    outputs = ok[0].get("output_tube_values")
+    key = "output_tube" if outputs else "tube"
+    if outputs:  # the certified output tubes α·d̄ (docs/math.md §4b), one line per output
+        for name in outputs:
+            ax2.plot(lam, [r["output_tube_values"][name] for r in ok], "s-", label=name)
+    else:
+        ax2.plot(lam, [r["tube"] for r in ok], "s-", color="tab:orange")
     choice = best(rows)
     if choice is not None:
         ax2.plot(
             [choice["lam"]],
-            [choice["tube"]],
+            [choice[key]],
             "k*",
             ms=12,
             label=f"best: lambda = {choice['lam']:.3g}",
         )
         ax2.legend()
     ax2.set_xlabel("lambda (distance rate)")
-    ax2.set_ylabel("tube size sqrt(w_hi/w_lo)/lambda")
+    ax2.set_ylabel(
+        "certified output tube alpha*w_bar" if outputs else "tube size sqrt(w_hi/w_lo)/lambda"
+    )
     ax2.grid(True, alpha=0.3)
     failed = [r["lam"] for r in rows if r["status"] != "certified"]
     for x in failed:
