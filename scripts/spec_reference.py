@@ -43,7 +43,7 @@ STRUCTURE = [
         "[outputs]",
         'name = "expression"',
         "outputs z = c x + d u, linear in the states and inputs, whose tubes are certified "
-        "(the file's \"tubes\"); outputs with an input part are recorded but not yet certified",
+        "(the file's \"tubes\"); a list of expressions is one channel (its Euclidean norm)",
     ),
     (
         "[reference]",

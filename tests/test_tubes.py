@@ -261,3 +261,20 @@ def test_a_sweep_row_reports_the_output_tubes_and_picks_the_smallest():
         assert r["output_tube"] == max(r["output_tube_values"].values())
         assert set(r["output_tube_values"]) == {"z", "y", "both"}
     assert best(rows)["output_tube"] == min(r["output_tube"] for r in rows)
+
+
+def test_an_output_with_an_input_gets_a_certified_gain_through_Y():
+    """z = x1 + 0.1 u: its gain bounds λ_max(R W⁻¹ Rᵀ), R = c W + d Y, on the box (sampled
+    with the metric's own Y at random points and the corners) and is tight there."""
+    metric, _ = arccm.synthesize(_system(outputs={"zu": "x1 + 0.1*u"}), verbose=False)
+    tube = metric.record["tubes"]["zu"]
+    assert tube["certified"] and "vertices" in tube["how"]
+    rng = np.random.default_rng(5)
+    corners = [[a, b] for a in (-2.0, 2.0) for b in (-2.0, 2.0)]
+    x = np.vstack([rng.uniform(-2, 2, (5000, 2)), corners])
+    W, Y = metric.W(x, np.zeros((len(x), 0))), metric.Y(x, np.zeros((len(x), 0)))
+    R = np.array([[[1.0, 0.0]]]) @ W + np.array([[[0.1]]]) @ Y
+    sampled = np.einsum("nij,njk->nik", R, np.linalg.solve(W, np.swapaxes(R, 1, 2))).max()
+    assert sampled <= tube["gain"] <= 1.01 * sampled
+    run = arccm.simulate(metric, disturbance="worst", controllers=("adaptive",), verbose=False)
+    assert 0 < run.runs["adaptive"].tube_ratio <= 1.0  # |z − z_d| with u − u_d inside

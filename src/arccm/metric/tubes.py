@@ -10,16 +10,20 @@ certificate is). So every energy bound EB(t) is a tube √(g_c·EB(t)) per outpu
 disturbances, EB1 reads Ė ≤ −2λE + γ|w|² (no adaptation), so from E(0) = 0 the energy stays
 below γ w̄²/(2λ) and the peak gain from w to z is α_c = √(g_c γ / (2λ)): the steady tube is
 α_c·w̄, w̄ = |w̄|₂ the corner of the disturbance box (with parameters too, |θ̃|² adds to |w|²).
+An output with inputs, z = C x + D_z u, has z − z_d = ∫ (C W + D_z Y) η ds under the geodesic
+feedback, so its gain bounds λ_max((CW + D_zY) W⁻¹ (CW + D_zY)ᵀ) (:func:`input_gain`).
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
+import sympy
 
 from ..sos import SOSProgram
-from ..sos.poly import PolyMatrix
+from ..sos.poly import PolyMatrix, from_sympy
 
 #: the SOS margin of a gain, relative to its a-priori bound w_hi·|c|²
 GAIN_MARGIN = 1e-6
@@ -55,6 +59,105 @@ def gain(metric, C) -> tuple[float, str]:
     return float(value), f"SOS: g I - C W C^T >= 0 on X x Theta (deficit {cert['deficit']:.1e})"
 
 
+#: at most this many variables go to the vertices of their box in an input gain's
+#: certificate (2^k SOS constraints); the rest stay SOS indeterminates
+MAX_VERTEX_VARIABLES = 8
+
+
+def input_gain(metric, C, Dz) -> tuple[float | None, str]:
+    """(g, how): a certified g ≥ max λ_max(R W⁻¹ Rᵀ) over X × Θ, R = C W + D_z Y, so that
+    |z − z_d| ≤ √(g·E) for the geodesic feedback (z − z_d = ∫₀¹ R η ds, η = M γ_s): SOS of
+    [g I, R; Rᵀ, W] ⪰ 0, Y the file's matched cancellation at θ̂ (w = 0). Each non-polynomial
+    term of Y becomes a variable of its own on its interval bound (sound, if looser); the
+    variables the matrix is affine in go to their box's vertices (exact). (None, why) when
+    the metric has no Y (weak C2) or a change of input coordinates."""
+    from ..model import intervals
+
+    spec = metric.spec
+    if metric.c2 == "weak" or spec.coordinates is not None:
+        return None, "an input tube needs the geodesic feedback's Y in the spec's coordinates"
+    x, th = spec.symbols
+    box = {**spec.domain, **spec.parameters}
+    W = _symbolic_W(metric, list(x) + list(th))
+    F = spec.drift(th)
+    A = F.jacobian(sympy.Matrix(x))
+    Q = A * W + W * A.T + 2 * metric.lam * W
+    for k, xk in enumerate(x):
+        Q -= W.diff(xk) * F[k]
+    if spec.p or spec.q:
+        D = sympy.Matrix.hstack(spec.D, spec.Bw)
+        Q += metric.beta * D * D.T
+    R_rows = metric.actuated
+    Z = Q.extract(R_rows, list(range(spec.n)))
+    for i, r in enumerate(R_rows):
+        for r2 in R_rows:
+            Z[i, r2] = Z[i, r2] / 2
+        Z[i, r] += metric.matched_damping / 2
+    Y = -sympy.Matrix(metric._B_R_inv) * Z
+    R = (sympy.Matrix(np.atleast_2d(C)) * W + sympy.Matrix(np.atleast_2d(Dz)) * Y).applyfunc(
+        sympy.expand
+    )
+    lifted = {}
+    for node in sorted(R.atoms(sympy.Function), key=str):
+        name = f"lift{len(lifted)}"
+        lifted[name] = intervals.bound(node, box)
+        R = R.xreplace({node: sympy.Symbol(name)})
+    variables = spec.states + list(spec.parameters) + list(lifted)
+    box.update(lifted)
+    P_R = from_sympy(R, variables)
+    P_W = PolyMatrix.from_terms(
+        np.hstack([metric.exps, np.zeros((len(metric.exps), len(lifted)), dtype=np.int64)]),
+        metric.coefficients,
+        variables,
+    )
+    k = P_R.shape[0]
+    prog = SOSProgram(variables)
+    g = prog.new_scalar()
+    gI = g * PolyMatrix.constant(np.eye(k), variables)
+    M = PolyMatrix.block([[gI, P_R], [P_R.T, P_W]])
+    degree = {v: int(M.exps[:, i].max(initial=0)) for i, v in enumerate(variables)}
+    affine = [v for v in variables if degree[v] == 1 and v in box][:MAX_VERTEX_VARIABLES]
+    sos_box = {v: b for v, b in box.items() if v not in affine and degree[v] > 0}
+    eps = GAIN_MARGIN * max(metric.w_hi, _sampled_input_gain(metric, C, Dz))  # the scale
+    cons = []
+    for corner in itertools.product(*(box[v] for v in affine)):
+        Mv = M.subs(dict(zip(affine, corner, strict=True))) if affine else M
+        cons.append(prog.add_sos(Mv, domain=sos_box, margin=eps, name="input gain"))
+    prog.minimize(g)
+    res = prog.solve()
+    if res.output.x is None:
+        return None, f"the SOS solve failed ({res.status})"
+    certs = [res.certificate(c) for c in cons]
+    if not all(c["certified"] for c in certs):
+        return None, "its SOS certificate does not check"
+    worst = max(c["deficit"] for c in certs)
+    return float(res.scalar(g)), (
+        f"SOS: [g I, C W + D Y; (C W + D Y)^T, W] >= 0 on X x Theta, {len(cons)} vertices of "
+        f"{affine}, {len(lifted)} non-polynomial terms on their intervals (deficit {worst:.1e})"
+    )
+
+
+def _sampled_input_gain(metric, C, Dz, samples: int = 2000) -> float:
+    """max λ_max(R W⁻¹ Rᵀ) at random points of X × Θ: the scale of the margin, not a bound."""
+    spec = metric.spec
+    rng = np.random.default_rng(0)
+    lo, hi = np.array([*spec.domain.values(), *spec.parameters.values()]).T
+    pts = lo + (hi - lo) * rng.random((samples, lo.size))
+    x, th = pts[:, : spec.n], pts[:, spec.n :]
+    W, Y = metric.W(x, th), metric.Y(x, th)
+    R = np.atleast_2d(C)[None] @ W + np.atleast_2d(Dz)[None] @ Y
+    return float(np.linalg.eigvalsh(R @ np.linalg.solve(W, np.swapaxes(R, 1, 2)))[:, -1].max())
+
+
+def _symbolic_W(metric, symbols) -> sympy.Matrix:
+    """W(x, θ) as a sympy matrix from the file's monomials and coefficients."""
+    W = sympy.zeros(metric.n, metric.n)
+    for e, Ct in zip(metric.exps, metric.coefficients, strict=True):
+        mono = sympy.Mul(*[s ** int(k) for s, k in zip(symbols, e, strict=True)])
+        W += mono * sympy.Matrix(Ct)
+    return W
+
+
 def tubes(metric) -> dict:
     """The file's ``"tubes"``: per output of the spec ``{"gain", "how"}`` and, with
     disturbances, ``{"alpha", "tube"}`` (α = √(g γ/(2λ)), tube = α·|d̄|₂, d̄ the corner of
@@ -64,14 +167,10 @@ def tubes(metric) -> dict:
     wbar2 = sum(b * b for b in spec.disturbances.values())
     dbar2 = wbar2 + sum(e * e for e in metric.estimation_error.values())
     for name, (c, d) in spec.output_matrices.items():
-        if np.any(d):
-            out[name] = {
-                "certified": False,
-                "why": "an output with an input part needs Y in the gain (not built yet); "
-                "its tube is not reported",
-            }
+        g, how = input_gain(metric, c, d) if np.any(d) else gain(metric, c)
+        if g is None:
+            out[name] = {"certified": False, "why": how}
             continue
-        g, how = gain(metric, c)
         rec = {"certified": True, "gain": g, "how": how}
         if spec.q:
             alpha = math.sqrt(g * metric.gamma / (2.0 * metric.lam))

@@ -109,7 +109,7 @@ def run(name: str, estimator, reference, setup: RunSetup) -> Run:
 
     n, m, p = metric.n, metric.m, metric.p
     rec = Recorder(
-        K, x=n, x_d=n, u=m, theta_hat=p, theta_hat_dot=p, set_lo=p, set_hi=p, w_squared=3
+        K, x=n, x_d=n, u=m, u_d=m, theta_hat=p, theta_hat_dot=p, set_lo=p, set_hi=p, w_squared=3
     )
     t = np.arange(K + 1) * h
     x = setup.x0.copy()
@@ -162,7 +162,7 @@ class _Step:
             rec[k] for k in names
         )
         self.IT, self.DEC, self.MS = rec["iterations"], rec["decrease"], rec["geodesic_ms"]
-        self.W2 = rec["w_squared"]
+        self.W2, self.UD = rec["w_squared"], rec["u_d"]
         self.SLO, self.SHI = (
             (rec["set_lo"], rec["set_hi"]) if hasattr(est, "set_lo") else (None, None)
         )
@@ -184,7 +184,7 @@ class _Step:
             return None
         # the solve's time: the C call alone on the compiled backend (what a robot runs)
         self.MS[k] = self.ctrl.call_ms if self.compiled else 1e3 * (time.perf_counter() - t0)
-        self.U[k], self.TH[k], self.THD[k] = u, th, thd
+        self.U[k], self.TH[k], self.THD[k], self.UD[k] = u, th, thd, ud
         self.BOUND[k] = self.online() if self.online is not None else self.est.a_priori_error
         if self.SLO is not None:
             self.SLO[k], self.SHI[k] = self.est.set_lo, self.est.set_hi
@@ -274,7 +274,9 @@ def _finish(name, t, rec: Recorder, counts: _Counts, est, setup: RunSetup, wall:
         )
     has_set = hasattr(est, "set_lo")
     sampled = (np.sqrt(np.maximum(EB2, 0.0)) + sampling) ** 2
-    ratio = max_tube_ratio(metric, rec["x"], rec["x_d"], sampled)
+    ratio = max_tube_ratio(
+        metric, rec["x"] - rec["x_d"], rec["u"] - rec["u_d"], sampled, setup.controller
+    )
     if ratio > 1.0 + 1e-6:
         say(f"  warning: {name}: |z - z_d| left its certified tube (ratio {ratio:.4g})")
     return Run(
@@ -314,31 +316,36 @@ def _finish(name, t, rec: Recorder, counts: _Counts, est, setup: RunSetup, wall:
     )
 
 
-def output_gains(metric) -> dict:
-    """``{name: (C, g)}``: the outputs' rows C and certified gains g ≥ max λ_max(CWCᵀ) from the file
-    (``tubes``), else every state's (``state_gains``, else w_hi — what every metric certifies)."""
+def output_gains(metric, controller: str = "geodesic") -> dict:
+    """``{name: (C, D, g)}``: the outputs' rows and certified gains g ≥ max λ_max(R W⁻¹ Rᵀ),
+    R = CW + DY, from the file (``tubes``; those with inputs only for the geodesic feedback,
+    whose u − u_d is ∫ Y η ds), else every state's (``state_gains``, else w_hi)."""
     spec = metric.spec
     tubes = metric.record.get("tubes") or {}
     out = {
-        k: (spec.output_matrices[k][0], t["gain"])
+        k: (*spec.output_matrices[k], t["gain"])
         for k, t in tubes.items()
-        if t.get("certified") and k in spec.output_matrices
+        if t.get("certified")
+        and k in spec.output_matrices
+        and (controller == "geodesic" or not np.any(spec.output_matrices[k][1]))
     }
     if out:
         return out
     gains = metric.record.get("state_gains") or {}
-    eye = np.eye(spec.n)
+    eye, none = np.eye(spec.n), np.zeros((1, spec.m))
     return {
-        s: (eye[i : i + 1], float(gains.get(s, metric.w_hi))) for i, s in enumerate(spec.states)
+        s: (eye[i : i + 1], none, float(gains.get(s, metric.w_hi)))
+        for i, s in enumerate(spec.states)
     }
 
 
-def max_tube_ratio(metric, x, x_d, energy_bound) -> float:
-    """max over outputs and time of |C(x − x_d)| / √(g · EB(t)) (≤ 1 when the bound holds,
-    docs/math.md "Tubes"); t = 0 included."""
+def max_tube_ratio(metric, dx, du, energy_bound, controller: str = "geodesic") -> float:
+    """max over outputs and time of |C δx + D δu| / √(g · EB(t)) (≤ 1 when the bound holds,
+    docs/math.md §4b), δx = x − x_d, δu = u − u_d; t = 0 included."""
     worst = 0.0
     band = np.sqrt(np.maximum(energy_bound, 1e-300))
-    for C, g in output_gains(metric).values():
-        z = np.linalg.norm((x - x_d) @ np.atleast_2d(C).T, axis=1)
+    du = np.nan_to_num(du)  # the last step has no control
+    for C, D, g in output_gains(metric, controller).values():
+        z = np.linalg.norm(dx @ np.atleast_2d(C).T + du @ np.atleast_2d(D).T, axis=1)
         worst = max(worst, float(np.nanmax(z / (np.sqrt(g) * band))))
     return worst
