@@ -278,3 +278,17 @@ def test_an_output_with_an_input_gets_a_certified_gain_through_Y():
     assert sampled <= tube["gain"] <= 1.01 * sampled
     run = arccm.simulate(metric, disturbance="worst", controllers=("adaptive",), verbose=False)
     assert 0 < run.runs["adaptive"].tube_ratio <= 1.0  # |z − z_d| with u − u_d inside
+
+
+def test_verify_checks_every_gain_and_catches_one_too_small(robust):
+    report = arccm.verify(robust, samples=5000)
+    gains = next(c for c in report.conditions if c.name == "gains")
+    assert report.ok and gains.claimed and gains.max_eig <= 0
+    saved = robust.record["tubes"]["both"]["gain"]
+    robust.record["tubes"]["both"]["gain"] = 0.9 * saved
+    try:
+        report = arccm.verify(robust, samples=5000)
+        gains = next(c for c in report.conditions if c.name == "gains")
+        assert not report.ok and gains.violations > 0
+    finally:
+        robust.record["tubes"]["both"]["gain"] = saved

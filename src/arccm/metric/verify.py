@@ -11,6 +11,8 @@ sech², …), with the Jacobian by complex-step differentiation rather than symp
           its B⊥ form: the UU block of −∂_F W + He(A W) + 2λW (no Y)
     C3    −μW ⪯ ∂W/∂θᵢ ⪯ μW  (metric parameters)
     bounds  w_lo I ⪯ W ⪯ w_hi I
+    gains   λ_max(R W⁻¹ Rᵀ) ≤ g for every certified tube gain of the file, R = C W + D_z Y
+            (outputs) or e_iᵀW (``state_gains``); the value is (λ_max − g)/g
 
 Points: ``samples`` uniform in X × Θ (× the ϑ box), then a deterministic set where worst
 cases sit — every corner of X × Θ × ϑ-box (× the disturbance box), every point with one coordinate at its midpoint
@@ -34,7 +36,7 @@ from ..limits import check as check_limit
 from .contraction import ContractionMetric
 
 TOL = 1e-8  # an eigenvalue above this counts as a violation
-NAMES = ("C1", "C1-R", "C2", "C3", "bounds")
+NAMES = ("C1", "C1-R", "C2", "C3", "bounds", "gains")
 
 
 @dataclass
@@ -231,6 +233,18 @@ class _Checker:
         self.bad = dict.fromkeys(NAMES, 0)
         self.lam_min, self.mu_max = np.inf, 0.0
         self.not_pd = 0
+        #: (C, D_z, g) of every certified gain in the file: each output's and each state's
+        spec, rec = metric.spec, metric.record
+        self.gains = [
+            (*map(np.atleast_2d, spec.output_matrices[k]), t["gain"])
+            for k, t in (rec.get("tubes") or {}).items()
+            if t.get("certified") and k in spec.output_matrices
+        ]
+        eye, none = np.eye(spec.n), np.zeros((1, spec.m))
+        self.gains += [
+            (eye[i : i + 1], none, float(g))
+            for i, g in enumerate((rec.get("state_gains") or {}).values())
+        ]
 
     def __call__(self, x, th, vth, w=None):
         with np.errstate(all="ignore"):  # a non-finite value is a violation, not a warning
@@ -291,6 +305,14 @@ class _Checker:
         self._record(
             "bounds", np.maximum(_max_eig(metric.w_lo * I - W), _max_eig(W - metric.w_hi * I))
         )
+        if self.gains and pd.any():  # (λ_max(R W⁻¹ Rᵀ) − g)/g, R = CW + DY (docs/math.md §4b)
+            Y = metric.Y(x[pd], th[pd]).reshape(-1, metric.m, n) if not weak else None
+            worst = np.full(int(pd.sum()), -np.inf)
+            for C, Dz, g in self.gains:
+                R = C[None] @ W[pd] + (Dz[None] @ Y if Y is not None else 0.0)
+                G = R @ np.linalg.solve(W[pd], np.swapaxes(R, 1, 2))
+                worst = np.maximum(worst, (_max_eig(G) - g) / g)
+            self._record("gains", worst)
 
     def _record(self, name, e):
         self.worst[name] = max(self.worst[name], float(e.max()))
@@ -394,7 +416,7 @@ def verify(
     rigorous = metric.mode == "rigorous"
     conditions = []
     for name in NAMES:
-        if name == "C3" and not check.metric_idx:
+        if (name == "C3" and not check.metric_idx) or (name == "gains" and not check.gains):
             continue
         conditions.append(
             Condition(
