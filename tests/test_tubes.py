@@ -292,3 +292,23 @@ def test_verify_checks_every_gain_and_catches_one_too_small(robust):
         assert not report.ok and gains.violations > 0
     finally:
         robust.record["tubes"]["both"]["gain"] = saved
+
+
+def test_the_min_norm_law_with_its_worst_case_term_keeps_a_weak_c2_metric_in_its_tube(tmp_path):
+    from arccm.codegen.compiled import export_c
+
+    spec = _system(
+        metric={"degree": 2, "c2": "weak", "states": ["x1", "x2"]},
+        outputs={"z": "x1"},
+        simulation={"t_final": 4.0, "rate": 500},
+    )
+    metric, _ = arccm.synthesize(spec, verbose=False)
+    assert metric.c2 == "weak" and metric.record["tubes"]["z"]["certified"]
+    for disturbance in ("worst", {"w": f"{-W_BAR}"}):
+        run = arccm.simulate(
+            metric, disturbance=disturbance, controllers=("adaptive",), verbose=False
+        ).runs["adaptive"]
+        assert run.controller == "min-norm" and run.ok
+        assert run.tube_ratio <= 1.0 and run.bound_ratio(run.EB2) <= 1.0
+    with pytest.raises(ArccmError, match="worst-case term"):
+        export_c(metric, tmp_path)

@@ -91,7 +91,9 @@ class ArccmController:
 
 
 class MinNormController(ArccmController):
-    """k = argmin |k|² s.t. a + bᵀk ≤ r (closed form: k = −max(0, a − r) b/|b|²)."""
+    """k = argmin |k|² s.t. a + bᵀk ≤ r (closed form: k = −max(0, a − r) b/|b|²), r = −2λE,
+    less |b_w|²/(4γ) with disturbances (b_w = 2B_w(x)ᵀM(x)γ_s(1), the anchor's worst-case
+    term): then Ė ≤ −2λE + γ|w|² whatever w, as EB2 needs (docs/math.md §4b)."""
 
     name = "min-norm"
 
@@ -99,6 +101,10 @@ class MinNormController(ArccmController):
         geo = self.geodesic.solve(self.metric.at(theta_hat), x_d, x)
         a, b = first_variation(self.metric, geo, x, x_d, u_d, theta_hat)
         r = -2.0 * self.metric.lam * geo.energy
+        if self.metric.spec.q:  # the worst w: max_w (b_wᵀw − γ|w|²) = |b_w|²/(4γ)
+            _, m1 = end_covectors(self.metric, geo, x, x_d, theta_hat)
+            b_w = 2.0 * self.metric.dynamics.Bw(np.asarray(x, dtype=float))[0].T @ m1
+            r -= float(b_w @ b_w) / (4.0 * self.metric.gamma)
         if self.metric.p:  # never less decrease than the geodesic feedback: EB2, EB3 hold
             r = min(r, a + b @ self.feedback(geo, theta_hat))
         bb = float(b @ b)
