@@ -312,3 +312,19 @@ def test_the_min_norm_law_with_its_worst_case_term_keeps_a_weak_c2_metric_in_its
         assert run.tube_ratio <= 1.0 and run.bound_ratio(run.EB2) <= 1.0
     with pytest.raises(ArccmError, match="worst-case term"):
         export_c(metric, tmp_path)
+
+
+def test_the_papers_example_with_a_disturbance_combines_both_channels():
+    """examples/gessow_lopez_disturbed.toml: C1-R for θ̂, ϑ and w together; the adaptive
+    run under the worst-case w stays under EB2 and EB3 (both with |w|²) and in its tubes."""
+    from pathlib import Path
+
+    spec = arccm.load_spec(Path(__file__).parents[1] / "examples" / "gessow_lopez_disturbed.toml")
+    metric, result = arccm.synthesize(spec, verbose=False)
+    assert "every disturbance |w| <= 0.1" in metric.record["certificate_basis"]
+    assert result.solver["objective"] == "tube"
+    assert arccm.verify(metric, samples=5000).ok
+    out = arccm.simulate(metric, disturbance="worst", t_final=4.0, rate=250, verbose=False)
+    for run in out.runs.values():
+        assert run.ok and run.tube_ratio <= 1.0
+        assert run.bound_ratio(run.EB2) <= 1.0 and run.bound_ratio(run.EB3) <= 1.0

@@ -49,7 +49,10 @@ def gain(metric, C) -> tuple[float, str]:
         t * PolyMatrix.constant(np.eye(k), variables) - P, domain=box, margin=eps, name="gain"
     )
     prog.minimize(t)
-    res = prog.solve()
+    try:
+        res = prog.solve()
+    except MemoryError:
+        return fallback, "w_hi*|C|^2 (the SOS program is too large here)"
     if res.output.x is None:
         return fallback, f"w_hi*|C|^2 (the SOS solve failed: {res.status})"
     cert = res.certificate(con)
@@ -122,9 +125,20 @@ def input_gain(metric, C, Dz) -> tuple[float | None, str]:
     cons = []
     for corner in itertools.product(*(box[v] for v in affine)):
         Mv = M.subs(dict(zip(affine, corner, strict=True))) if affine else M
-        cons.append(prog.add_sos(Mv, domain=sos_box, margin=eps, name="input gain"))
+        cons.append(
+            prog.add_sos(
+                Mv,
+                domain=sos_box,
+                margin=eps,
+                name="input gain",
+                multiplier_degree=spec.synthesis.multiplier_degree,
+            )
+        )
     prog.minimize(g)
-    res = prog.solve()
+    try:
+        res = prog.solve()
+    except MemoryError as exc:  # the gain is reported as not certified, the metric stands
+        return None, f"its SOS program is too large here ({exc})"
     if res.output.x is None:
         return None, f"the SOS solve failed ({res.status})"
     certs = [res.certificate(c) for c in cons]
