@@ -60,9 +60,10 @@ class SystemSpec:
     Bw : sympy.Matrix
         B_w(x), n × (number of disturbances): the column of each disturbance.
     outputs : dict
-        ``{name: expression text}``: the outputs z = C x + D_z u whose tubes are certified.
+        ``{name: expression text or list of them}``: the outputs z = C x + D_z u whose tubes
+        are certified (a list is one channel).
     output_matrices : dict
-        ``{name: (c, d)}``: each output's row of C (n,) and of D_z (m,), as arrays.
+        ``{name: (C, D_z)}``: each output's rows, (k, n) and (k, m) arrays.
     coordinates : Coordinates or None
         z = T x when B acts on more than m rows.
     transformed_by : Coordinates or None

@@ -44,7 +44,7 @@ class Program:
     w_hi: PolyMatrix | float  # upper bound of W (a decision variable for "condition")
     objective: str  # "gamma" (max β), "condition" (min w_hi, w_lo fixed) or "tube" (min α)
     margins: dict  # ε of each kind of constraint ("bounds", "C1", "C3")
-    alpha: PolyMatrix | None = None  # α ≥ 1/β and cᵀWc ≤ 2λα per output ("tube")
+    alpha: PolyMatrix | None = None  # α ≥ 1/β and C W Cᵀ ⪯ 2λα I per output ("tube")
 
 
 class Parameters:
@@ -432,12 +432,9 @@ class Formulation:
 
     def tube_constraints(self, prog, W, beta, lam, box) -> PolyMatrix:
         """α with α ≥ 1/β (as [α 1; 1 β] ⪰ 0) and C W Cᵀ ⪯ 2λα I on X × Θ for every output
-        (W ⪯ w_hi I stays, w_hi fixed: without it α falls by high gain — a tube of a state
-        another state drives shrinks as the feedback grows without bound, measured 16× at
-        a peak |u| of 2·10⁵ on examples/disturbed.toml; docs/math.md §4b):
-        then |z − z_d|² ≤ λ_max(CWCᵀ)·E ≤ 2λα·γ w̄²/(2λ) ≤ α² w̄² (docs/math.md §4b). Auxiliary:
-        the tubes the file reports are certified afterwards with W fixed
-        (:mod:`arccm.metric.tubes`)."""
+        in the states, so |z − z_d|² ≤ λ_max(CWCᵀ)·γw̄²/(2λ) ≤ α²w̄² (docs/math.md §4b; w_hi
+        stays fixed, it bounds the gain). Auxiliary: the file's tubes are certified afterwards
+        with W fixed (:mod:`arccm.metric.tubes`)."""
         alpha = prog.new_scalar()
         one = PolyMatrix.constant(1.0, self.vars)
         prog.add_sos(
