@@ -72,3 +72,17 @@ def test_quadrotor_shipped_metric_is_weak_c2_and_its_min_norm_feedback_contracts
     assert out.ok and out.settings["controller"] == "min-norm"
     assert np.all(run.decrease <= 1e-9 * run.E + 1e-15)
     assert np.all(run.E <= run.E[0] * np.exp(-2 * metric.lam * run.t) * (1 + 1e-3) + 1e-12)
+
+
+def test_pvtol_wind_shipped_metric_certifies_its_position_tube():
+    """The shipped robust CCM of examples/pvtol_wind.toml (about 8 min to synthesise,
+    benchmarks/bench_tubes.py): verify on the true sin/cos passes with w at its vertices and
+    every gain checked; under the worst-case wind the position stays in its certified tube."""
+    metric = load_metric(ROOT / "examples" / "pvtol_wind.metric.json")
+    tube = metric.record["tubes"]["position"]
+    assert metric.spec.q == 1 and tube["certified"] and tube["tube"] <= 0.571  # anchor: gridded
+    report = verify(metric, samples=5000)
+    assert report.ok and any(c.name == "gains" for c in report.conditions)
+    out = simulate(metric, disturbance="worst", t_final=1.0, rate=500, progress=lambda s: None)
+    run = out["adaptive"]
+    assert out.ok and 0 < run.tube_ratio <= 1.0 and run.bound_ratio(run.EB2) <= 1.0

@@ -1,0 +1,88 @@
+"""Certified tubes of the PVTOL in wind (examples/pvtol_wind.toml) against the RCCM tube code
+of the field (Zhao et al., RA-L 2022; its pre-generated results, docs/benchmarks.md): per row,
+the synthesis time and peak memory in a fresh process, and each output's certified tube α·w̄.
+
+The anchor's figures are gridded LMIs with Chebyshev fits of sin/cos without remainder bounds
+(not certified), with Y free and z containing u; arccm's are SOS certificates on the true
+dynamics (remainders bounded, corners verified), Y the matched cancellation, z in the states.
+Its λ is the energy rate: λ_anchor = 2λ here.
+
+    python benchmarks/bench_tubes.py [--rows rccm-p,rccm-all]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import tomllib
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SPEC = ROOT / "examples" / "pvtol_wind.toml"
+
+CHILD = r"""
+import json, resource, sys, time
+from arccm import load_spec, synthesize, verify
+spec = load_spec(sys.argv[1])
+t0 = time.perf_counter()
+m, r = synthesize(spec, progress=lambda s: None)
+seconds = time.perf_counter() - t0
+rep = verify(m, samples=100_000)
+peak = max(resource.getrusage(w).ru_maxrss for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
+print(json.dumps({"seconds": seconds, "peak_gb": peak / 2**20, "verify": rep.ok,
+    "lam": m.lam, "cond": r.solver["condition_bound"], "tubes": m.record.get("tubes", {})}))
+"""
+
+#: row -> (outputs, the anchor's position tube and α at the same λ, its λ_anchor)
+ROWS = {
+    "rccm-p": ({"position": ["px", "pz"]}, "position tube 0.571, alpha 0.565 (z = p, u)", 1.2),
+    "rccm-all": (
+        {"states": ["px", "pz", "phi", "vx", "vz", "phidot"], "position": ["px", "pz"]},
+        "position tube 1.41, alpha 1.682 (z = x, u)",
+        1.4,
+    ),
+}
+
+
+def _spec_text(outputs: dict, lam: float) -> str:
+    """The example's spec with these outputs and this λ."""
+    from arccm.model import toml_text
+
+    data = tomllib.loads(SPEC.read_text())
+    data["outputs"] = outputs
+    data["synthesis"]["lam"] = lam
+    return toml_text.dumps(data)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rows", default=",".join(ROWS), help="comma-separated: " + ", ".join(ROWS))
+    args = ap.parse_args()
+    print(f"{'row':<10} {'lam':>5} {'time s':>7} {'peak GB':>8} {'verify':>6}  tubes | anchor")
+    for row in args.rows.split(","):
+        outputs, anchor, lam_anchor = ROWS[row]
+        with tempfile.TemporaryDirectory() as tmp:
+            spec = Path(tmp) / f"pvtol_wind_{row}.toml"
+            spec.write_text(_spec_text(outputs, lam_anchor / 2))
+            out = subprocess.run(
+                [sys.executable, "-c", CHILD, str(spec)], capture_output=True, text=True
+            )
+        if out.returncode:
+            print(f"{row:<10} failed: {out.stderr.strip().splitlines()[-1]}")
+            continue
+        r = json.loads(out.stdout.strip().splitlines()[-1])
+        tubes = ", ".join(
+            f"{k} {t['tube']:.3f}" if "tube" in t else f"{k} –" for k, t in r["tubes"].items()
+        )
+        print(
+            f"{row:<10} {r['lam']:>5.2f} {r['seconds']:>7.1f} {r['peak_gb']:>8.2f} "
+            f"{str(r['verify']):>6}  {tubes} | {anchor}"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
