@@ -119,6 +119,7 @@ def test_gains_bound_the_metric_on_the_box_and_are_tight(robust):
     assert tube["gain"] == pytest.approx(g, rel=1e-6)
     assert tube["alpha"] == pytest.approx(np.sqrt(g * robust.gamma / (2 * robust.lam)))
     assert tube["tube"] == pytest.approx(tube["alpha"] * W_BAR)
+    assert tube["mu"] == robust.gamma
 
 
 def test_a_channel_of_outputs_bounds_the_euclidean_norm(robust):

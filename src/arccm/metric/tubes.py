@@ -174,8 +174,8 @@ def _symbolic_W(metric, symbols) -> sympy.Matrix:
 
 def tubes(metric) -> dict:
     """The file's ``"tubes"``: per output of the spec ``{"gain", "how"}`` and, with
-    disturbances, ``{"alpha", "tube"}`` (α = √(g γ/(2λ)), tube = α·|d̄|₂, d̄ the corner of
-    the (θ̃, w) box; θ̃ over the estimation error)."""
+    disturbances, ``{"alpha", "mu", "tube"}`` (α = √(g γ/(2λ)), μ = γ the channel's gain,
+    tube = α·|d̄|₂, d̄ the corner of the (θ̃, w) box; θ̃ over the estimation error)."""
     spec = metric.spec
     out = {}
     wbar2 = sum(b * b for b in spec.disturbances.values())
@@ -186,9 +186,9 @@ def tubes(metric) -> dict:
             out[name] = {"certified": False, "why": how}
             continue
         rec = {"certified": True, "gain": g, "how": how}
-        if spec.q:
+        if spec.q:  # μ in the anchor's convention (V̇ ≤ −2λV + μ|d|²) is γ
             alpha = math.sqrt(g * metric.gamma / (2.0 * metric.lam))
-            rec.update(alpha=alpha, tube=alpha * math.sqrt(dbar2))
+            rec.update(alpha=alpha, mu=metric.gamma, tube=alpha * math.sqrt(dbar2))
         out[name] = rec
     return out
 
