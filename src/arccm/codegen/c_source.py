@@ -429,26 +429,14 @@ int arccm_f_D(const double *x, double *f, double *D);
 
 
 def _tube_defines(metric) -> str:
-    """The certified tubes (docs/math.md §4b) as constants: per output z (an identifier, so
-    safe in a macro name) ARCCM_GAIN_Z with |c_z^T (x - x_d)| <= sqrt(gain * E) for the energy
-    E arccm_control returns, and with disturbances ARCCM_ALPHA_Z and the steady ARCCM_TUBE_Z;
-    the states' gains as ARCCM_STATE_GAINS (n values)."""
-    rec = metric.record
-    lines = [
-        "/* certified tubes (docs/math.md sec. 4b): |c^T (x - x_d)| <= sqrt(gain * E), E the",
-        " * energy arccm_control returns; with disturbances, from E(0) = 0: |z - z_d| <= tube */",
-    ]
-    gains = rec.get("state_gains") or {}
-    values = [float(gains.get(st, metric.w_hi)) for st in metric.spec.states]
-    lines.append(f"#define ARCCM_STATE_GAINS {{{', '.join(repr(v) for v in values)}}}")
-    for name, t in (rec.get("tubes") or {}).items():
-        if not (t.get("certified") and name.isascii() and name.isidentifier()):
-            continue
-        key = name  # case kept: two outputs differing in case stay two macros
-        lines.append(f"#define ARCCM_GAIN_{key} {float(t['gain'])!r}")
-        if "tube" in t:
-            lines.append(f"#define ARCCM_ALPHA_{key} {float(t['alpha'])!r}")
-            lines.append(f"#define ARCCM_TUBE_{key} {float(t['tube'])!r}")
+    """ARCCM_STATE_GAINS and, per output z, ARCCM_GAIN_z, ARCCM_ALPHA_z, ARCCM_TUBE_z (§4b)."""
+    rec, states = metric.record, metric.spec.states
+    gains = [repr(float((rec.get("state_gains") or {}).get(s, metric.w_hi))) for s in states]
+    lines = [f"#define ARCCM_STATE_GAINS {{{', '.join(gains)}}} /* |x_i - x_d,i| <= sqrt(g E) */"]
+    for name, t in (rec.get("tubes") or {}).items():  # |z - z_d| <= sqrt(gain E), <= tube
+        safe = name.isascii() and name.isidentifier()  # a C name as it stands
+        keys = [k for k in ("gain", "alpha", "tube") if k in t and safe]
+        lines += [f"#define ARCCM_{k.upper()}_{name} {float(t[k])!r}" for k in keys]
     return "\n".join(lines)
 
 

@@ -1,4 +1,4 @@
-"""Certified output tubes (docs/math.md, "Tubes").
+"""Certified output tubes (docs/math.md §4b).
 
 For an output z = C x (a row, or a channel of k rows), Cauchy–Schwarz in the metric along the
 geodesic γ from x_d to x gives
@@ -6,10 +6,10 @@ geodesic γ from x_d to x gives
     |C(x − x_d)| ≤ ∫₀¹ ‖C W(γ)^{1/2}‖ · √(γ_sᵀ M γ_s) ds ≤ √(g · E),   g ≥ max λ_max(C W_θ(x) Cᵀ),
 
 with g certified by SOS (min g with g I − C W Cᵀ ⪰ 0 on X × Θ, Gram matrices checked as every
-certificate is). So every energy bound EB(t) is a tube √(g_c·EB(t)) per output. With
+certificate is). So every energy bound EB(t) is a tube √(g·EB(t)) per output. With
 disturbances, EB1 reads Ė ≤ −2λE + γ|w|² (no adaptation), so from E(0) = 0 the energy stays
-below γ w̄²/(2λ) and the peak gain from w to z is α_c = √(g_c γ / (2λ)): the steady tube is
-α_c·w̄, w̄ = |w̄|₂ the corner of the disturbance box (with parameters too, |θ̃|² adds to |w|²).
+below γ w̄²/(2λ) and the peak gain from w to z is α = √(g γ / (2λ)): the steady tube is
+α·w̄, w̄ = |w̄|₂ the corner of the disturbance box (with parameters too, |θ̃|² adds to |w|²).
 An output with inputs, z = C x + D_z u, has z − z_d = ∫ (C W + D_z Y) η ds under the geodesic
 feedback, so its gain bounds λ_max((CW + D_zY) W⁻¹ (CW + D_zY)ᵀ) (:func:`input_gain`).
 """
@@ -23,7 +23,7 @@ import numpy as np
 import sympy
 
 from ..sos import SOSProgram
-from ..sos.poly import PolyMatrix, from_sympy
+from ..sos.poly import NotPolynomialError, PolyMatrix, from_sympy
 
 #: the SOS margin of a gain, relative to its a-priori bound w_hi·|c|²
 GAIN_MARGIN = 1e-6
@@ -101,13 +101,21 @@ def input_gain(metric, C, Dz) -> tuple[float | None, str]:
         sympy.expand
     )
     lifted = {}
-    for node in sorted(R.atoms(sympy.Function), key=str):
+    for node in sorted(R.atoms(sympy.Function), key=lambda e: -len(str(e))):  # outer first
+        if not R.has(node):
+            continue  # inside a term lifted already
         name = f"lift{len(lifted)}"
-        lifted[name] = intervals.bound(node, box)
+        try:
+            lifted[name] = intervals.bound(node, box)
+        except ValueError as exc:
+            return None, f"a term of Y has no interval bound ({exc})"
         R = R.xreplace({node: sympy.Symbol(name)})
     variables = spec.states + list(spec.parameters) + list(lifted)
     box.update(lifted)
-    P_R = from_sympy(R, variables)
+    try:
+        P_R = from_sympy(R, variables)
+    except NotPolynomialError as exc:
+        return None, f"Y is not polynomial once its functions are lifted ({exc})"
     P_W = PolyMatrix.from_terms(
         np.hstack([metric.exps, np.zeros((len(metric.exps), len(lifted)), dtype=np.int64)]),
         metric.coefficients,

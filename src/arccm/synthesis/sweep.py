@@ -35,13 +35,13 @@ COLUMNS = (
     "condition_bound",
     "rho_bar",
     "tube",
-    "output_tube",
-    "output_tubes",
     "matched_damping",
     "verified",
     "seconds",
     "metric",
     "message",
+    "output_tube",  # the largest certified output tube (with disturbances and outputs)
+    "output_tubes",
 )
 
 
