@@ -329,3 +329,9 @@ def test_the_papers_example_with_a_disturbance_combines_both_channels():
     for run in out.runs.values():
         assert run.ok and run.tube_ratio <= 1.0
         assert run.bound_ratio(run.EB2) <= 1.0 and run.bound_ratio(run.EB3) <= 1.0
+
+
+def test_the_number_of_outputs_is_limited(monkeypatch):
+    monkeypatch.setenv("ARCCM_LIMIT_OUTPUTS", "2")
+    with pytest.raises(SpecError, match="ARCCM_LIMIT_OUTPUTS"):
+        _system()  # three outputs

@@ -54,6 +54,8 @@ LIMITS = {
         Limit("metric_monomials", 20_000, "the number of monomials of W in a metric file"),
         Limit("states", 64, "the number of states"),
         Limit("parameters", 64, "the number of parameters"),
+        Limit("disturbances", 64, "the number of disturbances"),
+        Limit("outputs", 64, "the number of outputs (each is an SOS program of its own)"),
         Limit("w_degree", 12, "[metric] degree of W in the states"),
         Limit("parameter_degree", 8, "[metric] parameter_degree of W"),
         Limit("multiplier_degree", 16, "[synthesis] multiplier_degree"),

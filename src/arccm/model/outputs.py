@@ -31,8 +31,8 @@ def read_disturbances(raw, source) -> dict[str, float]:
                 f"{k} = {v!r}: give the bound of |{k}| as a positive number, e.g. {k} = 1.0",
             )
         out[k] = float(v)
-    if len(out) > limit("parameters"):
-        raise SpecError(source, "disturbances", exceeded("parameters", len(out)))
+    if len(out) > limit("disturbances"):
+        raise SpecError(source, "disturbances", exceeded("disturbances", len(out)))
     return out
 
 
@@ -43,6 +43,8 @@ def read_outputs(spec, raw) -> None:
 
     if not isinstance(raw, dict):
         raise SpecError(spec.source, "outputs", 'must be a table of name = "expression"')
+    if len(raw) > limit("outputs"):
+        raise SpecError(spec.source, "outputs", exceeded("outputs", len(raw)))
     x, u = sympy.symbols(spec.states), sympy.symbols(spec.inputs)
     for name, value in raw.items():
         check_identifier(name, spec.source, "outputs")
