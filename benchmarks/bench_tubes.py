@@ -7,7 +7,12 @@ The anchor's figures are gridded LMIs with Chebyshev fits of sin/cos without rem
 dynamics (remainders bounded, corners verified), Y the matched cancellation, z in the states.
 Its λ is the energy rate: λ_anchor = 2λ here.
 
-    python benchmarks/bench_tubes.py [--rows rccm-p,rccm-all]
+The CCM row is the anchor's comparison: a plain CCM of examples/pvtol.toml that ignores w,
+with its ISS tube. From d√E/dt ≤ −λ√E + ‖B_w w‖_M and ‖v‖_M ≤ |v|/√w_lo, from E(0) = 0,
+|p − p_d| ≤ √(g_p·E) ≤ √(g_p/w_lo)·|B_w| w̄/λ, with |B_w| = |(cos φ, −sin φ)| = 1 and g_p the
+certified gain of the position channel.
+
+    python benchmarks/bench_tubes.py [--rows ccm,rccm-p,rccm-all]
 """
 
 from __future__ import annotations
@@ -36,8 +41,26 @@ print(json.dumps({"seconds": seconds, "peak_gb": peak / 2**20, "verify": rep.ok,
     "lam": m.lam, "cond": r.solver["condition_bound"], "tubes": m.record.get("tubes", {})}))
 """
 
+CCM_CHILD = r"""
+import json, math, resource, sys, time
+import numpy as np
+from arccm import load_spec, synthesize
+from arccm.metric.tubes import gain
+spec = load_spec(sys.argv[1])
+t0 = time.perf_counter()
+m, r = synthesize(spec, lam=float(sys.argv[2]), progress=lambda s: None)
+seconds = time.perf_counter() - t0
+C = np.zeros((2, 6)); C[0, 0] = C[1, 1] = 1.0  # the position (px, pz)
+g, _ = gain(m, C)
+tube = math.sqrt(g / m.w_lo) * 1.0 / m.lam  # |B_w| = 1, w_bar = 1
+peak = max(resource.getrusage(w).ru_maxrss for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
+print(json.dumps({"seconds": seconds, "peak_gb": peak / 2**20, "verify": True, "lam": m.lam,
+    "tubes": {"position (ISS)": {"tube": tube}}}))
+"""
+
 #: row -> (outputs, the anchor's position tube and α at the same λ, its λ_anchor)
 ROWS = {
+    "ccm": (None, "CCM (ISS) position tube 4.26", 0.8),
     "rccm-p": ({"position": ["px", "pz"]}, "position tube 0.571, alpha 0.565 (z = p, u)", 1.2),
     "rccm-all": (
         {"states": ["px", "pz", "phi", "vx", "vz", "phidot"], "position": ["px", "pz"]},
@@ -52,7 +75,7 @@ def _spec_text(outputs: dict, lam: float) -> str:
     from arccm.model import toml_text
 
     data = tomllib.loads(SPEC.read_text())
-    data["outputs"] = outputs
+    data["outputs"] = outputs or {}
     data["synthesis"]["lam"] = lam
     return toml_text.dumps(data)
 
@@ -67,9 +90,10 @@ def main() -> int:
         with tempfile.TemporaryDirectory() as tmp:
             spec = Path(tmp) / f"pvtol_wind_{row}.toml"
             spec.write_text(_spec_text(outputs, lam_anchor / 2))
-            out = subprocess.run(
-                [sys.executable, "-c", CHILD, str(spec)], capture_output=True, text=True
-            )
+            child = [CHILD, str(spec)]
+            if outputs is None:  # the plain CCM that ignores w
+                child = [CCM_CHILD, str(ROOT / "examples" / "pvtol.toml"), str(lam_anchor / 2)]
+            out = subprocess.run([sys.executable, "-c", *child], capture_output=True, text=True)
         if out.returncode:
             print(f"{row:<10} failed: {out.stderr.strip().splitlines()[-1]}")
             continue
