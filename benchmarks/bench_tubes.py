@@ -44,7 +44,7 @@ print(json.dumps({"seconds": seconds, "peak_gb": peak / 2**20, "verify": rep.ok,
 CCM_CHILD = r"""
 import json, math, resource, sys, time
 import numpy as np
-from arccm import load_spec, synthesize
+from arccm import load_spec, synthesize, verify
 from arccm.metric.tubes import gain
 spec = load_spec(sys.argv[1])
 t0 = time.perf_counter()
@@ -54,7 +54,8 @@ C = np.zeros((2, 6)); C[0, 0] = C[1, 1] = 1.0  # the position (px, pz)
 g, _ = gain(m, C)
 tube = math.sqrt(g / m.w_lo) * 1.0 / m.lam  # |B_w| = 1, w_bar = 1
 peak = max(resource.getrusage(w).ru_maxrss for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
-print(json.dumps({"seconds": seconds, "peak_gb": peak / 2**20, "verify": True, "lam": m.lam,
+print(json.dumps({"seconds": seconds, "peak_gb": peak / 2**20, "lam": m.lam,
+    "verify": verify(m, samples=100_000).ok,
     "tubes": {"position (ISS)": {"tube": tube}}}))
 """
 
