@@ -93,8 +93,7 @@ def test_the_robust_condition_holds_off_the_grid_with_our_own_dynamics(robust):
         for w in (-W_BAR, 0.0, W_BAR):
             worst = max(worst, np.linalg.eigvalsh(_own_c1(robust, x, w)).max())
     assert worst < 0
-    # and the disturbance channel is what the certificate pays for: without β B_w B_wᵀ the
-    # condition has room to spare, with a β 10x larger it fails somewhere
+    # the disturbance channel is not slack: with β 10× larger (in C1 and in Y) it fails
     robust.beta *= 10
     try:
         assert (
