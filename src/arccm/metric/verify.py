@@ -273,7 +273,8 @@ class _Checker:
         DDt = metric.beta * D @ np.swapaxes(D, 1, 2)
         common = 2 * metric.lam * W + DDt
         if not weak:  # strong C2: C1 with the feedback's B Y; weak: its B⊥ form (below)
-            BY = dyn.B @ metric.Y(x, th).reshape(N, metric.m, n)
+            Y = metric.Y(x, th).reshape(N, metric.m, n)
+            BY = dyn.B @ Y
             common = common + BY + np.swapaxes(BY, 1, 2)
         perp = np.ix_(U, U) if weak else (slice(None), slice(None))
         for name, theta_dyn, w_dyn in (("C1", th, None), ("C1-R", vth, w)):
@@ -306,10 +307,10 @@ class _Checker:
             "bounds", np.maximum(_max_eig(metric.w_lo * I - W), _max_eig(W - metric.w_hi * I))
         )
         if self.gains and pd.any():  # (λ_max(R W⁻¹ Rᵀ) − g)/g, R = CW + DY (docs/math.md §4b)
-            Y = metric.Y(x[pd], th[pd]).reshape(-1, metric.m, n) if not weak else None
+            Yp = Y[pd] if not weak else None  # Y of the C1 check above
             worst = np.full(int(pd.sum()), -np.inf)
             for C, Dz, g in self.gains:
-                R = C[None] @ W[pd] + (Dz[None] @ Y if Y is not None else 0.0)
+                R = C[None] @ W[pd] + (Dz[None] @ Yp if Yp is not None else 0.0)
                 G = R @ np.linalg.solve(W[pd], np.swapaxes(R, 1, 2))
                 worst = np.maximum(worst, (_max_eig(G) - g) / g)
             self._record("gains", worst)

@@ -410,24 +410,19 @@ def _extract(spec: SystemSpec) -> None:
                     f"factor {B[i, j]}; arccm needs a constant input matrix B",
                 )
     spec.f, spec.D, spec.B, spec.Bw = f, D, B, Bw
-    for j, name in enumerate(spec.inputs):
-        if all(B[i, j] == 0 for i in range(spec.n)):
-            raise SpecError(
-                spec.source,
-                "inputs",
-                f"'{name}' appears in no right-hand side; remove it from inputs or use it",
-            )
+    for field_, names, M, fix in (
+        ("inputs", spec.inputs, B, "remove it from inputs or use it"),
+        ("disturbances", list(spec.disturbances), Bw, "remove it or add it to [dynamics]"),
+    ):
+        for j, name in enumerate(names):
+            if all(M[i, j] == 0 for i in range(spec.n)):
+                raise SpecError(
+                    spec.source, field_, f"'{name}' appears in no right-hand side; {fix}"
+                )
     for j, t in enumerate(spec.parameters):
         if all(D[i, j] == 0 for i in range(spec.n)):
             spec.warnings.append(
                 f"{spec.source}: [parameters] {t} appears in no right-hand side; it has no effect"
-            )
-    for j, t in enumerate(spec.disturbances):
-        if all(Bw[i, j] == 0 for i in range(spec.n)):
-            raise SpecError(
-                spec.source,
-                "disturbances",
-                f"'{t}' appears in no right-hand side; remove it or add it to [dynamics]",
             )
     _check_finite_on_domain(spec, f, sympy.Matrix.hstack(D, Bw))
     try:
