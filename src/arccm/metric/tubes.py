@@ -24,6 +24,7 @@ import sympy
 
 from ..sos import SOSProgram
 from ..sos.poly import NotPolynomialError, PolyMatrix, from_sympy
+from .conditions import c1_terms
 
 #: the SOS margin of a gain, relative to its a-priori bound w_hi·|c|²
 GAIN_MARGIN = 1e-6
@@ -84,13 +85,11 @@ def input_gain(metric, C, Dz) -> tuple[float | None, str]:
     W = _symbolic_W(metric, list(x) + list(th))
     F = spec.drift(th)
     A = F.jacobian(sympy.Matrix(x))
-    Q = A * W + W * A.T + 2 * metric.lam * W
-    for k, xk in enumerate(x):
-        Q -= W.diff(xk) * F[k]
-    if spec.p or spec.q:
-        D = sympy.Matrix.hstack(spec.D, spec.Bw)
-        Q += metric.beta * D * D.T
-    R_rows = metric.actuated
+    D = sympy.Matrix.hstack(spec.D, spec.Bw)
+    dW_F = sum((W.diff(xk) * F[k] for k, xk in enumerate(x)), sympy.zeros(spec.n, spec.n))
+    DDt = metric.beta * D * D.T if spec.p or spec.q else None
+    Q = c1_terms(W, A * W, dW_F, metric.lam, DDt)  # the same terms Y cancels online
+    R_rows = metric.actuated  # then Y as ContractionMetric.y_from_terms builds it
     Z = Q.extract(R_rows, list(range(spec.n)))
     for i, r in enumerate(R_rows):
         for r2 in R_rows:
