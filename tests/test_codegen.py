@@ -14,7 +14,9 @@ import subprocess
 import numpy as np
 import pytest
 
+import arccm
 from arccm import load_metric, parse_spec, simulate, synthesize
+from arccm.codegen import c_source
 from arccm.codegen.compiled import CompiledController, compiler, export_c, supported_controller
 from arccm.online.controller import make_controller
 from arccm.simulation.simulate import packaged_metric_path
@@ -118,6 +120,25 @@ def test_the_exported_files_compile_strictly_and_depend_on_nothing(tmp_path, pat
 def test_W_and_u_agree_with_the_python_controller(path, points):
     worst_W, worst_u = _compare(load_metric(path), points)
     assert worst_W <= 1e-12 and worst_u <= 1e-6, (worst_W, worst_u)
+
+
+def test_a_polynomial_Y_is_exported_and_agrees():
+    """[metric] feedback = "polynomial": the C evaluates the file's Y (POLY_Y), no cancellation."""
+    spec = arccm.System(
+        "poly",
+        ["x1", "x2"],
+        ["u"],
+        dynamics={"x1": "-x1 + x2 + 0.3*sin(x1)", "x2": "-x1**3 + 0.5*cos(x1) + u"},
+        domain={"x1": (-2, 2), "x2": (-2, 2)},
+        metric={"degree": 2, "feedback": "polynomial"},
+        synthesis={"lam": 0.5, "w_hi": 10.0},
+    )
+    metric, _ = synthesize(spec, verbose=False)
+    assert metric.Y_terms is not None
+    _, source = c_source.generate(metric, "geodesic")
+    assert "#define POLY_Y 1" in source and "double Y_COEF[" in source
+    assert "double BR_INV[" not in source
+    assert max(_compare(metric, 200)) <= 1e-6
 
 
 def test_the_min_norm_law_and_the_change_of_coordinates_agree(transformed_metric):

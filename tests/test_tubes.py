@@ -263,10 +263,13 @@ def test_a_sweep_row_reports_the_output_tubes_and_picks_the_smallest():
     assert best(rows)["output_tube"] == min(r["output_tube"] for r in rows)
 
 
-def test_an_output_with_an_input_gets_a_certified_gain_through_Y():
-    """z = x1 + 0.1 u: its gain bounds λ_max(R W⁻¹ Rᵀ), R = c W + d Y, on the box (sampled
+def test_an_output_with_an_input_gets_a_certified_gain_through_the_cancelling_Y():
+    """z = x1 + 0.1 u with the matched cancellation's Y (lifted terms): its gain bounds λ_max(R W⁻¹ Rᵀ), R = c W + d Y, on the box (sampled
     with the metric's own Y at random points and the corners) and is tight there."""
-    metric, _ = arccm.synthesize(_system(outputs={"zu": "x1 + 0.1*u"}), verbose=False)
+    spec = _system(
+        outputs={"zu": "x1 + 0.1*u"}, metric={"degree": 2, "feedback": "matched_cancellation"}
+    )
+    metric, _ = arccm.synthesize(spec, verbose=False)
     tube = metric.record["tubes"]["zu"]
     assert tube["certified"] and "vertices" in tube["how"]
     rng = np.random.default_rng(5)

@@ -24,6 +24,7 @@ from ..model.scenario import TIME
 from ..online.geodesic import GeodesicSolver
 from ..online.reference import SpecReference
 from ..version import __version__
+from .c_tables import array, controller_tables, geodesic_tables, metric_tables, tube_defines
 
 POOL = 8  # contexts arccm_new can hand out at once (ARCCM_POOL, overridable when compiling)
 #: arccm_control's status bits (0: the geodesic converged)
@@ -54,21 +55,6 @@ def c_comment(text: str, limit: int = 72) -> str:
     ``*/``, newline or backslash can end the comment), cut to ``limit`` characters."""
     clean = "".join(c if c in _C_SAFE else "_" for c in str(text))
     return clean if len(clean) <= limit else clean[: limit - 3] + "..."
-
-
-def _number(v) -> str:
-    """A finite double as C source (repr round-trips exactly)."""
-    v = float(v)
-    if not np.isfinite(v):
-        raise ArccmError(f"a number of the metric is not finite ({v}); the file is corrupted")
-    return repr(v)
-
-
-def _array(name: str, values, ctype: str = "double") -> str:
-    flat = np.asarray(values, dtype=float if ctype == "double" else int).ravel()
-    size = max(flat.size, 1)
-    body = ", ".join(_number(v) if ctype == "double" else str(int(v)) for v in flat) or "0"
-    return f"static const {ctype} {name}[{size}] = {{{body}}};"
 
 
 def _state_names(spec) -> dict:
@@ -214,17 +200,17 @@ def _reference(spec) -> str:
         f"#define R_Z {len(ref.integ)}",
         f"#define R_SOLVED {len(ref.solved)}",
         f"#define R_TERMS {len(flat)}",
-        _array("R_PRE_IDX", ref.pre or [0], "int"),
-        _array("R_GIVEN_IDX", ref.given or [0], "int"),
-        _array("R_Z_IDX", ref.integ or [0], "int"),
+        array("R_PRE_IDX", ref.pre or [0], "int"),
+        array("R_GIVEN_IDX", ref.given or [0], "int"),
+        array("R_Z_IDX", ref.integ or [0], "int"),
     ]
     if ref.solved:
         tables += [
-            _array("R_SOLVED_IDX", ref.solved, "int"),
-            _array("R_ROW_IDX", ref.solved_rows, "int"),  # the solved rows, as states
-            _array("R_ROW_PRE", [ref.pre.index(r) for r in ref.solved_rows], "int"),
+            array("R_SOLVED_IDX", ref.solved, "int"),
+            array("R_ROW_IDX", ref.solved_rows, "int"),  # the solved rows, as states
+            array("R_ROW_PRE", [ref.pre.index(r) for r in ref.solved_rows], "int"),
             # the inverse of B's block at (solved rows, solved inputs)
-            _array("R_SOLVE", ref.solve_matrix),
+            array("R_SOLVE", ref.solve_matrix),
         ]
     terms = _c_body(flat, [f"v[{k}]" for k in range(len(flat))], names)
     rhs = _c_body(ref.rhs_rows, [f"dz[{k}]" for k in range(len(ref.integ))], names)
@@ -243,79 +229,6 @@ def _reference(spec) -> str:
             "}",
         ]
     )
-
-
-def _metric_tables(metric) -> str:
-    """W's monomials and coefficients, grouped for the frozen evaluation at one θ."""
-    n, p = metric.n, metric.p
-    exps = np.asarray(metric.exps)
-    x_exps, index = np.unique(exps[:, :n], axis=0, return_inverse=True)
-    used = [j for j in range(n) if x_exps[:, j].any()]
-    upper = metric.coefficients[:, *np.triu_indices(n)]  # W is symmetric: its upper triangles
-    lines = [
-        f"#define T_TERMS {len(exps)}",
-        f"#define TX_TERMS {len(x_exps)}",
-        f"#define MAXDEG {int(exps.max()) if exps.size else 0}",
-        _array("W_COEF", upper),
-        _array("TH_EXP", exps[:, n:] if p else np.zeros((len(exps), 1)), "int"),
-        _array("X_EXP", x_exps, "int"),
-        _array("TERM_X", index.ravel(), "int"),
-        f"#define NUSED {len(used)}",
-        _array("USED", used or [0], "int"),  # the states W depends on
-    ]
-    # per x-monomial, the entries of the upper triangle some coefficient reaches (CSR); the
-    # evaluation skips the others when most are never reached (measured: with 54 % reached the
-    # dense loop is 10-20 % faster, with 15 % reached the sparse one 18 %)
-    reach = [
-        np.flatnonzero(np.abs(upper[index.ravel() == t]).sum(axis=0)) for t in range(len(x_exps))
-    ]
-    ptr = np.cumsum([0] + [len(r) for r in reach])
-    sparse = ptr[-1] < 0.35 * len(x_exps) * upper.shape[1]
-    lines.append(f"#define SPARSE_W {int(sparse)}")
-    if sparse:
-        lines += [_array("REACH_PTR", ptr, "int"), _array("REACH", np.concatenate(reach), "int")]
-    return "\n".join(lines)
-
-
-def _geodesic_tables(solver: GeodesicSolver) -> str:
-    return "\n".join(
-        [
-            f"#define DEG {solver.N}",
-            f"#define QN {solver.w.size}",
-            f"#define NZC {solver.Z.shape[1]}",
-            _array("WQ", solver.w),
-            _array("CHV", solver.cheb_values),
-            _array("CHS", solver.cheb_slopes),
-            _array("VZ", solver.values_Z),
-            _array("SZ", solver.slopes_Z),
-            _array("ZM", solver.Z),
-        ]
-    )
-
-
-def _controller_tables(metric, controller: str) -> str:
-    spec = metric.spec
-    coords = spec.coordinates
-    lines = [
-        f"#define LAM {metric.lam!r}",
-        f"#define BETA {metric.beta!r}",
-        f"#define DAMPING {metric.matched_damping!r}",
-        f"#define MIN_NORM {1 if controller == 'min-norm' else 0}",
-        f"#define HAS_Y {0 if metric.c2 == 'weak' else 1}",
-        f"#define TRANSFORM {0 if coords is None else 1}",
-        _array("BMAT", metric.dynamics.B),
-    ]
-    if metric.c2 != "weak":  # Y exists (strong C2): the geodesic feedback
-        lines += [_array("ACT", metric.actuated, "int"), _array("BR_INV", metric._B_R_inv)]
-    if coords is not None:
-        lines += [_array("TMAT", coords.T), _array("TINVT", coords.T_inv.T)]
-    lines += [
-        _array("X_LO", [spec.domain[s][0] for s in spec.states]),
-        _array("X_HI", [spec.domain[s][1] for s in spec.states]),
-        _array("TH_LO", [spec.parameters[t][0] for t in spec.parameters] or [0.0]),
-        _array("TH_HI", [spec.parameters[t][1] for t in spec.parameters] or [0.0]),
-    ]
-    return "\n".join(lines)
 
 
 def header(metric, controller: str, solver: GeodesicSolver, source_text: str, pair: str) -> str:
@@ -370,7 +283,7 @@ def header(metric, controller: str, solver: GeodesicSolver, source_text: str, pa
 #ifndef ARCCM_POOL
 #define ARCCM_POOL {POOL}
 #endif
-{_tube_defines(metric)}
+{tube_defines(metric)}
 
 /* the status the functions return: 0 when all is well (for arccm_control: the geodesic
  * converged), else an OR of these bits. On ARCCM_NOT_FINITE and ARCCM_BAD_ARGUMENT,
@@ -426,18 +339,6 @@ int arccm_f_D(const double *x, double *f, double *D);
 {_reference_header(spec)}
 #endif
 """
-
-
-def _tube_defines(metric) -> str:
-    """ARCCM_STATE_GAINS and, per output z, ARCCM_GAIN_z, ARCCM_ALPHA_z, ARCCM_TUBE_z (§4b)."""
-    rec, states = metric.record, metric.spec.states
-    gains = [repr(float((rec.get("state_gains") or {}).get(s, metric.w_hi))) for s in states]
-    lines = [f"#define ARCCM_STATE_GAINS {{{', '.join(gains)}}} /* |x_i - x_d,i| <= sqrt(g E) */"]
-    for name, t in (rec.get("tubes") or {}).items():  # |z - z_d| <= sqrt(gain E), <= tube
-        safe = name.isascii() and name.isidentifier()  # a C name as it stands
-        keys = [k for k in ("gain", "alpha", "tube") if k in t and safe]
-        lines += [f"#define ARCCM_{k.upper()}_{name} {float(t[k])!r}" for k in keys]
-    return "\n".join(lines)
 
 
 def _reference_header(spec) -> str:
@@ -499,9 +400,9 @@ def source(metric, controller: str, solver: GeodesicSolver) -> str:
         f"#define TOL {solver.tol!r}",
         f"#define MAX_ITER {solver.max_iter}",
         f"#define COLD_ITER {solver.cold_iter}",
-        _metric_tables(metric),
-        _geodesic_tables(solver),
-        _controller_tables(metric, controller),
+        metric_tables(metric),
+        geodesic_tables(solver),
+        controller_tables(metric, controller),
         "",
         _dynamics(metric.spec),
         _drift(metric.spec),

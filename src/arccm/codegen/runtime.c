@@ -356,6 +356,22 @@ static int first_variation(const double *C, const double *coef, const double *x,
 }
 
 #if HAS_Y
+#if POLY_Y
+/* sum_q w_q Y(gamma_q) m_q with the file's polynomial Y = sum_t (x, theta)^e_t C_t */
+static void feedback(const nodes_t *nd, const double *th, double *k) {
+    for (int j = 0; j < M; j++) k[j] = 0.0;
+    for (int q = 0; q < QN; q++) {
+        const double *x = nd->pts[q];
+        for (int t = 0; t < Y_TERMS; t++) {
+            const int *e = Y_EXP + t * (N + P);
+            double w = WQ[q];
+            for (int j = 0; j < N; j++) w *= ipow(x[j], e[j]);
+            for (int j = 0; j < P; j++) w *= ipow(th[j], e[N + j]);
+            for (int r = 0; r < M; r++) k[r] += w * dot(Y_COEF + (t * M + r) * N, nd->m[q], N);
+        }
+    }
+}
+#else
 /* C (rows x cols) = A (rows x inner) B, or A B^T when bt (B then cols x inner) */
 static void matmul(const double *A, const double *B, int rows, int inner, int cols, int bt,
                    double *C) {
@@ -412,6 +428,7 @@ static void feedback(const nodes_t *nd, const double *th, double *k) {
         for (int r = 0; r < M; r++) k[r] += WQ[q] * dot(Y + r * N, nd->m[q], N);
     }
 }
+#endif
 #endif
 
 static int outside(const double *x, const double *lo, const double *hi, int n) {

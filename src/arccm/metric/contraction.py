@@ -52,6 +52,9 @@ class ContractionMetric:
         The condition certified: C1-R or the paper's C1.
     matched_damping : float
         c of Y's matched rows (C1's matched block is −cI).
+    feedback : (exps, coefficients), optional
+        A polynomial Y_θ(x) = Σ_t (x, θ)^{exps_t} coefficients_t, (T, m, n) ([metric]
+        feedback = "polynomial"); None: Y is the matched cancellation.
     record : dict, optional
         The synthesis record (written to the file).
     """
@@ -69,6 +72,7 @@ class ContractionMetric:
         mode="paper",
         matched_damping=1.0,
         record: dict | None = None,
+        feedback=None,
     ):
         self.spec = spec
         self.dynamics = Dynamics(spec)
@@ -78,6 +82,11 @@ class ContractionMetric:
         self.w_lo, self.w_hi = float(w_lo), float(w_hi)
         self.mode = mode
         self.matched_damping = float(matched_damping)
+        self.Y_terms = (
+            None
+            if feedback is None
+            else (np.asarray(feedback[0], dtype=np.int64), np.asarray(feedback[1], dtype=float))
+        )
         self.record = dict(record or {})
         n = spec.n
         self.n, self.m, self.p = n, spec.m, spec.p
@@ -340,8 +349,9 @@ class ContractionMetric:
         dW_F = np.einsum("nk,nkij->nij", F, dW)
         return c1_terms(W, A @ W, dW_F, self.lam, DDt, lambda X: np.swapaxes(X, 1, 2))
 
-    def Y(self, x, theta):
-        """Controller matrix Y_θ(x) (m, n) or (N, m, n), including the cancellation terms.
+    def Y(self, x, theta, W=None, dW=None):
+        """Controller matrix Y_θ(x) (m, n) or (N, m, n): the file's polynomial, or the matched
+        cancellation of :meth:`c1_terms`.
 
         Parameters
         ----------
@@ -349,11 +359,15 @@ class ContractionMetric:
             One state or a batch.
         theta : array_like, shape (p,) or (N, p)
             The full parameter vector(s), in the spec's order.
+        W, dW : ndarray, optional
+            W and ∂W/∂x at these points when already known (the cancellation uses them).
         """
-        x_arr = np.asarray(x, dtype=float)
-        single = x_arr.ndim == 1
-        Q = self.c1_terms(x, theta)
-        Y = self.y_from_terms(Q)
+        single = np.asarray(x, dtype=float).ndim == 1
+        if self.Y_terms is not None:
+            pts, _ = self._points(x, theta)
+            Y = np.einsum("nt,tij->nij", monomial_values(pts, self.Y_terms[0]), self.Y_terms[1])
+        else:
+            Y = self.y_from_terms(self.c1_terms(x, theta, W, dW))
         return Y[0] if single else Y
 
     def y_from_terms(self, Q):

@@ -33,10 +33,11 @@ CONVENTIONS = {
     "C3": "-mu W <= dW/dtheta_i <= mu W for each metric parameter",
     "bounds": "w_lo I <= W <= w_hi I",
     "gamma": "gamma = alpha^2 = 1/beta",
-    "Y": "Y = -B_R^{-1} (Z + c/2 [0 I]) with Z the actuated rows R of the C1 terms at theta_hat, "
-    "(R,R) block halved (c = Y.matched_damping); B_R = rows R of B, invertible; with "
-    "Y.coordinates (B acting on more than m rows) this holds in z = T x, Q_z = T Q T^T, and "
-    "Y = Y_z T^-T; W is stored in x",
+    "Y": "Y.form matched_cancellation: Y = -B_R^{-1} (Z + c/2 [0 I]) with Z the actuated rows R "
+    "of the C1 terms at theta_hat, (R,R) block halved (c = Y.matched_damping); B_R = rows R of "
+    "B, invertible; with Y.coordinates (B acting on more than m rows) this holds in z = T x, "
+    "Q_z = T Q T^T, and Y = Y_z T^-T; W is stored in x. Y.form polynomial: Y = sum_t "
+    "(x, theta)^monomials_t coefficients_t (m x n each)",
     "dW_dx": "dW_dx[..., k, i, j] = dW_ij / dx_k",
 }
 REQUIRED = (
@@ -53,7 +54,8 @@ REQUIRED = (
     "w_hi",
 )
 MAX_EXPONENT = 64
-Y_FORMS = ("matched_cancellation", "none")  # "none": weak C2, no Y (the min-norm feedback)
+#: "none": weak C2, no Y (the min-norm feedback); "polynomial": [metric] feedback = "polynomial"
+Y_FORMS = ("matched_cancellation", "polynomial", "none")
 
 
 def to_dict(metric) -> dict:
@@ -70,8 +72,16 @@ def to_dict(metric) -> dict:
         Y={"form": "none", "why": "weak C2: the min-norm feedback (no Y)"}
         if metric.c2 == "weak"
         else {
-            "form": "matched_cancellation",
+            "form": "matched_cancellation" if metric.Y_terms is None else "polynomial",
             "matched_damping": metric.matched_damping,
+            **(
+                {}
+                if metric.Y_terms is None
+                else {
+                    "monomials": metric.Y_terms[0].tolist(),
+                    "coefficients": metric.Y_terms[1].tolist(),
+                }
+            ),
             "coordinates": metric.spec.coordinates.record(metric.spec.states)
             if metric.spec.coordinates is not None
             else {
@@ -151,7 +161,7 @@ def read(data: dict, source: str = "metric"):
         raise MetricFileError(f"{source}: 'variables' does not match the embedded spec")
     if data["mode"] not in MODES.names():
         raise MetricFileError(f"{source}: mode {data['mode']!r} is not one of {MODES.names()}")
-    c = _read_Y(data.get("Y"), spec, source)
+    c, feedback = _read_Y(data.get("Y"), spec, source)
     err = data.get("estimation_error", {})
     if not (
         isinstance(err, dict)
@@ -162,22 +172,23 @@ def read(data: dict, source: str = "metric"):
             f"{source}: estimation_error must map parameters of the spec to numbers > 0"
         )
     record = {k: v for k, v in data.items() if k not in ("W", "Y")}
-    fields = dict(mode=data["mode"], matched_damping=float(c), record=record, **scalars)
+    fields = dict(mode=data["mode"], matched_damping=c, record=record, feedback=feedback, **scalars)
     return spec, exps, coef, fields, _digest_problem(data)
 
 
-def _read_Y(Y, spec, source: str) -> float:
-    """The Y record: a form this arccm evaluates, matching the spec's C2, with its matched
-    damping c (returned) and the change of coordinates the spec's B needs."""
+def _read_Y(Y, spec, source: str) -> tuple[float, tuple | None]:
+    """The Y record: a form this arccm evaluates, matching the spec's C2 and feedback, with its
+    matched damping c, its polynomial's (exponents, coefficients) or None, and the change of
+    coordinates the spec's B needs."""
     if not isinstance(Y, dict) or Y.get("form") not in Y_FORMS:
         form = Y.get("form") if isinstance(Y, dict) else Y
         raise MetricFileError(
             f"{source}: Y form {form!r} is not one this arccm evaluates {list(Y_FORMS)}"
         )
-    if (Y["form"] == "none") != (spec.metric.c2 == "weak"):
+    if Y["form"] != spec.feedback:
         raise MetricFileError(
-            f"{source}: Y form {Y['form']!r} does not match the embedded spec's C2 "
-            f"({spec.metric.c2}); the file is not one arccm wrote"
+            f"{source}: Y form {Y['form']!r} does not match the embedded spec's C2 and feedback "
+            f"({spec.feedback}); the file is not one arccm wrote"
         )
     c = Y.get("matched_damping", 1.0 if Y["form"] == "none" else None)
     if not (
@@ -186,7 +197,32 @@ def _read_Y(Y, spec, source: str) -> float:
         raise MetricFileError(f"{source}: Y.matched_damping must be a number >= 0, got {c!r}")
     if Y["form"] != "none":
         _check_coordinates(Y.get("coordinates"), spec.coordinates, source)
-    return float(c)
+    if Y["form"] != "polynomial":
+        return float(c), None
+    try:
+        raw = np.array(Y["monomials"], dtype=float)
+        coef = np.array(Y["coefficients"], dtype=float)
+        if not (np.all(np.isfinite(raw)) and np.all(raw == np.round(raw))):
+            raise ValueError("Y monomials must be whole numbers")
+        if raw.size and (raw.min() < 0 or raw.max() > MAX_EXPONENT):
+            raise ValueError(f"Y exponents must lie in [0, {MAX_EXPONENT}]")
+    except (KeyError, TypeError, ValueError, OverflowError) as exc:
+        raise MetricFileError(f"{source}: malformed Y ({exc})") from None
+    exps = raw.astype(np.int64)
+    if (
+        exps.ndim != 2
+        or exps.shape[1] != spec.n + spec.p
+        or coef.shape
+        != (
+            len(exps),
+            spec.m,
+            spec.n,
+        )
+    ):
+        raise MetricFileError(f"{source}: Y monomials/coefficients do not match the embedded spec")
+    if len(exps) > limit("metric_monomials") or not np.all(np.isfinite(coef)):
+        raise MetricFileError(f"{source}: Y has too many terms or non-finite coefficients")
+    return float(c), (exps, coef)
 
 
 def digest(data: dict) -> str:

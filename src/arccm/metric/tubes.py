@@ -71,55 +71,34 @@ MAX_VERTEX_VARIABLES = 8
 def input_gain(metric, C, Dz) -> tuple[float | None, str]:
     """(g, how): a certified g ≥ max λ_max(R W⁻¹ Rᵀ) over X × Θ, R = C W + D_z Y, so that
     |z − z_d| ≤ √(g·E) for the geodesic feedback (z − z_d = ∫₀¹ R η ds, η = M γ_s): SOS of
-    [g I, R; Rᵀ, W] ⪰ 0, Y the file's matched cancellation at θ̂ (w = 0). Each non-polynomial
-    term of Y becomes a variable of its own on its interval bound (sound, if looser); the
-    variables the matrix is affine in go to their box's vertices (exact). (None, why) when
-    the metric has no Y (weak C2) or a change of input coordinates."""
-    from ..model import intervals
-
+    [g I, R; Rᵀ, W] ⪰ 0. A polynomial Y is the file's; the matched cancellation at θ̂ (w = 0)
+    has each non-polynomial term lifted to a variable of its own on its interval bound (sound,
+    if looser). The variables the matrix is affine in go to their box's vertices (exact).
+    (None, why) when the metric has no Y (weak C2) or a change of input coordinates."""
     spec = metric.spec
     if metric.c2 == "weak" or spec.coordinates is not None:
         return None, "an input tube needs the geodesic feedback's Y in the spec's coordinates"
-    x, th = spec.symbols
     box = {**spec.domain, **spec.parameters}
-    W = _symbolic_W(metric, list(x) + list(th))
-    F = spec.drift(th)
-    A = F.jacobian(sympy.Matrix(x))
-    D = sympy.Matrix.hstack(spec.D, spec.Bw)
-    dW_F = sum((W.diff(xk) * F[k] for k, xk in enumerate(x)), sympy.zeros(spec.n, spec.n))
-    DDt = metric.beta * D * D.T if spec.p or spec.q else None
-    Q = c1_terms(W, A * W, dW_F, metric.lam, DDt)  # the same terms Y cancels online
-    R_rows = metric.actuated  # then Y as ContractionMetric.y_from_terms builds it
-    Z = Q.extract(R_rows, list(range(spec.n)))
-    for i, r in enumerate(R_rows):
-        for r2 in R_rows:
-            Z[i, r2] = Z[i, r2] / 2
-        Z[i, r] += metric.matched_damping / 2
-    Y = -sympy.Matrix(metric._B_R_inv) * Z
-    R = (sympy.Matrix(np.atleast_2d(C)) * W + sympy.Matrix(np.atleast_2d(Dz)) * Y).applyfunc(
-        sympy.expand
-    )
     lifted = {}
-    for node in sorted(R.atoms(sympy.Function), key=lambda e: -len(str(e))):  # outer first
-        if not R.has(node):
-            continue  # inside a term lifted already
-        name = f"lift{len(lifted)}"
-        try:
-            lifted[name] = intervals.bound(node, box)
-        except ValueError as exc:
-            return None, f"a term of Y has no interval bound ({exc})"
-        R = R.xreplace({node: sympy.Symbol(name)})
+    if metric.Y_terms is None:
+        R, lifted = _cancellation_R(metric, C, Dz, box)
+        if R is None:
+            return None, lifted  # why
     variables = spec.states + list(spec.parameters) + list(lifted)
     box.update(lifted)
-    try:
-        P_R = from_sympy(R, variables)
-    except NotPolynomialError as exc:
-        return None, f"Y is not polynomial once its functions are lifted ({exc})"
-    P_W = PolyMatrix.from_terms(
-        np.hstack([metric.exps, np.zeros((len(metric.exps), len(lifted)), dtype=np.int64)]),
-        metric.coefficients,
-        variables,
-    )
+    zeros = np.zeros((len(metric.exps), len(lifted)), dtype=np.int64)
+    P_W = PolyMatrix.from_terms(np.hstack([metric.exps, zeros]), metric.coefficients, variables)
+    if metric.Y_terms is not None:
+        P_Y = PolyMatrix.from_terms(*metric.Y_terms, variables)
+        P_R = (
+            PolyMatrix.constant(np.atleast_2d(C), variables) @ P_W
+            + PolyMatrix.constant(np.atleast_2d(Dz), variables) @ P_Y
+        )
+    else:
+        try:
+            P_R = from_sympy(R, variables)
+        except NotPolynomialError as exc:
+            return None, f"Y is not polynomial once its functions are lifted ({exc})"
     k = P_R.shape[0]
     prog = SOSProgram(variables)
     g = prog.new_scalar()
@@ -152,10 +131,50 @@ def input_gain(metric, C, Dz) -> tuple[float | None, str]:
     if not all(c["certified"] for c in certs):
         return None, "its SOS certificate does not check"
     worst = max(c["deficit"] for c in certs)
+    where = f", {len(cons)} vertices of {affine}" if affine else ""
+    lifts = f", {len(lifted)} non-polynomial terms of Y on their intervals" if lifted else ""
     return float(res.scalar(g)), (
-        f"SOS: [g I, C W + D Y; (C W + D Y)^T, W] >= 0 on X x Theta, {len(cons)} vertices of "
-        f"{affine}, {len(lifted)} non-polynomial terms on their intervals (deficit {worst:.1e})"
+        f"SOS: [g I, C W + D Y; (C W + D Y)^T, W] >= 0 on X x Theta{where}{lifts} "
+        f"(deficit {worst:.1e})"
     )
+
+
+def _cancellation_R(metric, C, Dz, box):
+    """(R, lifted): R = C W + D_z Y with Y the matched cancellation at θ̂ (w = 0), built as
+    :meth:`ContractionMetric.y_from_terms` does, each non-polynomial term replaced by a symbol
+    ``lifted[name]`` = its interval bound on the box; (None, why) without one."""
+    from ..model import intervals
+
+    spec = metric.spec
+    x, th = spec.symbols
+    W = _symbolic_W(metric, list(x) + list(th))
+    F = spec.drift(th)
+    A = F.jacobian(sympy.Matrix(x))
+    D = sympy.Matrix.hstack(spec.D, spec.Bw)
+    dW_F = sum((W.diff(xk) * F[k] for k, xk in enumerate(x)), sympy.zeros(spec.n, spec.n))
+    DDt = metric.beta * D * D.T if spec.p or spec.q else None
+    Q = c1_terms(W, A * W, dW_F, metric.lam, DDt)  # the same terms Y cancels online
+    R_rows = metric.actuated
+    Z = Q.extract(R_rows, list(range(spec.n)))
+    for i, r in enumerate(R_rows):
+        for r2 in R_rows:
+            Z[i, r2] = Z[i, r2] / 2
+        Z[i, r] += metric.matched_damping / 2
+    Y = -sympy.Matrix(np.linalg.inv(metric.dynamics.B[R_rows, :])) * Z
+    R = (sympy.Matrix(np.atleast_2d(C)) * W + sympy.Matrix(np.atleast_2d(Dz)) * Y).applyfunc(
+        sympy.expand
+    )
+    lifted = {}
+    for node in sorted(R.atoms(sympy.Function), key=lambda e: -len(str(e))):  # outer first
+        if not R.has(node):
+            continue  # inside a term lifted already
+        name = f"lift{len(lifted)}"
+        try:
+            lifted[name] = intervals.bound(node, box)
+        except ValueError as exc:
+            return None, f"a term of Y has no interval bound ({exc})"
+        R = R.xreplace({node: sympy.Symbol(name)})
+    return R, lifted
 
 
 def _sampled_input_gain(metric, C, Dz, samples: int = 2000) -> float:

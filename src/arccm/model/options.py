@@ -36,7 +36,7 @@ def _integer(v) -> bool:
     return isinstance(v, int) and not isinstance(v, bool) and v >= 0
 
 
-def _read_rate(k, v, spec=None):
+def read_rate(k, v, spec=None):
     if is_number(v) and v > 0:
         return float(v)
     if (
@@ -166,7 +166,7 @@ def _read_estimator_options(k, v, spec=None):
 
 #: kind -> (what the docs call it, reader(name, value, spec) -> value or ValueError)
 KINDS = {
-    "rate": ("number > 0 or [low, high]", _read_rate),
+    "rate": ("number > 0 or [low, high]", read_rate),
     "parameter names": ("list of parameter names", _read_names("parameter")),
     "state names": ("list of state names", _read_names("state")),
     "bounds": ("table name = number > 0", _read_bounds),
@@ -203,6 +203,21 @@ class MetricOptions:
         "weak (only W's unactuated block; C1 in the B_perp form; plain CCMs, min-norm feedback)",
         "choice",
         choices=("strong", "weak"),
+    )
+    feedback: str | None = option(
+        None,
+        "Y's form (strong C2): matched_cancellation (Y cancels C1's actuated rows online) or "
+        "polynomial (Y a decision polynomial in W's variables, the anchor's RCCM form; the "
+        "input tube is then part of the objective). Default: polynomial when an [outputs] "
+        "channel contains an input, else matched_cancellation",
+        "choice",
+        choices=("matched_cancellation", "polynomial"),
+    )
+    feedback_degree: int | None = option(
+        None,
+        'degree of Y with feedback = "polynomial" in W\'s states (default: degree)',
+        "integer",
+        limit="w_degree",
     )
     parameters_as: str = option(
         "continuous",
@@ -424,97 +439,3 @@ def describe(cls) -> list[dict]:
         default = f.default_factory() if callable(f.default_factory) else f.default
         rows.append({"name": f.name, "kind": kind, "default": default, "help": meta["help"]})
     return rows
-
-
-def check_options(spec) -> None:
-    """What needs the whole spec: option values naming its states and parameters, ranges,
-    and combinations that cannot work."""
-    _check_metric_names(spec)
-    for t in spec.synthesis.estimation_error or {}:
-        if t not in spec.parameters:
-            raise SpecError(
-                spec.source,
-                "synthesis",
-                f"estimation_error names '{t}', which is not a declared parameter "
-                f"{list(spec.parameters)}",
-            )
-    if spec.metric.grid < 2 and spec.metric_parameters:
-        raise SpecError(
-            spec.source, "metric", "grid must be at least 2 points per metric parameter"
-        )
-    syn = spec.synthesis
-    if isinstance(syn.lam, list) and isinstance(syn.mu, list) and syn.adaptation_rate is None:
-        raise SpecError(
-            spec.source,
-            "synthesis",
-            "searching both lam and mu maximises 2*lam - mu*r; give adaptation_rate = r",
-        )
-    if not 0 < syn.w_lo < syn.w_hi:
-        raise SpecError(spec.source, "synthesis", "need 0 < w_lo < w_hi")
-    if spec.metric.surrogate_tolerance is not None and not spec.metric.surrogate_tolerance > 0:
-        raise SpecError(spec.source, "metric", "surrogate_tolerance must be > 0")
-    for name in ("gamma_min", "margin"):
-        if not getattr(syn, name) > 0:
-            raise SpecError(spec.source, "synthesis", f"{name} must be > 0")
-    if syn.mode == "rigorous" and not syn.max_damping > 0:
-        raise SpecError(spec.source, "synthesis", "max_damping must be > 0")
-
-
-def _check_metric_names(spec) -> None:
-    """[metric] parameters and states name declared ones; C2's form allows the states."""
-    for t in spec.metric.parameters or []:
-        if t not in spec.parameters:
-            raise SpecError(
-                spec.source, "metric", f"parameters names '{t}', which is not a declared parameter"
-            )
-    weak = spec.metric.c2 == "weak"
-    for st in spec.metric.states or []:
-        if st not in spec.states:
-            raise SpecError(
-                spec.source, "metric", f"states names '{st}', which is not a declared state"
-            )
-        if spec.states.index(st) in spec.actuated and not weak:
-            raise SpecError(
-                spec.source,
-                "metric",
-                f"states names '{st}', an actuated state: under C2 in its strong form (the "
-                f"default) W depends only on the unactuated states "
-                f'{[spec.states[i] for i in spec.unactuated]}; c2 = "weak" lets W\'s actuated '
-                "rows and columns depend on it (plain CCMs, the min-norm controller)",
-            )
-    if weak and spec.p:
-        raise SpecError(
-            spec.source,
-            "metric",
-            'c2 = "weak" is for plain CCMs (no [parameters]): the aRCCM certificate C1-R and '
-            "its feedback need C2 in its strong form; remove c2 or the parameters",
-        )
-    if weak and spec.coordinates is not None:
-        raise SpecError(
-            spec.source,
-            "metric",
-            'c2 = "weak" needs B to act on m rows directly (one input per actuated state); '
-            "this B acts on more rows",
-        )
-
-
-def check_rates(lam, mu, adaptation_rate, source: str) -> None:
-    """λ and μ given as overrides: a number > 0 or [low, high] with 0 < low < high."""
-    for name, v in (("lam", lam), ("mu", mu)):
-        if v is None:
-            continue
-        try:
-            _read_rate(name, v)
-        except ValueError:
-            raise SpecError(
-                source,
-                "synthesis",
-                f"{name} = {v!r} must be a number > 0 or [low, high] with 0 < low < high",
-            ) from None
-    if isinstance(lam, list) and isinstance(mu, list) and adaptation_rate is None:
-        raise SpecError(
-            source,
-            "synthesis",
-            "searching both lam and mu maximises 2*lam - mu*r; give adaptation_rate = r "
-            "(or --adaptation-rate R)",
-        )

@@ -23,7 +23,8 @@ from ..limits import exceeded, limit, read_bounded
 from . import toml_text
 from .coordinates import Coordinates
 from .expressions import CONSTANTS, FUNCTIONS, ExpressionError, parse
-from .options import MetricOptions, SynthesisOptions, check_options, is_number, read_options
+from .option_checks import check_options
+from .options import MetricOptions, SynthesisOptions, is_number, read_options
 from .outputs import read_disturbances, read_outputs
 from .surrogates import find as find_surrogates
 
@@ -164,6 +165,16 @@ class SystemSpec:
             One per parameter.
         """
         return self.D * sympy.Matrix(list(theta)) if self.p else sympy.zeros(self.n, 1)
+
+    @property
+    def feedback(self) -> str:
+        """Y's form: "none" (weak C2), "polynomial" or "matched_cancellation" ([metric]
+        feedback; by default polynomial when an output contains an input and it can be)."""
+        if self.metric.c2 == "weak":
+            return "none"
+        can = self.synthesis.mode == "rigorous" and self.coordinates is None
+        inputs = can and any(d.any() for _, d in self.output_matrices.values())
+        return self.metric.feedback or ("polynomial" if inputs else "matched_cancellation")
 
     @property
     def metric_parameters(self) -> list[str]:

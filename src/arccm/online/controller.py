@@ -62,8 +62,7 @@ class ArccmController:
         theta_hat : array_like, shape (p,)
             The current estimate θ̂.
         """
-        Q = self.metric.c1_terms(geo.points, theta_hat, W=geo.W, dW=geo.dW)
-        Y = self.metric.y_from_terms(Q)
+        Y = self.metric.Y(geo.points, theta_hat, W=geo.W, dW=geo.dW)
         return np.einsum("q,qmn,qn->m", geo.weights, Y, geo.m)
 
     def __call__(self, x, x_d, u_d, theta_hat) -> tuple[np.ndarray, Geodesic]:

@@ -45,6 +45,7 @@ class Program:
     objective: str  # "gamma" (max β), "condition" (min w_hi, w_lo fixed) or "tube" (min α)
     margins: dict  # ε of each kind of constraint ("bounds", "C1", "C3")
     alpha: PolyMatrix | None = None  # α ≥ 1/β and C W Cᵀ ⪯ 2λα I per output ("tube")
+    Y: PolyMatrix | None = None  # the feedback's Y with [metric] feedback = "polynomial"
 
 
 class Parameters:
@@ -131,6 +132,10 @@ class Formulation:
             else mx[:1] * 0
         )
         self.W_monomials = (mx[:, None, :] + mp[None, :, :]).reshape(-1, len(self.vars))
+        self.polynomial_Y = spec.feedback == "polynomial"
+        if self.polynomial_Y:  # Y(x_W, θ_metric) of its own degree, as W's variables
+            my = monomials(len(self.vars), m.feedback_degree or m.degree, only=w_states)
+            self.Y_monomials = (my[:, None, :] + mp[None, :, :]).reshape(-1, len(self.vars))
         x, th = spec.symbols
         F = spec.drift(th)
         self.F_U, self.A_U = self.drift_and_jacobian(F.extract(self.U, [0]))
@@ -138,6 +143,11 @@ class Formulation:
         D_aug = sympy.Matrix.hstack(spec.D, spec.Bw) if spec.q else spec.D
         DU = D_aug.extract(self.U, list(range(D_aug.shape[1]))) if D_aug.shape[1] else None
         self.DDt = self.outer_bound(DU) if DU is not None and any(DU) else None
+        if self.polynomial_Y:  # C1's actuated rows stay: f, A and D Dᵀ in every row
+            self.F_all, self.A_all = self.drift_and_jacobian(F)
+            self.DDt_all = self.outer_bound(D_aug) if D_aug.shape[1] and any(D_aug) else None
+            if self.DDt_all is not None:  # one bound of D Dᵀ for the whole matrix
+                self.DDt = self.DDt_all[self.U, self.U]
         #: the states' boxes the conditions are SOS in: the unactuated states (and, with weak
         #: C2, the actuated states W depends on)
         boxed = sorted(set(self.U) | set(w_states))
@@ -152,11 +162,10 @@ class Formulation:
 
     def surrogate_sources(self) -> list:
         """The expressions whose non-polynomial terms get surrogates: the unactuated rows of f,
-        of D (θ·g(x) terms) and of B_w."""
+        of D (θ·g(x) terms) and of B_w; every row with a polynomial Y (nothing is cancelled)."""
         D = sympy.Matrix.hstack(self.spec.D, self.spec.Bw) if self.spec.q else self.spec.D
-        return [self.spec.f[i] for i in self.U] + [
-            D[i, j] for i in self.U for j in range(D.shape[1])
-        ]
+        rows = range(self.spec.n) if self.spec.feedback == "polynomial" else self.U
+        return [self.spec.f[i] for i in rows] + [D[i, j] for i in rows for j in range(D.shape[1])]
 
     def outer_bound(self, D: sympy.Matrix) -> PolyMatrix:
         """A polynomial upper bound of D Dᵀ (in the Loewner order) for every admissible
@@ -207,6 +216,18 @@ class Formulation:
         if self.DDt is not None:
             matrices.append((self.DDt, U, U))
         return vectors, matrices
+
+    def new_feedback(self, prog) -> PolyMatrix:
+        """Y = B_R⁻¹ Y_v with Y_v = B_R Y the decision polynomial (m × n): in the inputs
+        v = B_R u the actuated rows transform like states, so Y_v keeps the invariant entries
+        of the sign group as W does (Y_v(σ∘x) = σ_R Y_v(x) σ)."""
+        R, every = self.R, list(range(self.spec.n))
+        invariant = symmetry.mask(
+            self.Y_monomials, self.generators, R, every, self.vars, self.spec.states
+        )
+        Yv = self.unit(prog.new_poly(self.Y_monomials, (len(R), self.spec.n), mask=invariant))
+        B_R = np.array(self.spec.B, dtype=float)[R, :]
+        return PolyMatrix.constant(np.linalg.inv(B_R), self.vars) @ Yv
 
     def unit(self, poly: PolyMatrix) -> PolyMatrix:
         """A decision polynomial written in the unit-box variables s = (v − c)/r of the
@@ -268,9 +289,11 @@ class Formulation:
         return c1_terms(W[U, U], A_U.subs(point) @ W[:, U], dW_F, lam, DDt)
 
     # ---- the interface ------------------------------------------------------------------
-    def c1_conditions(self, W, point, lam, beta, damping) -> list[tuple[str, PolyMatrix, list]]:
+    def c1_conditions(
+        self, W, point, lam, beta, damping, Y=None
+    ) -> list[tuple[str, PolyMatrix, list]]:
         """(name, C, rows) with C(v) ⪯ 0 to certify at θ = ``point`` (empty: continuous);
-        ``rows`` are the states of C's rows."""
+        ``rows`` are the states of C's rows; ``Y`` the polynomial feedback, if any."""
         raise NotImplementedError
 
     def new_damping(self, prog: SOSProgram, opts):
@@ -341,15 +364,15 @@ class Formulation:
         return name
 
     def tube_outputs(self) -> dict:
-        """``{output: C_z}``: the outputs in the states alone (D_z = 0), as rows in the
-        coordinates of the formulation (C_z = C T⁻¹ when z = T x), whose C W Cᵀ the "tube"
-        objective bounds."""
+        """``{output: (C_z, D_z)}`` whose tube the "tube" objective bounds, C_z in the
+        coordinates of the formulation (C T⁻¹ when z = T x): the outputs in the states alone,
+        and those with inputs too when Y is a decision polynomial."""
         spec = self.spec
         T = spec.transformed_by
         return {
-            name: (C if T is None else C @ T.T_inv)
+            name: (C if T is None else C @ T.T_inv, d)
             for name, (C, d) in spec.output_matrices.items()
-            if not np.any(d)
+            if self.polynomial_Y or not np.any(d)
         }
 
     def program(self, lam: float, mu: float, opts, progress=None, bound=None) -> Program:
@@ -373,6 +396,7 @@ class Formulation:
             prog.new_poly(self.W_monomials, (spec.n, spec.n), symmetric=True, mask=invariant)
         )
         objective = self.objective_name(opts)
+        Y = self.new_feedback(prog) if self.polynomial_Y else None
         # β = 1/γ whenever there are parameters: the D δθ term of EB1 needs it in every row
         # (Y cancels its actuated rows with the same β); None only for a plain CCM
         beta = prog.new_scalar() if self.spec.p or self.spec.q else None
@@ -396,7 +420,8 @@ class Formulation:
         for g, point in enumerate(points):
             at = f"@{g}" if len(points) > 1 else ""
             Wg = W.subs(point)
-            for name, C, rows in self.c1_conditions(Wg, point, lam, beta, damping):
+            Yg = Y.subs(point) if Y is not None else None
+            for name, C, rows in self.c1_conditions(Wg, point, lam, beta, damping, Yg):
                 uncertainty.impose(self, prog, C, rows, box, f"{name}{at}", eps, md)
             eb = margins["bounds"]
             # P ⪰ εI as −P ⪯ −εI: W affine in θ is then checked at Θ's vertices, in x alone
@@ -424,27 +449,34 @@ class Formulation:
                 name="beta<=1/gamma_min",
                 auxiliary=True,
             )
-        program = Program(prog, W, beta, damping, w_hi, objective, margins)
+        program = Program(prog, W, beta, damping, w_hi, objective, margins, Y=Y)
         if objective == "tube":
-            program.alpha = self.tube_constraints(prog, W, beta, lam, box)
+            program.alpha = self.tube_constraints(prog, W, beta, lam, box, Y)
         self.set_objective(program, bound)
         return program
 
-    def tube_constraints(self, prog, W, beta, lam, box) -> PolyMatrix:
-        """α with α ≥ 1/β (as [α 1; 1 β] ⪰ 0) and C W Cᵀ ⪯ 2λα I on X × Θ for every output
-        in the states, so |z − z_d|² ≤ λ_max(CWCᵀ)·γw̄²/(2λ) ≤ α²w̄² (docs/math.md §4b; w_hi
-        stays fixed, it bounds the gain). Auxiliary: the file's tubes are certified afterwards
-        with W fixed (:mod:`arccm.metric.tubes`)."""
+    def tube_constraints(self, prog, W, beta, lam, box, Y=None) -> PolyMatrix:
+        """α with α ≥ 1/β (as [α 1; 1 β] ⪰ 0) and R W⁻¹ Rᵀ ⪯ 2λα I on X × Θ for every output
+        of :meth:`tube_outputs`, R = C W + D_z Y (C W Cᵀ ⪯ 2λα I without inputs; with them the
+        Schur form [2λα I, R; Rᵀ, W] ⪰ 0), so |z − z_d|² ≤ λ_max(RW⁻¹Rᵀ)·γw̄²/(2λ) ≤ α²w̄²
+        (docs/math.md §4b; w_hi stays fixed, it bounds the gain). Auxiliary: the file's tubes
+        are certified afterwards with W, Y fixed (:mod:`arccm.metric.tubes`)."""
         alpha = prog.new_scalar()
         one = PolyMatrix.constant(1.0, self.vars)
         prog.add_sos(
             PolyMatrix.block([[alpha, one], [one, beta]]), name="alpha>=1/beta", auxiliary=True
         )
-        for name, C in self.tube_outputs().items():
+        for name, (C, Dz) in self.tube_outputs().items():
             cc = PolyMatrix.constant(np.atleast_2d(C), self.vars)
             k = cc.shape[0]
+            bound = 2.0 * lam * alpha * PolyMatrix.constant(np.eye(k), self.vars)
+            if np.any(Dz):
+                R = cc @ W + PolyMatrix.constant(np.atleast_2d(Dz), self.vars) @ Y
+                P = PolyMatrix.block([[bound, R], [R.T, W]])
+            else:
+                P = bound - cc @ W @ cc.T
             prog.add_sos(
-                2.0 * lam * alpha * PolyMatrix.constant(np.eye(k), self.vars) - cc @ W @ cc.T,
+                P,
                 domain=box,
                 name=f"tube:{name}",
                 multiplier_degree=self.spec.synthesis.multiplier_degree,

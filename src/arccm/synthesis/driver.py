@@ -13,7 +13,8 @@ from ..errors import ArccmError, SynthesisFailed, printable
 from ..limits import check as check_limit
 from ..metric import tubes
 from ..metric.contraction import ContractionMetric
-from ..model.options import PARAMETERS_AS, check_rates
+from ..model.option_checks import check_rates
+from ..model.options import PARAMETERS_AS
 from ..model.spec import SystemSpec
 from ..progress import bar, lines
 from ..registry import MODES, SOLVERS
@@ -399,6 +400,12 @@ def _metric(spec, form, program, res, verdict, result: SynthesisResult) -> Contr
     if spec.coordinates is not None:  # W_x(x) = T⁻¹ W_z(T x) T⁻ᵀ
         exps, coef = spec.coordinates.metric_to_x(exps, coef, spec.n, spec.p)
     w_lo, w_hi = result.solver["certified_bounds"].values()
+    feedback = None
+    if program.Y is not None:  # spec.coordinates is None here (option_checks)
+        Yn = res.value(program.Y)
+        ycoef = Yn.coefficients()
+        ykeep = np.abs(ycoef).max(axis=(1, 2)) > 0
+        feedback = (Yn.exps[ykeep][:, : spec.n + spec.p], ycoef[ykeep])
     return ContractionMetric(
         spec,
         exps,
@@ -410,6 +417,7 @@ def _metric(spec, form, program, res, verdict, result: SynthesisResult) -> Contr
         w_hi=w_hi,
         mode=form.mode,
         matched_damping=verdict.damping,
+        feedback=feedback,
         record={
             "degrees": {
                 "W_states": spec.metric.degree,
@@ -470,6 +478,7 @@ def _result(
             "iterations": res.output.iterations,
             "objective": program.objective,
             "objective_beta": verdict.beta,
+            **({} if program.alpha is None else {"objective_alpha": res.scalar(program.alpha)}),
             "condition_bound": bounds[1] / bounds[0],
             "certified_bounds": {"w_lo": bounds[0], "w_hi": bounds[1]},
             "imposed_bounds": {"w_lo": spec.synthesis.w_lo, "w_hi": verdict.w_hi},

@@ -32,6 +32,7 @@ import numpy as np
 import sympy
 
 from ..errors import ArccmError
+from ..metric.conditions import c1_terms
 from ..sos.poly import NotPolynomialError, PolyMatrix
 from .base import Formulation, Parameters
 
@@ -89,6 +90,8 @@ class RigorousFormulation(Formulation):
         return super().surrogate_sources() + [D[i, j] for i in self.R for j in range(D.shape[1])]
 
     def new_damping(self, prog, opts):
+        if self.polynomial_Y:
+            return 0.0  # nothing is cancelled: no matched block
         if not self.sweep and not self.spec.q:
             return float(opts.matched_damping)  # no parameters: C1-R = C1 = diag(Q_UU, −c)
         c = prog.new_scalar()
@@ -100,10 +103,10 @@ class RigorousFormulation(Formulation):
         )
         return c
 
-    def c1_conditions(self, W, point, lam, beta, damping):
+    def c1_conditions(self, W, point, lam, beta, damping, Y=None):
         U, R = self.U, self.R
         T = self.unmatched_block(W, self.Av_U, self.Fv_U, point, lam, beta)
-        if (not self.sweep and not self.spec.q) or self.spec.metric.c2 == "weak":
+        if Y is None and ((not self.sweep and not self.spec.q) or self.spec.metric.c2 == "weak"):
             return [("C1-R", T, U)]  # weak C2: the B_perp form is the UU block
         dA = self.dA.subs(point)
         WR = W[R, :]
@@ -111,17 +114,39 @@ class RigorousFormulation(Formulation):
         for k, j in enumerate(U):
             Delta = Delta - self.Dd_U[k].subs(point) * W.diff(self.vars[j])[R, :]
         cI = damping * PolyMatrix.constant(np.eye(len(R)), self.vars)
+        if Y is not None:  # rows R: Q_R(θ̂) + Δ_R + He(B Y)_R, nothing cancelled (c = 0)
+            Delta = Delta + self.feedback_rows(W, Y, point, lam, beta)
         C = PolyMatrix.block([[T, Delta[:, U].T], [Delta[:, U], Delta[:, R] - cI]])
         return [("C1-R", C, U + R)]
 
+    def feedback_rows(self, W, Y, point, lam, beta) -> PolyMatrix:
+        """Rows R of −∂_F W + He(A W + B Y) + 2λW + β D Dᵀ at θ̂ (w = 0): with a polynomial Y
+        the actuated rows of C1 are kept, not cancelled (W depends on x_U only: ∂_F W sums
+        over U)."""
+        point = dict(point)
+        dW_F = sum(
+            (self.F_all[j].subs(point) * W.diff(self.vars[j]) for j in self.U),
+            PolyMatrix.constant(np.zeros((self.spec.n, self.spec.n)), self.vars),
+        )
+        DDt = beta * self.DDt_all if beta is not None and self.DDt_all is not None else None
+        BY = PolyMatrix.constant(np.array(self.spec.B, dtype=float), self.vars) @ Y
+        Q = c1_terms(W, self.A_all.subs(point) @ W, dW_F, lam, DDt) + BY + BY.T
+        return Q[self.R, :]
+
     def symmetry_data(self):
         """The drift and Jacobian at ϑ (unactuated rows) and the mismatch D δ with its
-        Jacobian (every row): what C1-R is built from."""
+        Jacobian (every row), and with a polynomial Y the actuated rows at θ̂: what C1-R is
+        built from."""
         n, U = self.spec.n, self.U
         vectors = list(zip(U, self.Fv_U, strict=True)) + list(zip(U, self.Dd_U, strict=True))
         matrices = [(self.Av_U, U, list(range(n))), (self.dA, list(range(n)), list(range(n)))]
         if self.DDt is not None:
             matrices.append((self.DDt, U, U))
+        if self.polynomial_Y:  # C1's actuated rows are kept: A and D Dᵀ in every row
+            every = list(range(n))
+            matrices.append((self.A_all, every, every))
+            if self.DDt_all is not None:
+                matrices.append((self.DDt_all, every, every))
         return vectors, matrices
 
     def describe_basis(self) -> str:
