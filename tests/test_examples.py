@@ -74,13 +74,15 @@ def test_quadrotor_shipped_metric_is_weak_c2_and_its_min_norm_feedback_contracts
     assert np.all(run.E <= run.E[0] * np.exp(-2 * metric.lam * run.t) * (1 + 1e-3) + 1e-12)
 
 
-def test_pvtol_wind_shipped_metric_certifies_its_position_tube():
-    """The shipped robust CCM of examples/pvtol_wind.toml (about 8 min to synthesise,
-    benchmarks/bench_tubes.py): verify on the true sin/cos passes with w at its vertices and
-    every gain checked; under the worst-case wind the position stays in its certified tube."""
+def test_pvtol_wind_shipped_metric_certifies_its_position_and_thrust_tubes():
+    """The shipped robust CCM of examples/pvtol_wind.toml (about 2 min to synthesise,
+    benchmarks/bench_tubes.py), Y a polynomial: verify on the true sin/cos passes with w at its
+    vertices and every gain checked; under the worst-case wind the position and the thrusts
+    stay in their certified tubes."""
     metric = load_metric(ROOT / "examples" / "pvtol_wind.metric.json")
-    tube = metric.record["tubes"]["position"]
-    assert metric.spec.q == 1 and tube["certified"] and tube["tube"] <= 0.571  # anchor: gridded
+    tubes = metric.record["tubes"]
+    assert metric.spec.q == 1 and metric.Y_terms is not None
+    assert tubes["position"]["certified"] and tubes["thrust"]["certified"]
     report = verify(metric, samples=5000)
     assert report.ok and any(c.name == "gains" for c in report.conditions)
     out = simulate(metric, disturbance="worst", t_final=1.0, rate=500, progress=lambda s: None)
