@@ -4,8 +4,10 @@ the synthesis time and peak memory in a fresh process, and each output's certifi
 
 The anchor's figures are gridded LMIs with Chebyshev fits of sin/cos without remainder bounds
 (not certified), with Y free and z containing u; arccm's are SOS certificates on the true
-dynamics (remainders bounded, corners verified), Y the matched cancellation, z in the states.
-Its λ is the energy rate: λ_anchor = 2λ here.
+dynamics (remainders bounded, corners verified), with the same z: an output with inputs makes
+Y a decision polynomial in W's states (degree 4 in (φ, v_x), the anchor's Y). The joint
+channel z gives the anchor's α; position and thrust are its per-channel tubes. Its λ is the
+energy rate: λ_anchor = 2λ here.
 
 The CCM row is the anchor's comparison: a plain CCM of examples/pvtol.toml that ignores w,
 with its ISS tube. From d√E/dt ≤ −λ√E + ‖B_w w‖_M and ‖v‖_M ≤ |v|/√w_lo, from E(0) = 0,
@@ -59,13 +61,19 @@ print(json.dumps({"seconds": seconds, "peak_gb": peak / 2**20, "lam": m.lam,
     "tubes": {"position (ISS)": {"tube": tube}}}))
 """
 
-#: row -> (outputs, the anchor's position tube and α at the same λ, its λ_anchor)
+THRUST = ["u1", "u2"]
+STATES = ["px", "pz", "phi", "vx", "vz", "phidot"]
+#: row -> (outputs, the anchor's figures at the same λ, its λ_anchor)
 ROWS = {
     "ccm": (None, "CCM (ISS) position tube 4.26", 0.8),
-    "rccm-p": ({"position": ["px", "pz"]}, "position tube 0.571, alpha 0.565 (z = p, u)", 1.2),
+    "rccm-p": (
+        {"z": ["px", "pz", *THRUST], "position": ["px", "pz"], "thrust": THRUST},
+        "alpha 0.565 (z = p, u), position 0.571, input 0.569",
+        1.2,
+    ),
     "rccm-all": (
-        {"states": ["px", "pz", "phi", "vx", "vz", "phidot"], "position": ["px", "pz"]},
-        "position tube 1.41, alpha 1.682 (z = x, u)",
+        {"z": [*STATES, *THRUST], "position": ["px", "pz"], "thrust": THRUST},
+        "alpha 1.68 (z = x, u), position 1.41, input 1.66",
         1.4,
     ),
 }

@@ -141,6 +141,18 @@ def test_a_polynomial_Y_is_exported_and_agrees():
     assert max(_compare(metric, 200)) <= 1e-6
 
 
+def test_the_min_norm_laws_worst_case_term_is_exported_and_agrees():
+    """With [disturbances] the C min-norm law asks Ė ≤ −2λE − β|b_w|²/4, b_w = 2B_w(x)ᵀM(x)γ_s(1),
+    as the Python one does (a weak C2 metric: min-norm is its only feedback)."""
+    from .test_tubes import _system
+
+    spec = _system(metric={"degree": 2, "c2": "weak", "states": ["x1", "x2"]}, outputs={"z": "x1"})
+    metric, _ = synthesize(spec, verbose=False)
+    _, source = c_source.generate(metric, "min-norm")
+    assert "#define QD 1" in source and "disturbance_matrix(x, Bw)" in source
+    assert max(_compare(metric, 200)) <= 1e-6
+
+
 def test_the_min_norm_law_and_the_change_of_coordinates_agree(transformed_metric):
     assert max(_compare(transformed_metric, 200)) <= 1e-6
     paper = load_metric(packaged_metric_path())

@@ -297,9 +297,7 @@ def test_verify_checks_every_gain_and_catches_one_too_small(robust):
         robust.record["tubes"]["both"]["gain"] = saved
 
 
-def test_the_min_norm_law_with_its_worst_case_term_keeps_a_weak_c2_metric_in_its_tube(tmp_path):
-    from arccm.codegen.compiled import export_c
-
+def test_the_min_norm_law_with_its_worst_case_term_keeps_a_weak_c2_metric_in_its_tube():
     spec = _system(
         metric={"degree": 2, "c2": "weak", "states": ["x1", "x2"]},
         outputs={"z": "x1"},
@@ -313,8 +311,6 @@ def test_the_min_norm_law_with_its_worst_case_term_keeps_a_weak_c2_metric_in_its
         ).runs["adaptive"]
         assert run.controller == "min-norm" and run.ok
         assert run.tube_ratio <= 1.0 and run.bound_ratio(run.EB2) <= 1.0
-    with pytest.raises(ArccmError, match="worst-case term"):
-        export_c(metric, tmp_path)
 
 
 def test_the_papers_example_with_a_disturbance_combines_both_channels():

@@ -108,7 +108,8 @@ def stack_bytes(metric, solver: GeodesicSolver, source_text: str) -> int:
         + n  # evaluate
         + 7 * n
         + 2 * n * n
-        + n * p  # first_variation
+        + n * p
+        + (n + 1) * metric.spec.q  # first_variation
         + n
         + 5 * n * n
         + n * p
@@ -153,6 +154,19 @@ def _dynamics(spec) -> str:
         "/* F = f(x) + D(x) th, A = dF/dx, D(x): the spec's true dynamics */\n"
         "static void dynamics(const double *x, const double *th, double *F, double *A, "
         "double *D) {\n    (void)th; (void)D;\n" + body + "\n}\n"
+    )
+
+
+def _disturbance_matrix(spec) -> str:
+    """B_w(x) (n×q, row-major) of ``[disturbances]``: the min-norm law's worst-case term."""
+    if not spec.q:
+        return "#define QD 0"
+    q = spec.q
+    targets = [f"Bw[{i * q + j}]" for i in range(spec.n) for j in range(q)]
+    body = _c_body(list(spec.Bw), targets, _state_names(spec))
+    return (
+        f"#define QD {q}\n/* B_w(x): the disturbances' input matrix */\n"
+        "static void disturbance_matrix(const double *x, double *Bw) {\n" + body + "\n}\n"
     )
 
 
@@ -406,6 +420,7 @@ def source(metric, controller: str, solver: GeodesicSolver) -> str:
         "",
         _dynamics(metric.spec),
         _drift(metric.spec),
+        _disturbance_matrix(metric.spec),
         _f_D(metric.spec),
         _reference(metric.spec),
         _runtime(),

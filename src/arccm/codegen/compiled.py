@@ -91,12 +91,6 @@ def _check_controller(metric, controller: str | None) -> str:
     CONTROLLERS.get(controller)
     if metric.c2 == "weak" and controller != "min-norm":
         raise ArccmError("this metric has weak C2: it supports the min-norm controller only (no Y)")
-    if metric.spec.q and controller == "min-norm":
-        raise ArccmError(
-            "the min-norm law of a metric with [disturbances] has the worst-case term "
-            "|b_w|^2/(4 gamma), which the C export does not generate yet; export the geodesic "
-            "controller (strong C2) or use the python backend"
-        )
     return controller
 
 

@@ -323,7 +323,7 @@ static int geodesic(arccm_ctx *ctx, const double *C, const double *x_d, const do
 /* Edot = a + b.k for u = u_d + k under the model at theta_hat (first_variation) */
 static int first_variation(const double *C, const double *coef, const double *x,
                            const double *x_d, const double *u_d, const double *th, double *a,
-                           double *b) {
+                           double *b, double *bw) {
     double v1[N], v0[N], W[N * N], m1[N], m0[N], F[N], A[N * N], D[N * PP], f1[N], f0[N];
     for (int i = 0; i < N; i++) {
         v1[i] = v0[i] = 0.0;
@@ -352,6 +352,16 @@ static int first_variation(const double *C, const double *coef, const double *x,
         b[j] = 0.0;
         for (int i = 0; i < N; i++) b[j] += 2.0 * BMAT[i * M + j] * m1[i];
     }
+#if QD > 0 /* b_w = 2 B_w(x)^T M(x) gamma_s(1): the disturbances' part of dE/dt */
+    double Bw[N * QD];
+    disturbance_matrix(x, Bw);
+    for (int j = 0; j < QD; j++) {
+        bw[j] = 0.0;
+        for (int i = 0; i < N; i++) bw[j] += 2.0 * Bw[i * QD + j] * m1[i];
+    }
+#else
+    (void)bw;
+#endif
     return 0;
 }
 
@@ -480,11 +490,15 @@ int arccm_control_info(arccm_ctx *ctx, const double *x, const double *x_d, const
     const double *C = ctx->C;
     freeze(theta_hat, ctx->C);
     geodesic(ctx, C, x_d, x, coef, &E, ndp, &it, &status);
-    if (first_variation(C, coef, x, x_d, u_d, theta_hat, &a, b)) status |= ARCCM_NOT_FINITE;
+    double bw[QD > 0 ? QD : 1];
+    if (first_variation(C, coef, x, x_d, u_d, theta_hat, &a, b, bw)) status |= ARCCM_NOT_FINITE;
     if (status & ARCCM_NOT_FINITE) return status; /* u = u_d */
     double bk = 0.0;
 #if MIN_NORM
     double r = -2.0 * LAM * E, bb = dot(b, b, M);
+#if QD > 0 /* the worst w: max_w (b_w^T w - gamma |w|^2) = beta |b_w|^2 / 4 */
+    r -= 0.25 * BETA * dot(bw, bw, QD);
+#endif
 #if HAS_Y
     if (P > 0) { /* never less decrease than the geodesic feedback: EB2, EB3 hold */
         feedback(ndp, theta_hat, k);
