@@ -21,7 +21,11 @@ OUT = Path(__file__).resolve().parents[1] / "docs" / "spec.md"
 STRUCTURE = [
     ("name", "string", "the system's name (printed, embedded in the metric file)"),
     ("states", "list of names", "the state names x, in order"),
-    ("inputs", "list of names", "the input names u, in order"),
+    (
+        "inputs",
+        "list of names",
+        "the input names u, in order; [] for a contraction analysis of ẋ = f(x) (no Y, no controller)",
+    ),
     ("[parameters]", "name = [low, high]", "the uncertain parameters theta and the box Theta"),
     (
         "[dynamics]",
@@ -43,7 +47,7 @@ STRUCTURE = [
         "[outputs]",
         'name = "expression"',
         "outputs z = c x + d u, linear in the states and inputs, whose tubes are certified "
-        "(the file's \"tubes\"); a list of expressions is one channel (its Euclidean norm)",
+        '(the file\'s "tubes"); a list of expressions is one channel (its Euclidean norm)',
     ),
     (
         "[reference]",

@@ -87,6 +87,11 @@ def export_c(metric, out: Path, controller: str | None = None) -> list[Path]:
 
 
 def _check_controller(metric, controller: str | None) -> str:
+    if not metric.m:
+        raise ArccmError(
+            "this metric is a contraction analysis (no inputs): it has no controller to export "
+            "or compile; simulate it on the python backend"
+        )
     controller = controller or supported_controller(metric)
     CONTROLLERS.get(controller)
     if metric.c2 == "weak" and controller != "min-norm":

@@ -390,7 +390,7 @@ class ContractionMetric:
         Z = Q[:, R, :].copy()
         Z[:, :, R] *= 0.5
         idx = np.arange(len(R))
-        Z[:, idx, np.array(R)] += 0.5 * self.matched_damping
+        Z[:, idx, np.array(R, dtype=int)] += 0.5 * self.matched_damping  # R = []: no inputs
         Y = -np.einsum("jr,nrk->njk", self._B_R_inv, Z)
         return Y if T is None else Y @ self._T_inv_T
 

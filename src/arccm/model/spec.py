@@ -352,7 +352,7 @@ def _names(data, key, source, required):
         if required:
             raise SpecError(source, key, f'missing: give a list of names, e.g. {key} = ["..."]')
         return []
-    if not isinstance(val, list) or not val:
+    if not isinstance(val, list) or (not val and key != "inputs"):
         raise SpecError(source, key, "must be a non-empty list of names")
     for nm in val:
         check_identifier(nm, source, key)

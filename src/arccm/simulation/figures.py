@@ -94,8 +94,11 @@ def ccm_energy_figure(result):
     ax.grid(True, which="both", alpha=0.25)
     ax.legend(fontsize=8, loc="lower left")
     c2 = "weak C2" if result.metric.c2 == "weak" else "CCM"
+    law = f"{c2}, {result.settings.get('controller', 'geodesic')} controller"
+    if not result.metric.m:  # two trajectories of the system itself: their distance contracts
+        law = "contraction analysis (no inputs), two trajectories"
     ax.set_title(
-        f"{c2}, {result.settings.get('controller', 'geodesic')} controller: lam = {lam:g}, "
+        f"{law}: lam = {lam:g}, "
         f"certified condition bound {result.metric.w_hi / result.metric.w_lo:.4g}",
         fontsize=9,
     )

@@ -293,12 +293,11 @@ def prepare(metric: ContractionMetric, o: RunOptions, say) -> tuple[RunSetup, di
     w_of_t = disturbance_signal(metric, o.disturbance, o.seed)
     if w_of_t is not None:
         settings["disturbance"] = o.disturbance
-        if settings["backend"] == "compiled":
-            if o.backend == "compiled":
-                raise ArccmError(
-                    "a disturbed plant runs on the python backend; use --backend python"
-                )
-            settings["backend"] = "python"
+    if settings["backend"] == "compiled" and (w_of_t is not None or not metric.m):
+        if o.backend == "compiled":
+            what = "a disturbed plant" if w_of_t is not None else "a system without inputs"
+            raise ArccmError(f"{what} runs on the python backend; use --backend python")
+        settings["backend"] = "python"
     setup = RunSetup(
         metric=metric,
         x0=x0,

@@ -245,8 +245,16 @@ RUN_FIGURES = (
         lambda r, s: r.decrease_violations(),
     ),
     Figure("max_nominal_decrease_excess", None, "{:.3g}", _decrease_excess),
-    Figure("peak_abs_u", "peak |u|", "{:.4g}", lambda r, s: float(np.max(np.abs(r.u))), True),
-    Figure("rms_u", "rms u", "{:.4g}", lambda r, s: float(np.sqrt(np.mean(r.u**2))), True),
+    Figure(
+        "peak_abs_u", "peak |u|", "{:.4g}", lambda r, s: float(np.max(np.abs(r.u), initial=0)), True
+    ),
+    Figure(
+        "rms_u",
+        "rms u",
+        "{:.4g}",
+        lambda r, s: float(np.sqrt(np.mean(r.u**2))) if r.u.size else 0.0,
+        True,
+    ),
     Figure("steps_outside_estimation_error", None, "{:d}", lambda r, s: r.outside_estimation_error),
     Figure("steps_outside_domain", None, "{:d}", lambda r, s: r.left_domain),
     Figure("geodesics_outside_domain", None, "{:d}", lambda r, s: r.geodesic_left_domain),

@@ -90,8 +90,8 @@ class RigorousFormulation(Formulation):
         return super().surrogate_sources() + [D[i, j] for i in self.R for j in range(D.shape[1])]
 
     def new_damping(self, prog, opts):
-        if self.polynomial_Y:
-            return 0.0  # nothing is cancelled: no matched block
+        if self.polynomial_Y or not self.R:
+            return 0.0  # nothing is cancelled, or no inputs: no matched block
         if not self.sweep and not self.spec.q:
             return float(opts.matched_damping)  # no parameters: C1-R = C1 = diag(Q_UU, −c)
         c = prog.new_scalar()
@@ -106,8 +106,10 @@ class RigorousFormulation(Formulation):
     def c1_conditions(self, W, point, lam, beta, damping, Y=None):
         U, R = self.U, self.R
         T = self.unmatched_block(W, self.Av_U, self.Fv_U, point, lam, beta)
-        if Y is None and ((not self.sweep and not self.spec.q) or self.spec.metric.c2 == "weak"):
-            return [("C1-R", T, U)]  # weak C2: the B_perp form is the UU block
+        if not R or (
+            Y is None and ((not self.sweep and not self.spec.q) or self.spec.metric.c2 == "weak")
+        ):  # weak C2: the B_perp form is the UU block; no inputs: the UU block is all of C1-R
+            return [("C1-R", T, U)]
         dA = self.dA.subs(point)
         WR = W[R, :]
         Delta = dA[R, :] @ W + WR @ dA.T
