@@ -90,7 +90,8 @@ def test_the_geodesic_feedback_keeps_u_in_its_tube_and_a_larger_w_leaves_it(poly
     run = arccm.simulate(poly, disturbance="worst", controllers=("adaptive",), verbose=False)
     assert run.ok and 0.5 < run.runs["adaptive"].tube_ratio <= 1.0
     big = {"w": f"{6 * W_BAR}*sin(3*t)"}
-    run = arccm.simulate(poly, disturbance=big, controllers=("adaptive",), verbose=False)
+    with pytest.warns(UserWarning, match="outside X"):  # it is pushed out of the box too
+        run = arccm.simulate(poly, disturbance=big, controllers=("adaptive",), verbose=False)
     assert run.runs["adaptive"].tube_ratio > 1.0
 
 
@@ -109,3 +110,30 @@ def test_the_file_carries_the_polynomial_and_checks_it(poly, tmp_path):
     data["Y"] = {"form": "matched_cancellation", "matched_damping": 0.0}
     with pytest.raises(MetricFileError, match="does not match the embedded spec's C2 and feedback"):
         ContractionMetric.from_dict(data)
+
+
+def test_an_arccm_with_a_polynomial_Y_keeps_its_energy_bounds_and_tubes():
+    """Parameters in both rows (a unmatched, b matched: not cancelled either) and w: C1-R
+    with the polynomial Y verifies, and adaptive and frozen runs under the worst-case w stay
+    below EB2, EB3 and inside the tubes of z and u."""
+    spec = arccm.System(
+        "adaptive_poly",
+        ["x1", "x2"],
+        ["u"],
+        parameters={"a": (0.0, 0.3), "b": (-0.5, 0.5)},
+        dynamics={"x1": "-x1 + x2 + a*x1**2 + w", "x2": "-x1**3 + b*x2 + u"},
+        domain={"x1": (-1.5, 1.5), "x2": (-1.5, 1.5)},
+        metric={"degree": 2, "feedback": "polynomial"},
+        synthesis={"lam": 0.4},
+        disturbances={"w": 0.2},
+        outputs={"z": "x1", "u": "u"},
+        reference={"x1": "0.5*sin(t)", "x2": "0.5*cos(t) + 0.5*sin(t) - 0.25*a*sin(t)**2"},
+        simulation={"t_final": 4.0, "rate": 400, "theta_true": {"a": 0.25, "b": -0.4}},
+    )
+    metric, _ = arccm.synthesize(spec, verbose=False)
+    assert metric.Y_terms is not None and metric.record["tubes"]["u"]["certified"]
+    assert arccm.verify(metric, samples=5000).ok
+    out = arccm.simulate(metric, disturbance="worst", estimator="gradient", verbose=False)
+    for run in out.runs.values():
+        assert run.ok and run.bound_ratio(run.EB2) <= 1.0 and run.bound_ratio(run.EB3) <= 1.0
+        assert 0 < run.tube_ratio <= 1.0
