@@ -24,6 +24,7 @@ from arccm import load_metric, load_spec, synthesize
 from arccm.online.controller import MinNormController, first_variation
 
 simulate_module = importlib.import_module("arccm.simulation.simulate")
+engine_module = importlib.import_module("arccm.simulation.engine")  # builds the controller
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -40,22 +41,23 @@ class NominalOnly(MinNormController):
 
 
 def run(metric, controller, t_final, rate):
-    original = simulate_module.make_controller
+    original = engine_module.make_controller
     if controller == "min-norm, nominal only":
-        simulate_module.make_controller = lambda name, m, **kw: NominalOnly(m, **kw)
+        engine_module.make_controller = lambda name, m, **kw: NominalOnly(m, **kw)
     try:
         t0 = time.perf_counter()
         result = simulate_module.simulate(
             metric,
             controller="min-norm" if controller.startswith("min-norm") else controller,
             controllers=("adaptive",),
+            backend="python",  # the same Python controllers for every row (and NominalOnly)
             t_final=t_final,
             rate=rate,
             progress=lambda s: None,
         )
         wall = time.perf_counter() - t0
     finally:
-        simulate_module.make_controller = original
+        engine_module.make_controller = original
     r = result["adaptive"]
     nominal = r.E[0] * np.exp(-2.0 * metric.lam * r.t)
     return {
