@@ -209,16 +209,8 @@ def _read_Y(Y, spec, source: str) -> tuple[float, tuple | None]:
     except (KeyError, TypeError, ValueError, OverflowError) as exc:
         raise MetricFileError(f"{source}: malformed Y ({exc})") from None
     exps = raw.astype(np.int64)
-    if (
-        exps.ndim != 2
-        or exps.shape[1] != spec.n + spec.p
-        or coef.shape
-        != (
-            len(exps),
-            spec.m,
-            spec.n,
-        )
-    ):
+    shape = (len(exps), spec.m, spec.n)
+    if exps.ndim != 2 or exps.shape[1] != spec.n + spec.p or coef.shape != shape:
         raise MetricFileError(f"{source}: Y monomials/coefficients do not match the embedded spec")
     if len(exps) > limit("metric_monomials") or not np.all(np.isfinite(coef)):
         raise MetricFileError(f"{source}: Y has too many terms or non-finite coefficients")

@@ -71,13 +71,14 @@ def _check_metric_names(spec) -> None:
             "its feedback need C2 in its strong form; remove c2 or the parameters",
         )
     if spec.metric.feedback == "polynomial" and (
-        weak or spec.synthesis.mode != "rigorous" or spec.coordinates is not None
+        weak or spec.synthesis.mode != "rigorous" or spec.coordinates is not None or not spec.m
     ):
         raise SpecError(
             spec.source,
             "metric",
-            'feedback = "polynomial" needs C2 in its strong form, mode = "rigorous" and B acting '
-            "on m rows directly (one input per actuated state); remove feedback or change those",
+            'feedback = "polynomial" needs C2 in its strong form, mode = "rigorous", inputs and '
+            "B acting on m rows directly (one input per actuated state); remove feedback or "
+            "change those",
         )
     if weak and spec.coordinates is not None:
         raise SpecError(
