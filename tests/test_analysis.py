@@ -10,7 +10,7 @@ from arccm.errors import ArccmError
 A = np.array([[-1.0, 2.0], [0.0, -3.0]])  # eigenvalues −1, −3: the best constant metric's rate is 1
 
 
-def _linear(lam, **extra):
+def _linear(lam):
     return arccm.System(
         "linear",
         ["x1", "x2"],
@@ -18,7 +18,7 @@ def _linear(lam, **extra):
         dynamics={"x1": "-x1 + 2*x2", "x2": "-3*x2"},
         domain={"x1": (-1, 1), "x2": (-1, 1)},
         metric={"degree": 0},
-        synthesis={"lam": lam, **extra},
+        synthesis={"lam": lam},
     )
 
 

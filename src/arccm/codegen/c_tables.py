@@ -83,8 +83,8 @@ def controller_tables(metric, controller: str) -> str:
         f"#define HAS_Y {0 if metric.c2 == 'weak' else 1}",
         f"#define TRANSFORM {0 if coords is None else 1}",
         array("BMAT", metric.dynamics.B),
+        f"#define POLY_Y {0 if metric.Y_terms is None else 1}",
     ]
-    lines.append(f"#define POLY_Y {0 if metric.Y_terms is None else 1}")
     if metric.Y_terms is not None:  # Y = sum_t (x, theta)^e_t C_t, C_t m x n
         exps, coef = metric.Y_terms
         lines += [
@@ -109,10 +109,10 @@ def controller_tables(metric, controller: str) -> str:
 def tube_defines(metric) -> str:
     """ARCCM_STATE_GAINS and, per output z, ARCCM_GAIN_z, ARCCM_ALPHA_z, ARCCM_TUBE_z (§4b)."""
     rec, states = metric.record, metric.spec.states
-    gains = [repr(float((rec.get("state_gains") or {}).get(s, metric.w_hi))) for s in states]
+    gains = [number((rec.get("state_gains") or {}).get(s, metric.w_hi)) for s in states]
     lines = [f"#define ARCCM_STATE_GAINS {{{', '.join(gains)}}} /* |x_i - x_d,i| <= sqrt(g E) */"]
     for name, t in (rec.get("tubes") or {}).items():  # |z - z_d| <= sqrt(gain E), <= tube
         safe = name.isascii() and name.isidentifier()  # a C name as it stands
         keys = [k for k in ("gain", "alpha", "tube") if k in t and safe]
-        lines += [f"#define ARCCM_{k.upper()}_{name} {float(t[k])!r}" for k in keys]
+        lines += [f"#define ARCCM_{k.upper()}_{name} {number(t[k])}" for k in keys]
     return "\n".join(lines)
