@@ -44,6 +44,12 @@ class NotWritten(ArccmError):
     with a message saying where the work was kept."""
 
 
+class Diverged(ValueError):
+    """A non-finite value where a finite one is needed (a state, a reference, a point of a
+    geodesic, a control): the metric, the geodesic and the compiled controller raise it, and
+    the simulation loop stops the run on it — any other exception in the loop propagates."""
+
+
 class Interrupted(BaseException):
     """SIGTERM or SIGHUP received: leave like Ctrl-C, with exit code 128 + ``signum``."""
 

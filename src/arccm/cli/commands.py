@@ -226,10 +226,12 @@ def cmd_simulate(args) -> int:
     print(format_table(result.summary()))
     print(f"wrote {out}/: {', '.join(written)}")
     if not result.ok:
+        for name, run in result.runs.items():
+            for failure in run.failures():
+                print(f"arccm: run '{name}': {failure}", file=sys.stderr)
         print(
-            f"arccm: the run failed: the energy exceeded EB2, EB3 or EB_online (tolerance rtol "
-            f"{RTOL:g}, atol {ATOL:g}), a value was not finite, or the estimate left the "
-            "certified estimation error (see summary.json)",
+            f"arccm: the run failed (bounds checked with rtol {RTOL:g}, atol {ATOL:g}; "
+            "see summary.json)",
             file=sys.stderr,
         )
         return 1
@@ -272,7 +274,8 @@ def cmd_campaign(args) -> int:
     summary = write_outputs(records, settings, out)
     print(
         f"{summary['runs']} runs: {summary['ok']} ok, {summary['bound_exceeded']} exceeded a "
-        f"bound, {summary['failed']} failed"
+        f"bound, {summary['uncertified']} left what was certified (X, a geodesic fallback), "
+        f"{summary['failed']} failed"
         + (
             f", {summary['lost']} lost to the infrastructure (--resume runs them again)"
             if summary["lost"]

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ArccmError
+from ..errors import ArccmError, Diverged
 from ..files import staged
 from ..limits import LIMITS, limit
 from ..online.geodesic import GeodesicSolver
@@ -392,7 +392,7 @@ class CompiledController:
         status = self.lib.arccm_control_info(*self._args)
         self.call_ms = 1e3 * (time.perf_counter() - t0)
         if status & _NOT_FINITE:
-            raise ValueError("the compiled controller met a non-finite value")
+            raise Diverged("the compiled controller met a non-finite value")
         iterations, residual, self.decrease, left = self._info.tolist()
         geo = CompiledGeodesic(
             energy=self._energy.value,

@@ -20,7 +20,7 @@ import numpy as np
 import scipy.sparse
 
 from ..display import html_table
-from ..errors import ArccmError
+from ..errors import ArccmError, Diverged
 from ..files import write_json_atomic
 from ..model.dynamics import Dynamics
 from ..model.spec import SystemSpec
@@ -206,7 +206,7 @@ class ContractionMetric:
             )
         th = th.reshape(self.p)
         if not np.isfinite(th).all():
-            raise ValueError("theta must be finite (got NaN or inf)")
+            raise Diverged("theta must be finite (got NaN or inf)")
         self._warn_outside(th[None], slice(self.n, None))
         return th
 
@@ -252,7 +252,7 @@ class ContractionMetric:
         pts[:, : self.n] = x
         pts[:, self.n :] = th
         if not np.isfinite(pts).all():
-            raise ValueError("x and theta must be finite (got NaN or inf)")
+            raise Diverged("x and theta must be finite (got NaN or inf)")
         self._warn_outside(pts)
         return pts, single
 
@@ -490,7 +490,7 @@ class FrozenMetric:
         """W at points (Q, n) or one point (n,) (then (1, n, n)); the points must be finite."""
         pts = np.atleast_2d(np.asarray(points, dtype=float))
         if not np.isfinite(pts).all():
-            raise ValueError("the points must be finite (got NaN or inf)")
+            raise Diverged("the points must be finite (got NaN or inf)")
         return self.W_dW(pts)[0]
 
 

@@ -119,8 +119,8 @@ def run_one(metric, settings: Settings, i: int) -> dict:
         if settings.trajectories:
             write_csv(result, Path(settings.trajectories) / f"run_{i}.csv", aliases=False)
         rec.update(
-            status="ok" if result.ok else "bound_exceeded",
-            message="",
+            status=_status(run),
+            message="; ".join(run.failures()),
             x0=run.x[0].tolist(),
             **{key: a[key] for key in CAMPAIGN_FIGURES},
             theta_error0=float(np.linalg.norm(run.theta_hat[0] - result.theta_true)),
@@ -381,6 +381,14 @@ def _no_workers(client, idle_since: float | None) -> float | None:
     return idle_since if idle_since is not None else now
 
 
+def _status(run) -> str:
+    """A finished run's status: ok, bound_exceeded, or uncertified (every bound held, but
+    the state or a geodesic left X, or a geodesic fell back to the straight line)."""
+    if run.ok:
+        return "ok"
+    return "bound_exceeded" if not run.bounds_held else "uncertified"
+
+
 def summarize(records: list[dict], settings: Settings) -> dict:
     """Counts, worst cases with their run ids, quantiles of each ratio."""
     ok = [r for r in records if r["status"] == "ok"]
@@ -388,6 +396,7 @@ def summarize(records: list[dict], settings: Settings) -> dict:
         "runs": len(records),
         "ok": len(ok),
         "bound_exceeded": sum(r["status"] == "bound_exceeded" for r in records),
+        "uncertified": sum(r["status"] == "uncertified" for r in records),
         "failed": sum(r["status"] == "failed" for r in records),
         "lost": sum(r["status"] == "lost" for r in records),
         "settings": asdict(settings),

@@ -19,7 +19,7 @@ from ..limits import read_bounded
 from ..version import __version__
 from .results import RUN_FIGURES
 
-STATUSES = ("ok", "bound_exceeded", "failed", "lost")
+STATUSES = ("ok", "bound_exceeded", "uncertified", "failed", "lost")
 #: the figures of arccm.simulation.results.RUN_FIGURES that runs.csv records, in its order
 CAMPAIGN_FIGURES = (
     "max_E_over_EB2",
@@ -162,7 +162,7 @@ def _parse_line(line: str, runs: int) -> dict | None:
         return None
     if rec["status"] not in STATUSES or rec["run"] is None or rec["run"] < 0:
         return None
-    if rec["status"] in ("ok", "bound_exceeded") and rec.get("wall_s") is None:
+    if rec["status"] in ("ok", "bound_exceeded", "uncertified") and rec.get("wall_s") is None:
         return None  # a whole record of a finished run ends with its wall time
     return rec
 

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..codegen.compiled import CompiledController, CompiledReference
+from ..errors import Diverged
 from ..model.dynamics import rk4
 from ..online.bounds import eb3_series, energy_bound, rho, sampling_allowance
 from ..online.controller import make_controller
@@ -138,9 +139,7 @@ def run(name: str, estimator, reference, setup: RunSetup) -> Run:
     progress_bar.update(max(0.0, t[max(last, 0)] - (next_report - 1.0)))
     progress_bar.close()
     if last < K:
-        setup.say(
-            f"  {name}: a value became non-finite at t = {_seconds(t[last + 1])} s; the run stops"
-        )
+        setup.say(f"  {name}: {step.stopped} at t = {_seconds(t[last + 1])} s; the run stops")
     counts = step.counts(last)
     _bounds(rec, setup, last)
     return _finish(name, t, rec, counts, estimator, setup, time.perf_counter() - wall0)
@@ -170,6 +169,7 @@ class _Step:
         self.compiled = setup.backend == "compiled"
         self.fallbacks = self.geodesic_outside = 0
         self.last, self.theta = -1, None
+        self.stopped = "the control became non-finite"  # why the run stopped, if it did
 
     def __call__(self, k, tk, x, xm):
         """u at step k, or None if the state, the reference or the geodesic became non-finite
@@ -180,7 +180,11 @@ class _Step:
         t0 = time.perf_counter()
         try:
             u, geo, left = self._control(xm, xd, ud, th)
-        except (ValueError, np.linalg.LinAlgError):
+        except Diverged as exc:
+            self.stopped = str(exc)
+            return None
+        except np.linalg.LinAlgError:
+            self.stopped = "W became singular along the geodesic"
             return None
         # the solve's time: the C call alone on the compiled backend (what a robot runs)
         self.MS[k] = self.ctrl.call_ms if self.compiled else 1e3 * (time.perf_counter() - t0)
@@ -201,12 +205,12 @@ class _Step:
         return u
 
     def _control(self, xm, xd, ud, th):
-        """(u, geodesic, whether a node of it left X); ValueError on a non-finite input."""
+        """(u, geodesic, whether a node of it left X); Diverged on a non-finite input."""
         if self.compiled:  # the C checks its inputs and flags the nodes outside X itself
             u, geo = self.ctrl(xm, xd, ud, th)
             return u, geo, geo.left_domain
         if not (np.isfinite(xm).all() and np.isfinite(xd).all() and np.isfinite(ud).all()):
-            raise ValueError("non-finite state or reference")
+            raise Diverged("the state or the reference became non-finite")
         with np.errstate(all="ignore"):
             u, geo = self.ctrl(xm, xd, ud, th)
         pts, setup = geo.points, self.setup

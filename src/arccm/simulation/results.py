@@ -96,21 +96,63 @@ class Run:
         """Steps where E exceeds the sampled bound beyond rounding (RTOL, ATOL)."""
         return int(np.sum(self.E > self.sampled(bound * (1 + RTOL) + ATOL)))
 
+    def failures(self) -> list[str]:
+        """What keeps the run from counting as ok, one phrase each (empty when it is ok):
+        a bound or a tube exceeded, θ̂ outside the certified error, the min-norm decrease
+        missed, a value not finite — or a step outside what was certified (the state or a
+        geodesic outside X, a geodesic that fell back to the straight line)."""
+        return [text for _, text in self._failed()]
+
+    @property
+    def bounds_held(self) -> bool:
+        """Every energy bound and tube held, θ̂ stayed within the certified error, the
+        min-norm law kept its decrease and every value stayed finite (whether or not every
+        step was certified)."""
+        return not any(kind == "bound" for kind, _ in self._failed())
+
     @property
     def ok(self) -> bool:
-        """Every energy bound held, every output stayed in its tube, θ̂ stayed within the
-        certified error, the min-norm law kept its decrease, and every value stayed finite."""
-        return (
-            self.violations(self.EB2) == 0
-            and self.violations(self.EB3) == 0
-            and self.violations(self.EB_online) == 0
-            and self.outside_estimation_error == 0
-            and self.tube_ratio <= 1.0 + RTOL
-            and (self.controller != "min-norm" or self.decrease_violations() == 0)
-            and bool(np.isfinite(self.E).all())
-            and bool(np.isfinite(self.x).all())
-            and bool(np.isfinite(self.u).all())
-        )
+        """No :meth:`failures`: every bound held, every value stayed finite, and every step
+        was certified (the state and its geodesics in X, no geodesic fallback)."""
+        return not self._failed()
+
+    def _failed(self) -> list[tuple[str, str]]:
+        """(kind, phrase) of each failure: kind "bound" or "uncertified"."""
+        found = [
+            ("bound", f"E exceeded {name} at {k} step(s)")
+            for name, bound in (("EB2", self.EB2), ("EB3", self.EB3), ("EB_online", self.EB_online))
+            if (k := self.violations(bound))
+        ]
+        if self.outside_estimation_error:
+            found.append(
+                (
+                    "bound",
+                    "theta_hat left the certified estimation error at "
+                    f"{self.outside_estimation_error} step(s)",
+                )
+            )
+        if self.tube_ratio > 1.0 + RTOL:
+            found.append(("bound", f"an output left its tube (ratio {self.tube_ratio:.4g})"))
+        if self.controller == "min-norm" and (k := self.decrease_violations()):
+            found.append(("bound", f"the min-norm decrease was missed at {k} step(s)"))
+        if not all(np.isfinite(a).all() for a in (self.E, self.x, self.u)):
+            found.append(("bound", "a value became non-finite (the run diverged)"))
+        if self.left_domain or self.geodesic_left_domain:
+            found.append(
+                (
+                    "uncertified",
+                    f"the state left X at {self.left_domain} step(s), a "
+                    f"geodesic at {self.geodesic_left_domain}: not certified there",
+                )
+            )
+        if self.fallbacks:
+            found.append(
+                (
+                    "uncertified",
+                    f"{self.fallbacks} geodesic solve(s) fell back to the straight line",
+                )
+            )
+        return found
 
 
 #: a run's series in a trajectory file: these before its state columns, EXTRA_SERIES (any
