@@ -8,6 +8,7 @@ import os
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -31,6 +32,9 @@ def test_the_readme_python_block_runs(tmp_path, monkeypatch):
     namespace = {}
     exec(compile(blocks[0], "README.md", "exec"), namespace)  # noqa: S102 - our own README
     assert namespace["report"].ok and namespace["sim"].ok
+    # the block shows adaptation: θ̂ moves towards θ* while the frozen model stays put
+    a, f = namespace["adaptive"].theta_hat, namespace["frozen"].theta_hat
+    assert abs(a[-1, 0] - 0.7) < 0.5 * abs(a[0, 0] - 0.7) and np.all(f == f[0])
     assert namespace["system"].to_toml().startswith('name = "quickstart"')
 
 

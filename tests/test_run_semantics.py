@@ -84,3 +84,56 @@ def test_a_campaign_records_a_run_outside_x_as_uncertified():
     assert _status(Fake(True, True)) == "ok"
     assert _status(Fake(False, True)) == "uncertified"
     assert _status(Fake(False, False)) == "bound_exceeded"
+
+
+def test_a_grid_metric_is_verified_where_it_is_claimed_and_reported_elsewhere(monkeypatch):
+    """A metric synthesised on a θ-grid claims its conditions at the grid points only:
+    verify's claimed rows see θ only there (random and corner points), the rows 'off the
+    grid' sample Θ uniformly and are reported, never claimed."""
+    import tomllib
+
+    import numpy as np
+
+    from arccm import parse_spec, synthesize, verify
+    from arccm.metric import verify as verify_module
+
+    from .conftest import TOY_SPEC
+
+    spec = parse_spec(tomllib.loads(TOY_SPEC), "toy.toml")
+    metric, _ = synthesize(spec, parameters_as="grid", grid=3, progress=lambda s: None)
+    assert metric.record["grid"]["parameters_as"] == "grid"
+    seen = []
+    original = verify_module._Checker.__call__
+
+    def spy(self, x, th, vth, w=None):
+        seen.append((id(self), th.copy()))
+        return original(self, x, th, vth, w)
+
+    monkeypatch.setattr(verify_module._Checker, "__call__", spy)
+    report = verify(metric, samples=3000)
+    first = seen[0][0]
+    claimed = np.vstack([th for who, th in seen if who == first])
+    others = np.vstack([th for who, th in seen if who != first])
+    assert np.all(np.isin(np.round(claimed[:, 0], 12), [0.0, 0.5, 1.0]))
+    assert not np.all(np.isin(np.round(others[:, 0], 12), [0.0, 0.5, 1.0]))
+    names = [c.name for c in report.conditions]
+    assert "C1 off the grid" in names
+    assert all(not c.claimed for c in report.conditions if c.name.endswith("off the grid"))
+    assert any("grid points" in note for note in report.notes)
+    assert report.ok  # the claim (at the grid points) holds
+
+
+def test_a_schedule_window_past_t_final_is_warned_about(toy_metric):
+    """The schedule estimator's window (default [3, 7] s) beyond a 0.05 s run: θ̂ cannot move,
+    and the run says so."""
+    import arccm
+
+    lines = []
+    sim = arccm.simulate(
+        toy_metric, t_final=0.05, rate=200, estimator="schedule", progress=lines.append
+    )
+    assert any("schedule estimator adapts on [3, 7] s" in line for line in lines)
+    assert (sim["adaptive"].theta_hat == sim["adaptive"].theta_hat[0]).all()
+    lines.clear()
+    arccm.simulate(toy_metric, t_final=0.05, rate=200, estimator="gradient", progress=lines.append)
+    assert not any("schedule estimator" in line for line in lines)

@@ -156,15 +156,16 @@ class VerificationReport:
         metric : ContractionMetric
             The metric checked (for its claimed λ, μ and mode).
         """
+        width = max([10] + [len(c.name) for c in self.conditions])
         lines = [
             f"verify: {self.samples} samples (seed {self.seed}) uniform in X x Theta x vartheta-box "
             f"and {self.structured_points} corner/face points, mode '{metric.mode}', {self.seconds:.2f} s",
-            f"{'condition':<10} {'max eig':>12} {'violations':>11} {'corner max':>12} "
+            f"{'condition':<{width}} {'max eig':>12} {'violations':>11} {'corner max':>12} "
             f"{'violations':>11}  claimed",
         ]
         for c in self.conditions:
             lines.append(
-                f"{c.name:<10} {c.max_eig:>12.4e} {c.violations:>11d} {c.structured_max_eig:>12.4e} "
+                f"{c.name:<{width}} {c.max_eig:>12.4e} {c.violations:>11d} {c.structured_max_eig:>12.4e} "
                 f"{c.structured_violations:>11d}  {'yes' if c.claimed else 'no (reported)'}"
             )
         lines.append(
@@ -343,6 +344,30 @@ def _dynamics_box(th, lo, hi, err):
     return np.maximum(lo, th - err), np.minimum(hi, th + err)
 
 
+def _grid_values(metric) -> dict:
+    """{column of θ: its grid values} for the metric parameters of a metric synthesised with
+    ``parameters_as = "grid"`` (empty otherwise)."""
+    rec = metric.record.get("grid") or {}
+    if rec.get("parameters_as") != "grid":
+        return {}
+    names = list(metric.spec.parameters)
+    return {names.index(t): np.asarray(v, float) for t, v in (rec.get("values") or {}).items()}
+
+
+def _snap(th, grid: dict, rng=None):
+    """θ with each gridded column replaced by a grid value: a random one (``rng``) or the
+    nearest (the structured points: corners stay corners)."""
+    if not grid:
+        return th
+    th = th.copy()
+    for i, values in grid.items():
+        if rng is not None:
+            th[:, i] = values[rng.integers(values.size, size=th.shape[0])]
+        else:
+            th[:, i] = values[np.abs(th[:, i][:, None] - values[None]).argmin(axis=1)]
+    return th
+
+
 def verify(
     metric: ContractionMetric,
     samples: int = 100_000,
@@ -386,50 +411,62 @@ def verify(
     lo = np.array([b[0] for b in TH])
     hi = np.array([b[1] for b in TH])
     err = np.array([metric.estimation_error[t] for t in spec.parameters])
+    grid = _grid_values(metric)  # a metric synthesised on a θ-grid claims it there only
     check = _Checker(metric)
-    done = 0
-    while done < samples:
-        N = min(chunk, samples - done)
-        x = sample_box(rng, X, N)
-        th = sample_box(rng, TH, N)
-        vlo, vhi = _dynamics_box(th, lo, hi, err)
-        vth = vlo + (vhi - vlo) * rng.random(th.shape)
-        check(x, th, vth, sample_box(rng, WB, N) if spec.q else None)
-        done += N
-    random_worst, random_bad = check.take()
+
+    def random_pass(checker, on_grid):
+        done = 0
+        while done < samples:
+            N = min(chunk, samples - done)
+            x = sample_box(rng, X, N)
+            th = sample_box(rng, TH, N)
+            if on_grid:
+                th = _snap(th, grid, rng)
+            vlo, vhi = _dynamics_box(th, lo, hi, err)
+            vth = vlo + (vhi - vlo) * rng.random(th.shape)
+            checker(x, th, vth, sample_box(rng, WB, N) if spec.q else None)
+            done += N
+        return checker.take()
+
     n, p, q = spec.n, spec.p, spec.q
-    S = structured_points(n + 2 * p + q, max_structured, rng)
-    xlo, xhi = np.array([b[0] for b in X]), np.array([b[1] for b in X])
-    x = xlo + (xhi - xlo) * S[:, :n]
-    th = lo + (hi - lo) * S[:, n : n + p]
-    vlo, vhi = _dynamics_box(th, lo, hi, err)
-    vth = vlo + (vhi - vlo) * S[:, n + p : n + 2 * p]
-    wb = np.array([b for b in spec.disturbances.values()])
-    w = -wb + 2 * wb * S[:, n + 2 * p :] if q else None
-    for k in range(0, S.shape[0], chunk):
-        check(
-            x[k : k + chunk],
-            th[k : k + chunk],
-            vth[k : k + chunk],
-            None if w is None else w[k : k + chunk],
-        )
-    corner_worst, corner_bad = check.take()
+    structured = []  # drawn once, after the first random pass (the seed's stream)
+
+    def structured_pass(checker, on_grid):
+        if not structured:
+            structured.append(structured_points(n + 2 * p + q, max_structured, rng))
+        S = structured[0]
+        xlo, xhi = np.array([b[0] for b in X]), np.array([b[1] for b in X])
+        x = xlo + (xhi - xlo) * S[:, :n]
+        th = lo + (hi - lo) * S[:, n : n + p]
+        if on_grid:
+            th = _snap(th, grid)
+        vlo, vhi = _dynamics_box(th, lo, hi, err)
+        vth = vlo + (vhi - vlo) * S[:, n + p : n + 2 * p]
+        wb = np.array([b for b in spec.disturbances.values()])
+        w = -wb + 2 * wb * S[:, n + 2 * p :] if q else None
+        for k in range(0, S.shape[0], chunk):
+            part = slice(k, k + chunk)
+            checker(x[part], th[part], vth[part], None if w is None else w[part])
+        return checker.take()
+
     rigorous = metric.mode == "rigorous"
-    conditions = []
-    for name in NAMES:
-        if (name == "C3" and not check.metric_idx) or (name == "gains" and not check.gains):
-            continue
-        conditions.append(
-            Condition(
-                name,
-                random_worst[name],
-                random_bad[name],
-                name != "C1-R" or rigorous,
-                corner_worst[name],
-                corner_bad[name],
-            )
-        )
+
+    names = [k for k in NAMES if (k != "C3" or check.metric_idx) and (k != "gains" or check.gains)]
+
+    def rows(checker, on_grid, suffix=""):
+        (rw, rb), (cw, cb) = random_pass(checker, on_grid), structured_pass(checker, on_grid)
+        claimed = {k: not suffix and (k != "C1-R" or rigorous) for k in names}
+        return [Condition(k + suffix, rw[k], rb[k], claimed[k], cw[k], cb[k]) for k in names]
+
+    conditions = rows(check, True)
     notes = []
+    if grid:  # off the grid: reported, not claimed
+        conditions += rows(_Checker(metric), False, " off the grid")
+        notes.append(
+            "claimed at the grid points of the metric parameters the metric was synthesised "
+            f"on ({', '.join(f'{len(v)} values of {list(spec.parameters)[i]}' for i, v in grid.items())}); "
+            "the rows 'off the grid' sample them uniformly in Theta: reported, not claimed"
+        )
     if not rigorous:
         notes.append(
             "C1-R (metric at theta_hat, dynamics at another vartheta; docs/math.md sec. 3) is "
@@ -448,6 +485,6 @@ def verify(
         lam_min,
         check.mu_max if check.metric_idx else 0.0,
         time.perf_counter() - t0,
-        structured_points=int(S.shape[0]),
+        structured_points=int(structured[0].shape[0]),
         notes=notes,
     )

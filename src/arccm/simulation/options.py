@@ -290,6 +290,13 @@ def prepare(metric: ContractionMetric, o: RunOptions, say) -> tuple[RunSetup, di
     }
     if settings["estimator"] == "schedule":
         settings["adaptation_window"] = list(o.window)
+        if spec.parameters and o.window[0] >= t_final:
+            say(
+                f"  warning: the schedule estimator adapts on [{o.window[0]:g}, {o.window[1]:g}] s, "
+                f"which starts at or after t_final = {t_final:g} s: theta_hat will not move "
+                "(a longer t_final, an earlier [simulation] schedule = [start, end], or "
+                'estimator = "gradient")'
+            )
     w_of_t = disturbance_signal(metric, o.disturbance, o.seed)
     if w_of_t is not None:
         settings["disturbance"] = o.disturbance
