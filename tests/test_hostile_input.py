@@ -368,3 +368,27 @@ def test_a_diverging_run_fails_with_exit_1_not_a_traceback(toy_metric_file, tmp_
         res = run_cli("simulate", toy_metric_file, "--out", tmp_path / "o", "--no-figures", *args)
         assert res.returncode == 1 and "Traceback" not in res.stderr, res.stderr
         assert "the run failed" in res.stderr
+
+
+def test_a_spec_where_a_metric_belongs_says_to_synthesise_first(tmp_path):
+    """issue 32: a spec given to verify/simulate was called "corrupted (not valid JSON)"."""
+    res = run_cli("verify", EXAMPLE)
+    msg = one_line_error(res)
+    assert "this is a system spec, not a metric file" in msg and "arccm synthesize" in msg
+    renamed = tmp_path / "spec.txt"  # a spec under another name: known by its tables
+    renamed.write_text(EXAMPLE.read_text())
+    assert "system spec" in one_line_error(run_cli("simulate", renamed, "--out", tmp_path / "o"))
+
+
+def test_the_python_api_names_the_object_it_takes():
+    """issue 32: arccm.synthesize(metric) and arccm.verify(spec) raised raw AttributeErrors."""
+    import arccm
+
+    spec = arccm.load_spec(EXAMPLE)
+    metric = arccm.load_metric(ROOT / "examples" / "quadrotor.metric.json")
+    with pytest.raises(TypeError, match="arccm.verify takes a ContractionMetric, not a SystemSpec"):
+        arccm.verify(spec)
+    with pytest.raises(TypeError, match="arccm.simulate takes a ContractionMetric"):
+        arccm.simulate(spec)
+    with pytest.raises(TypeError, match="arccm.synthesize takes a SystemSpec, not a Contraction"):
+        arccm.synthesize(metric)

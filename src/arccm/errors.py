@@ -15,6 +15,13 @@ def printable(text: str) -> str:
     return _CONTROL.sub(lambda m: repr(m.group())[1:-1], str(text))
 
 
+def expect(value, kind: type, role: str, hint: str) -> None:
+    """TypeError naming what ``role`` takes when ``value`` is not a ``kind`` (a spec where a
+    metric belongs, or the reverse), with the way to get one."""
+    if not isinstance(value, kind):
+        raise TypeError(f"{role} takes a {kind.__name__}, not a {type(value).__name__}: {hint}")
+
+
 class ArccmError(Exception):
     """A mistake in the user's input (spec, metric file, option) with a message naming the fix."""
 

@@ -310,6 +310,11 @@ def read_json(path: str | Path) -> dict:
     try:
         data = json.loads(text, object_pairs_hook=_unique_keys)
     except json.JSONDecodeError as exc:
+        if _looks_like_a_spec(path, text):
+            raise MetricFileError(
+                f"{path}: this is a system spec, not a metric file; run `arccm synthesize "
+                f"{path} -o metric.json` first and give metric.json"
+            ) from None
         raise MetricFileError(
             f"{path}: corrupted (not valid JSON: {exc.msg} at line {exc.lineno})"
         ) from None
@@ -321,6 +326,13 @@ def read_json(path: str | Path) -> dict:
             "arccm wrote"
         ) from None
     return data
+
+
+def _looks_like_a_spec(path, text: str) -> bool:
+    """A TOML system spec: its suffix, or the tables every spec has."""
+    if str(path).endswith(".toml"):
+        return True
+    return "[dynamics]" in text and "states" in text
 
 
 class _DuplicateKey(ValueError):

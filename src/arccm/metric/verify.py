@@ -17,7 +17,9 @@ sech², …), with the Jacobian by complex-step differentiation rather than symp
 Points: ``samples`` uniform in X × Θ (× the ϑ box), then a deterministic set where worst
 cases sit — every corner of X × Θ × ϑ-box (× the disturbance box), every point with one coordinate at its midpoint
 and the rest at corners, and the centre (a seeded subset of them when there are more than
-``max_structured``). A non-finite value or a W that is not positive definite is a violation,
+``max_structured``). A metric synthesised on a θ-grid (``parameters_as = "grid"``) claims its
+conditions at the grid points only: there the metric parameters take grid values, and the
+same checks with θ uniform in Θ are reported as "off the grid", not claimed. A non-finite value or a W that is not positive definite is a violation,
 never skipped. Realised λ: ½ min of the smallest generalised eigenvalue of (−C1₀, W),
 C1₀ = C1 without 2λW; realised μ: the largest |eig(W⁻¹ ∂W/∂θᵢ)|. This is evidence, not proof:
 the proof is the SOS certificate (``certificate_basis`` in the file).
@@ -31,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..display import html_table
-from ..errors import ArccmError
+from ..errors import ArccmError, expect
 from ..limits import check as check_limit
 from .contraction import ContractionMetric
 
@@ -397,6 +399,12 @@ def verify(
     -------
     VerificationReport
     """
+    expect(
+        metric,
+        ContractionMetric,
+        "arccm.verify",
+        "synthesise the spec first (arccm.synthesize) or load a metric file (arccm.load_metric)",
+    )
     for name, v, low in (("samples", samples, 1), ("seed", seed, 0), ("chunk", chunk, 1)):
         if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < low:
             raise ArccmError(f"verify: {name} = {v!r} must be an integer >= {low}")

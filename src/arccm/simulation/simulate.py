@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..codegen.compiled import CompiledDynamics, library
-from ..errors import ArccmError
+from ..errors import ArccmError, expect
 from ..metric.contraction import ContractionMetric
 from ..online.bounds import rho
 from ..online.estimators import RunContext, make_estimator
@@ -123,6 +123,12 @@ def simulate(
     SimulationResult
         One :class:`Run` per controller; ``.summary()``, ``.plot()``, ``.to_records()``.
     """
+    expect(
+        metric,
+        ContractionMetric,
+        "arccm.simulate",
+        "synthesise the spec first (arccm.synthesize) or load a metric file (arccm.load_metric)",
+    )
     o = RunOptions(**{k: v for k, v in locals().items() if k != "metric"})
     say = lines(progress, verbose)
     o.fill_from(metric.spec)

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..display import html_table
-from ..errors import ArccmError, SynthesisFailed, printable
+from ..errors import ArccmError, SynthesisFailed, expect, printable
 from ..limits import check as check_limit
 from ..metric import tubes
 from ..metric.contraction import ContractionMetric
@@ -182,6 +182,13 @@ def synthesize(
     ArccmError
         When no accepted solve exists (every certificate must check).
     """
+    expect(
+        spec,
+        SystemSpec,
+        "arccm.synthesize",
+        "load one with arccm.load_spec('spec.toml') or build it with arccm.System(...) "
+        "(a ContractionMetric is synthesised already: verify or simulate it)",
+    )
     t_start = time.perf_counter()
     say = lines(progress, verbose)
     opts = spec.synthesis
