@@ -347,9 +347,8 @@ class SynthesisOptions:
     )
     refine_margin: bool = option(
         True,
-        "size the margin by the solver's deficits: when three times the largest "
-        "deficit-to-margin ratio is at most 1/2, solve once more with the margin times that "
-        "(at least a tenth of it) and keep the better certified result",
+        "when every certificate's deficit is within 1/30 of its margin, solve once more with "
+        "a tenth of the margin and keep the better certified result",
         "bool",
     )
 
