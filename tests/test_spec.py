@@ -106,8 +106,16 @@ def test_state_dependent_input_matrix(tmp_path):
 
 def test_unknown_function_and_option_and_bad_toml(tmp_path):
     assert "unknown function 'foo'" in _bad(tmp_path, GOOD.replace("-x1 + a*x2", "foo(x1)"))
-    assert "unknown option 'degre'" in _bad(tmp_path, GOOD + "[metric]\ndegre = 2\n")
+    assert "unknown option 'degre' (did you mean 'degree'?)" in _bad(
+        tmp_path, GOOD + "[metric]\ndegre = 2\n"
+    )
     assert "is not valid TOML" in _bad(tmp_path, GOOD + "[[[")
+    assert "unknown key 'state' (did you mean 'states'?)" in _bad(
+        tmp_path, GOOD.replace("states =", "state =", 1)
+    )
+    msg = _bad(tmp_path, GOOD + '[synthesis]\nuncertainty = "dominate"\n')
+    assert "is not one of" in msg and "(did you mean 'dominated'?)" in msg
+    assert "did you mean" not in _bad(tmp_path, GOOD + "[metric]\nzzz = 2\n")  # nothing close
 
 
 def test_missing_spec_file(tmp_path):

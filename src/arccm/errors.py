@@ -5,6 +5,7 @@ control character in them, so a file cannot move the cursor, clear the screen or
 second, fake line.
 """
 
+import difflib
 import re
 
 _CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f]")
@@ -13,6 +14,12 @@ _CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f]")
 def printable(text: str) -> str:
     """``text`` with every control character (newline included) as a visible escape."""
     return _CONTROL.sub(lambda m: repr(m.group())[1:-1], str(text))
+
+
+def did_you_mean(word: str, choices) -> str:
+    """ " (did you mean 'x'?)" for the closest of ``choices`` to a mistyped ``word``, or ""."""
+    close = difflib.get_close_matches(str(word), [str(c) for c in choices], n=1, cutoff=0.6)
+    return f" (did you mean '{close[0]}'?)" if close else ""
 
 
 def expect(value, kind: type, role: str, hint: str) -> None:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 
-from ..errors import SpecError
+from ..errors import SpecError, did_you_mean
 from ..limits import exceeded, limit
 from ..registry import CONTROLLERS, ESTIMATORS, MODES, SOLVERS
 
@@ -409,13 +409,19 @@ def read_options(cls, raw, source: str, section: str, spec=None):
     described = {f.name: f.metadata for f in fields(cls)}
     for k in raw:
         if k not in described:
-            raise SpecError(source, section, f"unknown option '{k}'; known: {sorted(described)}")
+            hint = did_you_mean(k, described)
+            raise SpecError(
+                source, section, f"unknown option '{k}'{hint}; known: {sorted(described)}"
+            )
     values = {}
     for k, v in raw.items():
         meta = described[k]
         if meta["kind"] == "choice":
             if v not in _choices(meta):
-                raise SpecError(source, section, f"{k} = {v!r} is not one of {_choices(meta)}")
+                hint = did_you_mean(v, _choices(meta)) if isinstance(v, str) else ""
+                raise SpecError(
+                    source, section, f"{k} = {v!r} is not one of {_choices(meta)}{hint}"
+                )
             values[k] = v
             continue
         try:

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import sympy
 
-from ..errors import SpecError
+from ..errors import SpecError, did_you_mean
 from ..limits import exceeded, limit, read_bounded
 from . import toml_text
 from .coordinates import Coordinates
@@ -258,9 +258,9 @@ def parse_spec(data: dict, source: str = "spec") -> SystemSpec:
         "disturbances",
         "outputs",
     }
-    extra = sorted(set(data) - known)
-    if extra:
-        raise SpecError(source, "", f"unknown key '{extra[0]}'; known keys: {sorted(known)}")
+    if extra := sorted(set(data) - known):
+        hint = did_you_mean(extra[0], known)
+        raise SpecError(source, "", f"unknown key '{extra[0]}'{hint}; known keys: {sorted(known)}")
     name = data.get("name", "system")
     if not isinstance(name, str):
         raise SpecError(source, "name", "must be a string")
