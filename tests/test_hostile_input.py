@@ -294,6 +294,13 @@ def test_version_unused_parameter_and_help_defaults(tmp_path):
     assert res.returncode == 0 and res.stdout.startswith("arccm ")
     help_text = run_cli("simulate", "--help").stdout
     assert "(default: out)" in help_text and "-o OUT, --out OUT" in help_text
+    for command in ("synthesize", "verify", "simulate", "campaign", "export"):
+        text = " ".join(run_cli(command, "--help").stdout.split())  # unwrapped
+        assert "(default: None)" not in text and ") (default:" not in text, command
+    verify_help = " ".join(run_cli("verify", "--help").stdout.split())
+    assert "(default: 100000)" in verify_help and "seed of the random points (default: 0)" in (
+        verify_help
+    )
     text = SPEC.replace("[dynamics]", "[dynamics]").replace("b = ", "")
     text = text.replace("a = [0.0, 1.0]", "a = [0.0, 1.0]\nb = [0.0, 1.0]")
     spec = tmp_path / "s.toml"

@@ -64,6 +64,18 @@ def _overrides(section: str, name: str) -> str:
     return f"overrides [{section}] {name} (default {row['default']!r}): {row['help']}"
 
 
+class _DefaultsFormatter(argparse.HelpFormatter):
+    """Help that shows a flag's default unless it has none or its text already says it."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text or any(action.default is v for v in (None, argparse.SUPPRESS, False)):
+            return text
+        if action.option_strings or action.nargs in (argparse.OPTIONAL, argparse.ZERO_OR_MORE):
+            return f"{text} (default: %(default)s)".lstrip()
+        return text
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(
         prog="arccm",
@@ -72,7 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--version", action="version", version=f"arccm {__version__}")
     sub = ap.add_subparsers(dest="command", required=True)
     for name, help, arguments, command in COMMANDS:
-        p = sub.add_parser(name, formatter_class=argparse.ArgumentDefaultsHelpFormatter, help=help)
+        p = sub.add_parser(name, formatter_class=_DefaultsFormatter, help=help)
         arguments(p)
         p.set_defaults(func=command)
     return ap
@@ -134,8 +146,13 @@ def _synthesize_arguments(ap) -> None:
 
 def _verify_arguments(ap) -> None:
     ap.add_argument("metric", help="coefficient file written by 'arccm synthesize'")
-    ap.add_argument("--samples", type=_positive_int, default=100_000)
-    ap.add_argument("--seed", type=_non_negative_int, default=0)
+    ap.add_argument(
+        "--samples",
+        type=_positive_int,
+        default=100_000,
+        help="random points of X x Theta (x the vartheta box); corners and faces come on top",
+    )
+    ap.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the random points")
 
 
 def _simulate_arguments(ap) -> None:
