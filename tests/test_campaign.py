@@ -317,3 +317,26 @@ def test_a_dask_event_loop_that_fails_to_start_is_tried_again_then_named():
 
     with pytest.raises(ArccmError, match="could not start its event loop"):
         _connect(Broken, "tcp://h:1")
+
+
+def test_a_long_campaign_prints_about_twenty_progress_lines(tmp_path, monkeypatch):
+    """issue 32: `campaign` printed one line per run; now about PROGRESS_LINES in all (and
+    the last one), whatever --runs."""
+    from arccm.simulation import campaign
+
+    monkeypatch.setattr(campaign, "PROGRESS_SECONDS", 1e9)  # the line count alone
+    path = tmp_path / "runs.csv"
+    lines = []
+
+    def fake(metric, settings, i):
+        return {"run": i, "status": "ok" if i % 7 else "bound_exceeded", "wall_s": 0.0}
+
+    from arccm.progress import bar
+
+    no_bar = bar(500, "campaign", "run", verbose=False)
+    records = campaign._execute(
+        fake, None, None, list(range(500)), path, (1, None, True), lines.append, no_bar
+    )
+    done = [ln for ln in lines if "runs done" in ln]
+    assert len(records) == 500 and 20 <= len(done) <= 21
+    assert done[-1].startswith("  500/500 runs done, 72 not ok")

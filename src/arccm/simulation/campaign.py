@@ -300,16 +300,20 @@ def _execute(fn, metric, settings, todo, path, where, say, runs_bar) -> list[dic
     workers, scheduler, serial = where
     records = []
     t0 = time.perf_counter()
-    failures = 0
+    failures, said = 0, [t0]
+    every = max(1, len(todo) // PROGRESS_LINES)
 
     def record(rec):
         nonlocal failures
         append(path, rec)
         records.append(rec)
         failures += rec["status"] != "ok"
-        k = len(records)
-        eta = (time.perf_counter() - t0) / k * (len(todo) - k)
+        k, now = len(records), time.perf_counter()
         runs_bar.update(1)
+        if k % every and k != len(todo) and now - said[0] < PROGRESS_SECONDS:
+            return  # about PROGRESS_LINES lines per campaign, and one at least that often
+        said[0] = now
+        eta = (now - t0) / k * (len(todo) - k)
         say(f"  {k}/{len(todo)} runs done, {failures} not ok, ETA {eta:5.0f} s")
 
     if serial or not todo:
@@ -379,6 +383,10 @@ def _no_workers(client, idle_since: float | None) -> float | None:
             "start workers (or use --workers) and pass --resume"
         )
     return idle_since if idle_since is not None else now
+
+
+#: a campaign's progress: a line every len/PROGRESS_LINES runs, or after PROGRESS_SECONDS
+PROGRESS_LINES, PROGRESS_SECONDS = 20, 10.0
 
 
 def _status(run) -> str:
