@@ -8,11 +8,24 @@ COLORS = {"adaptive": "tab:blue", "frozen": "tab:orange"}
 LABELS = {"adaptive": "with adaptation", "frozen": "without adaptation"}
 
 
-def _window(ax, result):
-    if "adaptation_window" not in result.settings:
-        return
-    for tv in result.settings["adaptation_window"]:
-        ax.axvline(tv, color="tab:green", lw=0.9, ls="-", alpha=0.8)
+def _window(ax, result, label=False):
+    """The schedule estimator's adaptation window, where it lies within the run."""
+    t_end = max(r.t[-1] for r in result.runs.values())
+    inside = [tv for tv in result.settings.get("adaptation_window", ()) if 0 < tv < t_end]
+    for k, tv in enumerate(inside):
+        tag = "adaptation window" if label and k == 0 else None
+        ax.axvline(tv, color="tab:green", lw=0.9, ls="-", alpha=0.8, label=tag)
+
+
+def _distinct(a, b) -> bool:
+    """Whether two curves differ visibly (else one of them is drawn, not both)."""
+    return not np.allclose(a, b, rtol=1e-6, atol=0.0, equal_nan=True)
+
+
+def _shown_runs(result) -> list[str]:
+    """The runs a figure shows: both, unless the system has no parameters (one run)."""
+    names = [n for n in ("adaptive", "frozen") if n in result.runs]
+    return names[:1] if not result.metric.p else names
 
 
 def energy_figure(result):
@@ -24,11 +37,21 @@ def energy_figure(result):
     if not result.metric.p:
         return ccm_energy_figure(result)
     fig, (ax, axz) = plt.subplots(1, 2, figsize=(10, 3.8), gridspec_kw={"width_ratios": [2.2, 1]})
-    for name, run in result.runs.items():
+    runs = result.runs
+    for name, run in runs.items():
         ls = "-" if name == "adaptive" else "--"
         ax.semilogy(run.t, run.E, color=COLORS[name], lw=1.6, label=f"E, {LABELS[name]}")
-        ax.semilogy(run.t, run.EB2, color="k", lw=1.1, ls=ls, label=f"EB2, {LABELS[name]}")
-        ax.semilogy(run.t, run.EB3, color="m", lw=1.1, ls=ls, label=f"EB3, {LABELS[name]}")
+    first = next(iter(runs))
+    for series, color in (("EB2", "k"), ("EB3", "m")):
+        same = all(
+            not _distinct(getattr(r, series), getattr(runs[first], series)) for r in runs.values()
+        )
+        for name, run in runs.items():  # a bound the runs share is drawn once
+            if same and name != first:
+                continue
+            tag = f"{series}, both runs" if same and len(runs) > 1 else f"{series}, {LABELS[name]}"
+            ls = "-" if name == "adaptive" else "--"
+            ax.semilogy(run.t, getattr(run, series), color=color, lw=1.1, ls=ls, label=tag)
     lam = result.metric.lam
     for name, run in result.runs.items():
         if run.controller == "min-norm":  # the decrease it imposes, under the model at θ̂
@@ -39,10 +62,15 @@ def energy_figure(result):
                 color="tab:gray",
                 lw=1.1,
                 ls=ls,
-                label=f"E(0)e^(-2 lam t), {LABELS[name]}",
+                label=f"E(0)e^(−2λt), {LABELS[name]}",
             )
-    if "adaptive" in result.runs and result.runs["adaptive"].EB_online is not None:
-        run = result.runs["adaptive"]
+    online = result.runs.get("adaptive")
+    if (
+        online is not None
+        and online.EB_online is not None
+        and _distinct(online.EB_online, online.EB3)
+    ):
+        run = online
         ax.semilogy(
             run.t,
             run.EB_online,
@@ -51,16 +79,16 @@ def energy_figure(result):
             ls=":",
             label="EB_online, with adaptation",
         )
-    _window(ax, result)
+    _window(ax, result, label=True)
     ax.set_xlabel("time t [s]")
     ax.set_ylabel("Riemannian energy E(t)")
     ax.set_xlim(0, result.runs["adaptive"].t[-1] if "adaptive" in result.runs else None)
     ax.grid(True, which="both", alpha=0.25)
-    ax.legend(fontsize=7, ncol=2, loc="lower left")
+    ax.legend(fontsize=8, ncol=2, loc="lower left")
     m = result.metric
     ax.set_title(
-        f"{m.mode} metric, {result.settings.get('controller', 'geodesic')} controller: lam = {m.lam:g}, mu = {m.mu:g}, alpha = {m.gamma**0.5:.3g}, "
-        f"c = {m.matched_damping:.3g}",
+        f"{m.mode} metric, {result.settings.get('controller', 'geodesic')} controller: "
+        f"λ = {m.lam:g}, μ = {m.mu:g}, α = {m.gamma**0.5:.3g}, c = {m.matched_damping:.3g}",
         fontsize=9,
     )
     # second panel: the tail on a linear scale — the frozen controller's energy stays away from 0
@@ -71,8 +99,12 @@ def energy_figure(result):
     axz.set_ylabel("E(t) (linear)")
     axz.set_ylim(bottom=0)
     axz.grid(True, alpha=0.25)
-    axz.legend(fontsize=7)
-    axz.set_title("tail: the frozen model keeps E > 0", fontsize=9)
+    axz.legend(fontsize=8)
+    ends = {name: run.E[-1] for name, run in result.runs.items()}
+    kept = "frozen" in ends and ends["frozen"] > 1.01 * ends.get("adaptive", np.inf)
+    axz.set_title(
+        "tail: the frozen model keeps E > 0" if kept else "tail (linear scale)", fontsize=9
+    )
     fig.tight_layout()
     return fig
 
@@ -86,7 +118,7 @@ def ccm_energy_figure(result):
     bound = run.EB2  # E(0)e^{−2λt}, plus γw̄²(1 − e^{−2λt})/(2λ) with disturbances
     fig, (ax, axr) = plt.subplots(1, 2, figsize=(10, 3.8), gridspec_kw={"width_ratios": [2.2, 1]})
     ax.semilogy(run.t, run.E, color=COLORS["adaptive"], lw=1.6, label="E(t)")
-    label = "EB2 (with the disturbance bound)" if result.metric.spec.q else "E(0) exp(-2 lam t)"
+    label = "EB2 (with the disturbance bound)" if result.metric.spec.q else "E(0)e^(−2λt)"
     ax.semilogy(run.t, bound, color="k", lw=1.1, ls="--", label=label)
     ax.set_xlabel("time t [s]")
     ax.set_ylabel("Riemannian energy E(t)")
@@ -98,7 +130,7 @@ def ccm_energy_figure(result):
     if not result.metric.m:  # two trajectories of the system itself: their distance contracts
         law = "contraction analysis (no inputs), two trajectories"
     ax.set_title(
-        f"{law}: lam = {lam:g}, "
+        f"{law}: λ = {lam:g}, "
         f"certified condition bound {result.metric.w_hi / result.metric.w_lo:.4g}",
         fontsize=9,
     )
@@ -107,7 +139,7 @@ def ccm_energy_figure(result):
     axr.set_xlabel("time t [s]")
     axr.set_ylabel("E(t) / EB2(t)")
     axr.grid(True, alpha=0.25)
-    axr.set_title("the certified decay: ratio <= 1", fontsize=9)
+    axr.set_title("the certified decay: ratio ≤ 1", fontsize=9)
     fig.tight_layout()
     return fig
 
@@ -119,7 +151,7 @@ def states_figure(result):
     import matplotlib.pyplot as plt
 
     spec = result.metric.spec
-    names = [n for n in ("adaptive", "frozen") if n in result.runs]
+    names = _shown_runs(result)
     stored = result.metric.record.get("state_gains") or {}
     gains = {s: float(stored.get(s, result.metric.w_hi)) for s in spec.states}
     rows = len(spec.states) + len(spec.inputs)
@@ -144,15 +176,16 @@ def states_figure(result):
             )
             ax.set_ylabel(s)
             if i == 0:
-                ax.set_title(f"states {LABELS[name]}", fontsize=10)
-                ax.legend(fontsize=7, loc="upper right")
+                ax.set_title(f"states {LABELS[name]}" if len(names) > 1 else "states", fontsize=10)
         for k, u in enumerate(spec.inputs):
             ax = axes[len(spec.states) + k, j]
             ax.plot(run.t, run.u[:, k], color=COLORS[name], lw=1.2)
             ax.set_ylabel(u)
-        for ax in axes[:, j]:
-            _window(ax, result)
+        for i, ax in enumerate(axes[:, j]):
+            _window(ax, result, label=i == 0)
             ax.grid(True, alpha=0.25)
+        axes[0, j].legend(fontsize=7, loc="upper right")
+        axes[0, j].set_xlim(0, run.t[-1])
         axes[-1, j].set_xlabel("time t [s]")
     fig.tight_layout()
     return fig

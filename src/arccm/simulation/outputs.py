@@ -54,7 +54,9 @@ def write_outputs(result, out: Path, figures: bool = True) -> list[str]:
     set: all are staged and renamed into place together, so the folder never mixes two runs;
     figures of an earlier run are removed with ``figures=False``. Returns the names written."""
     written = ["summary.json", "trajectory.csv"]
-    with staged(remove=[] if figures else [out / f for f in FIGURES]) as stage:
+    drawn = FIGURES if result.metric.p else FIGURES[:3]  # no parameters: no estimates
+    stale = [out / f for f in FIGURES if not figures or f not in drawn]
+    with staged(remove=stale) as stage:
         stage.write(
             out / "summary.json",
             lambda tmp: tmp.write_text(json.dumps(result.summary(), indent=1) + "\n"),
@@ -68,20 +70,16 @@ def write_outputs(result, out: Path, figures: bool = True) -> list[str]:
             matplotlib.use("Agg")
             import matplotlib.pyplot as plt
 
-            from .figures import energy_figure, estimates_figure, states_figure
-
-            fig_e, fig_s, fig_t = (
-                energy_figure(result),
-                states_figure(result),
-                estimates_figure(result),
-            )
-            for fig, name in zip((fig_e, fig_e, fig_s, fig_t), FIGURES, strict=True):
+            figs = result.plot()
+            for name in drawn:
+                fig = figs.energy if name.startswith("energy") else getattr(figs, name[:-4])
                 stage.write(
                     out / name, lambda tmp, fig=fig: fig.savefig(tmp, dpi=200, bbox_inches="tight")
                 )
-            for fig in (fig_e, fig_s, fig_t):
-                plt.close(fig)
-            written += list(FIGURES)
+            for fig in figs:
+                if fig is not None:
+                    plt.close(fig)
+            written += list(drawn)
     return written
 
 

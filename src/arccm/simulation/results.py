@@ -7,6 +7,7 @@ is computed): ``summary.json``, the printed table and a campaign's ``runs.csv`` 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -388,11 +389,21 @@ class SimulationResult:
                 out.append({"run": name, **{key: _scalar(cols[key][k]) for key in keys}})
         return out
 
-    def plot(self):
-        """(energy figure, states figure) as matplotlib Figures."""
-        from .figures import energy_figure, states_figure
+    def plot(self) -> Figures:
+        """Every figure of the run as matplotlib Figures: ``Figures(energy, states,
+        estimates)``, ``estimates`` None for a system without parameters."""
+        from .figures import energy_figure, estimates_figure, states_figure
 
-        return energy_figure(self), states_figure(self)
+        estimates = estimates_figure(self) if self.metric.p else None
+        return Figures(energy_figure(self), states_figure(self), estimates)
+
+
+class Figures(NamedTuple):
+    """What :meth:`SimulationResult.plot` draws."""
+
+    energy: object
+    states: object
+    estimates: object | None
 
 
 def _scalar(v):
