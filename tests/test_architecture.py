@@ -86,3 +86,14 @@ def test_the_checker_sees_an_upward_import(tmp_path):
 def test_no_module_outgrows_its_room(path):
     """One concept per module: at most ~500 lines (poly.py, the polynomial type, is 515)."""
     assert len(path.read_text().splitlines()) <= 520
+
+
+def test_the_documented_exports_are_arccm_s_exports():
+    """docs/architecture.md names every entry point `import arccm` re-exports, and no other."""
+    import re
+
+    import arccm
+
+    text = (SRC.parents[1] / "docs" / "architecture.md").read_text()
+    listed = text.split("re-exports the public entry points:")[1].split("(`arccm.__all__`")[0]
+    assert set(re.findall(r"`(\w+)`", listed)) == set(arccm.__all__)

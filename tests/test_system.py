@@ -63,3 +63,16 @@ def test_a_system_is_accepted_wherever_a_spec_is():
     metric, result = arccm.synthesize(_toy(), verbose=False)
     assert metric.certified and result.sos_certificate["certified"] > 0
     assert metric.spec.name == "toy"
+
+
+def test_with_options_updates_sections_and_checks_them_again():
+    from .conftest import ROOT
+
+    spec = arccm.load_spec(ROOT / "examples" / "pvtol.toml")
+    variant = arccm.with_options(spec, metric={"degree": 2}, synthesis={"lam": 0.6})
+    assert variant.metric.degree == 2 and variant.synthesis.lam == 0.6
+    assert variant.metric.states == spec.metric.states  # the rest of [metric] is kept
+    assert spec.metric.degree == 4 and spec.raw["metric"]["degree"] == 4  # spec untouched
+    assert variant.dynamics == spec.dynamics
+    with pytest.raises(SpecError, match="did you mean 'degree'"):
+        arccm.with_options(spec, metric={"degre": 2})

@@ -7,10 +7,10 @@ Online: :func:`load_metric`, then :func:`simulate` (or use :class:`ArccmControll
 from .metric.contraction import ContractionMetric, load_metric
 from .metric.verify import VerificationReport, verify
 from .model.spec import SystemSpec, load_spec, parse_spec
-from .model.system import System
+from .model.system import System, with_options
 from .online.controller import ArccmController
 from .online.geodesic import GeodesicSolver
-from .simulation.simulate import SimulationResult, simulate
+from .simulation.simulate import SimulationResult, packaged_metric_path, simulate
 from .synthesis import SynthesisResult, synthesize
 from .version import __version__ as __version__
 
@@ -25,8 +25,10 @@ __all__ = [
     "VerificationReport",
     "load_metric",
     "load_spec",
+    "packaged_metric_path",
     "parse_spec",
     "simulate",
     "synthesize",
     "verify",
+    "with_options",
 ]

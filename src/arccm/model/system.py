@@ -175,3 +175,17 @@ def System(
         if isinstance(rhs, int | float) and not isinstance(rhs, bool):
             data["dynamics"][state] = repr(rhs)  # a constant right-hand side, as text
     return parse_spec(data, source)
+
+
+def with_options(spec: SystemSpec, **sections: dict) -> SystemSpec:
+    """``spec`` with some options of its sections replaced, e.g.
+    ``with_options(spec, metric={"degree": 2}, synthesis={"lam": 0.6})``: each section's
+    table is updated (not replaced) and the whole spec is parsed again, so every check of a
+    spec file applies."""
+    raw = {k: (dict(v) if isinstance(v, dict) else v) for k, v in spec.raw.items()}
+    for section, values in sections.items():
+        if not isinstance(values, dict):
+            raise SpecError(spec.source, section, "with_options takes a dict per section")
+        raw[section] = {**raw.get(section, {}), **values}
+    changed = ", ".join(f"[{s}] {', '.join(v)}" for s, v in sections.items())
+    return parse_spec(raw, f"{spec.source} with {changed}")

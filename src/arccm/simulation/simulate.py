@@ -178,4 +178,6 @@ def _check_rate(metric, est, metric_idx) -> None:
 
 
 def packaged_metric_path() -> Path:
+    """The path of the metric that ships in the package: the paper's example
+    (``examples/gessow_lopez.toml``), what ``arccm simulate`` runs without a file."""
     return Path(str(resources.files("arccm") / "data" / PACKAGED_METRIC))
