@@ -193,9 +193,47 @@ def test_the_dominators_degree_is_capped_where_asked_and_recorded():
     assert ndec[0] < ndec[2] < ndec["full"]
     assert records[0]["degree"] == 0 and records[2]["degree"] == 2
     assert records["full"]["degree"] == "full"
-    assert records[0]["why"].startswith("dominator_degree = 0; ")
+    assert records[0]["why"].startswith("dominator_degree = 0, dominator_support = full; ")
     assert records[None] in (None, records["full"])  # the default is the full degree
     assert counts[0] == counts["full"] > ndec["full"] - ndec[0] > 0
+
+
+def test_term_sparse_dominators_are_smaller_still_certify_and_never_beat_the_full_ones():
+    """dominator_support = "terms": S_m off its diagonal only on E_m's monomials — fewer
+    decision variables, every zero of E_m kept off S_m, the record says so, and the result is
+    a certificate (verify on the true sin with corners) no better than the full support's."""
+    data = json.loads(json.dumps(THREE))
+    data["synthesis"].update(uncertainty="dominated", dominator_support="terms")
+    sparse_spec = parse_spec(data)
+    ndec = {}
+    for label, spec in (("full", dominated_three("full")), ("terms", sparse_spec)):
+        form = formulation(spec)
+        ndec[label] = form.program(0.4, 0.5, form.spec.synthesis).sos.ndec
+        record = form.record()["uncertainty"]["C1-R"]["dominator_degree"]
+        assert record["support"] == label
+    assert ndec["terms"] < ndec["full"]
+    # the support itself: E = [[0, v, 0], [v, 0, 0], [0, 0, 1]] in one variable v
+    import scipy.sparse as sp
+
+    from arccm.sos.poly import PolyMatrix
+    from arccm.synthesis.uncertainty import _support
+
+    exps = np.array([[0], [1]])
+    coef = sp.lil_array((2 * 9, 1))
+    coef[0 * 9 + 2 * 3 + 2, 0] = 1.0  # the constant 1 at (2, 2)
+    coef[1 * 9 + 0 * 3 + 1, 0] = coef[1 * 9 + 1 * 3 + 0, 0] = 1.0  # v at (0, 1), (1, 0)
+    E = PolyMatrix(exps, sp.csr_array(coef), (3, 3), ["v"])
+    mons = np.array([[0], [1], [2]])
+    keep = _support(E, [0, 1, 2], mons, "terms")
+    assert keep[:, [0, 1, 2], [0, 1, 2]].all()  # the diagonal: every monomial
+    assert keep[:, 0, 1].tolist() == [False, True, False] == keep[:, 1, 0].tolist()
+    assert not keep[:, 0, 2].any() and not keep[:, 1, 2].any()  # zero where E is
+    entries = _support(E, [0, 1, 2], mons, "entries")
+    assert entries[:, 0, 1].all() and not entries[:, 0, 2].any()  # every monomial, E's entries
+    full, _ = synthesize(dominated_three("full"), progress=lambda s: None)
+    sparse, _ = synthesize(sparse_spec, progress=lambda s: None)
+    assert verify(sparse, samples=5000).ok
+    assert sparse.gamma >= full.gamma * (1 - 1e-3)
 
 
 def test_constant_dominators_still_certify_and_never_beat_the_full_degree():

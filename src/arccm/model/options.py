@@ -342,6 +342,15 @@ class SynthesisOptions:
         "degree or full",
         limit="dominator_degree",
     )
+    dominator_support: str = option(
+        "full",
+        "the entries of a dominator S_m >= +-E_m: full (every entry, every monomial up to "
+        "E_m's degree), entries (zero where E_m is) or terms (also off the diagonal only "
+        "E_m's own monomials): fewer decision variables, still a certificate; the price "
+        "depends on the system, docs/math.md section 5",
+        "choice",
+        choices=("full", "entries", "terms"),
+    )
     symmetry: bool = option(
         True, "exploit sign symmetries of the data (lossless: split Gram blocks)", "bool"
     )

@@ -134,6 +134,8 @@ def _impose(form, prog, C, rows, affine, dominated, domain, box, stab, name, eps
         if cap is not None:
             low = mons.sum(axis=1) <= cap
             mons, mask = mons[low], mask[low]
+        if form.spec.synthesis.dominator_support != "full":
+            mask = mask & _support(E, J, mons, form.spec.synthesis.dominator_support)
         S = form.unit(prog.new_poly(mons, (len(J), len(J)), symmetric=True, mask=mask))
         total = total + _embed(S, J, C.shape[0], form.vars)
         label = "*".join(
@@ -218,14 +220,15 @@ def _cost(prog) -> float:
 
 def _dominator_cap(form, terms: dict) -> tuple[int | None, dict]:
     """(the largest total degree of a dominator's monomials, None for E_m's own; the record:
-    that degree and the decision variables the dominators bring at their full degree —
+    that degree, the support, and the decision variables the dominators bring at full —
     those join W's and Y's in the one dense block of every interior-point step)."""
-    cap = form.spec.synthesis.dominator_degree
+    cap, support = form.spec.synthesis.dominator_degree, form.spec.synthesis.dominator_support
     count = sum(int(np.triu(m).sum()) for _, _, m in terms.values())  # S_m's coefficients
     why = (
-        f"dominator_degree = {'full' if cap is None else cap}; {count} coefficients at full degree"
+        f"dominator_degree = {'full' if cap is None else cap}, dominator_support = {support}; "
+        f"{count} coefficients at full degree and support"
     )
-    return cap, {"degree": "full" if cap is None else cap, "why": why}
+    return cap, {"degree": "full" if cap is None else cap, "support": support, "why": why}
 
 
 def _support_rows(E: PolyMatrix) -> np.ndarray:
@@ -246,6 +249,32 @@ def _dominator_monomials(form, E: PolyMatrix, box: dict) -> np.ndarray:
         return np.zeros((1, len(form.vars)), dtype=np.int64)
     mons = monomials(len(form.vars), int(E.exps[:, idx].sum(axis=1).max()), only=idx)
     return mons[np.all(mons[:, idx] <= E.exps[:, idx].max(axis=0), axis=1)]
+
+
+def _support(E: PolyMatrix, J, mons: np.ndarray, how: str) -> np.ndarray:
+    """(T, |J|, |J|) booleans: the entries S_m keeps under ``dominator_support = how`` — the
+    diagonal always; off it, ``entries``: every monomial where E_m's entry is not zero,
+    ``terms``: only the monomials that entry has. A smaller S_m is still a certificate:
+    S_m ⪰ ±E_m is all that is asked of it."""
+    r, c = E.shape
+    coef = E.coef.tocsr()
+    coef.eliminate_zeros()
+    rows = np.nonzero(np.diff(coef.indptr))[0]
+    term, entry = rows // (r * c), rows % (r * c)
+    where = {int(j): a for a, j in enumerate(J)}
+    index = {m.tobytes(): t for t, m in enumerate(np.ascontiguousarray(mons))}
+    k = len(J)
+    keep = np.zeros((mons.shape[0], k, k), dtype=bool)
+    keep[:, np.arange(k), np.arange(k)] = True
+    for t, e in zip(term, entry, strict=True):
+        a, b = where.get(int(e // c)), where.get(int(e % c))
+        if a is None or b is None:
+            continue
+        if how == "entries":
+            keep[:, a, b] = keep[:, b, a] = True
+        elif (hit := index.get(np.ascontiguousarray(E.exps[t]).tobytes())) is not None:
+            keep[hit, a, b] = keep[hit, b, a] = True
+    return keep
 
 
 def _embed(S: PolyMatrix, J, n: int, variables) -> PolyMatrix:
