@@ -193,7 +193,7 @@ def test_the_dominators_degree_is_capped_where_asked_and_recorded():
     assert ndec[0] < ndec[2] < ndec["full"]
     assert records[0]["degree"] == 0 and records[2]["degree"] == 2
     assert records["full"]["degree"] == "full"
-    assert records[0]["why"].startswith("dominator_degree = 0, dominator_support = full; ")
+    assert records[0]["why"].startswith("dominator_degree = 0, dominator_support = auto (auto: ")
     assert records[None] in (None, records["full"])  # the default is the full degree
     assert counts[0] == counts["full"] > ndec["full"] - ndec[0] > 0
 
@@ -234,6 +234,22 @@ def test_term_sparse_dominators_are_smaller_still_certify_and_never_beat_the_ful
     sparse, _ = synthesize(sparse_spec, progress=lambda s: None)
     assert verify(sparse, samples=5000).ok
     assert sparse.gamma >= full.gamma * (1 - 1e-3)
+
+
+def test_auto_dominator_support_takes_entries_for_many_coefficients(monkeypatch):
+    """auto: full below AUTO_ENTRIES_FROM dominator coefficients, entries from there (fewer
+    decision variables), and the file says which and why."""
+    from arccm.synthesis import uncertainty
+
+    def treated(threshold):
+        monkeypatch.setattr(uncertainty, "AUTO_ENTRIES_FROM", threshold)
+        form = formulation(dominated_three("full"))
+        ndec = form.program(0.4, 0.5, form.spec.synthesis).sos.ndec
+        return ndec, form.record()["uncertainty"]["C1-R"]["dominator_degree"]
+
+    (n_big, big), (n_small, small) = treated(10**9), treated(0)
+    assert big["support"] == "full" and small["support"] == "entries" and n_small < n_big
+    assert "auto: entries" in small["why"] and "auto: full" in big["why"]
 
 
 def test_constant_dominators_still_certify_and_never_beat_the_full_degree():

@@ -343,13 +343,14 @@ class SynthesisOptions:
         limit="dominator_degree",
     )
     dominator_support: str = option(
-        "full",
+        "auto",
         "the entries of a dominator S_m >= +-E_m: full (every entry, every monomial up to "
         "E_m's degree), entries (zero where E_m is) or terms (also off the diagonal only "
-        "E_m's own monomials): fewer decision variables, still a certificate; the price "
-        "depends on the system, docs/math.md section 5",
+        "E_m's own monomials): fewer decision variables, still a certificate, the price "
+        "depends on the system (docs/math.md section 5); auto: entries from 2000 dominator "
+        "coefficients, else full (the file records why)",
         "choice",
-        choices=("full", "entries", "terms"),
+        choices=("auto", "full", "entries", "terms"),
     )
     symmetry: bool = option(
         True, "exploit sign symmetries of the data (lossless: split Gram blocks)", "bool"

@@ -126,7 +126,7 @@ def _impose(form, prog, C, rows, affine, dominated, domain, box, stab, name, eps
         mons = _dominator_monomials(form, E, box)
         rows_J = list(state_of[J])
         terms[key] = J, mons, symmetry.mask(mons, stab, rows_J, rows_J, form.vars, form.spec.states)
-    cap, degree = _dominator_cap(form, terms)
+    cap, support, degree = _dominator_cap(form, terms)
     for key, E in parts.items():
         # S_m ⪰ ±E_m at every vertex of the rest; S_m shared by them, invariant
         J, mons, mask = terms[key]
@@ -134,8 +134,8 @@ def _impose(form, prog, C, rows, affine, dominated, domain, box, stab, name, eps
         if cap is not None:
             low = mons.sum(axis=1) <= cap
             mons, mask = mons[low], mask[low]
-        if form.spec.synthesis.dominator_support != "full":
-            mask = mask & _support(E, J, mons, form.spec.synthesis.dominator_support)
+        if support != "full":
+            mask = mask & _support(E, J, mons, support)
         S = form.unit(prog.new_poly(mons, (len(J), len(J)), symmetric=True, mask=mask))
         total = total + _embed(S, J, C.shape[0], form.vars)
         label = "*".join(
@@ -218,17 +218,32 @@ def _cost(prog) -> float:
     return sum(float(svec_size(b.size)) ** COST_POWER for c in prog.constraints for b in c.blocks)
 
 
-def _dominator_cap(form, terms: dict) -> tuple[int | None, dict]:
-    """(the largest total degree of a dominator's monomials, None for E_m's own; the record:
-    that degree, the support, and the decision variables the dominators bring at full —
-    those join W's and Y's in the one dense block of every interior-point step)."""
+#: dominator_support = "auto" takes "entries" from this many dominator coefficients (at full
+#: degree and support): measured on 2 cores, 30 % off the solve at 3540 and 5682 (γ +0.01 %,
+#: condition bound +0.9 %), nothing to gain at 613 and 1192, where it cost 3.4 % and 1.8 % of γ
+AUTO_ENTRIES_FROM = 2000
+
+
+def _dominator_cap(form, terms: dict) -> tuple[int | None, str, dict]:
+    """(the largest total degree of a dominator's monomials, None for E_m's own; the support
+    of the dominators; the record: both, and the decision variables the dominators bring at
+    full degree and support — those join W's and Y's in the one dense block of every
+    interior-point step, which is what ``auto`` weighs)."""
     cap, support = form.spec.synthesis.dominator_degree, form.spec.synthesis.dominator_support
     count = sum(int(np.triu(m).sum()) for _, _, m in terms.values())  # S_m's coefficients
+    chosen = support
+    if support == "auto":
+        chosen = "entries" if count >= AUTO_ENTRIES_FROM else "full"
     why = (
-        f"dominator_degree = {'full' if cap is None else cap}, dominator_support = {support}; "
-        f"{count} coefficients at full degree and support"
+        f"dominator_degree = {'full' if cap is None else cap}, dominator_support = {support}"
+        + (
+            f" (auto: {chosen}, {AUTO_ENTRIES_FROM} coefficients or more take entries)"
+            if support == "auto"
+            else ""
+        )
+        + f"; {count} coefficients at full degree and support"
     )
-    return cap, {"degree": "full" if cap is None else cap, "support": support, "why": why}
+    return cap, chosen, {"degree": "full" if cap is None else cap, "support": chosen, "why": why}
 
 
 def _support_rows(E: PolyMatrix) -> np.ndarray:
