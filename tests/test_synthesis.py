@@ -360,10 +360,30 @@ def test_condition_objective_reaches_the_closed_form_bound(refine):
         synthesize(parse_spec(data), progress=quiet)
 
 
+def test_the_refined_margin_is_sized_by_the_deficits():
+    """The deficits of the first solve (deficit = ratio·margin) fit three times into the new
+    margin, which is between a tenth and a third of the old one, or there is no second solve."""
+    from arccm.synthesis.refine import sized_margin
+
+    rng = np.random.default_rng(3)
+    for margin in (3e-2, 1e-2, 4.7e-3):
+        for ratios in [rng.uniform(0, 0.3, size=5) for _ in range(200)] + [[1e-9], [0.5]]:
+            new = sized_margin(margin, ratios)
+            worst = max(ratios) * margin  # the largest deficit, relative to the margin's unit
+            if new is None:  # (rounded up to two digits, it would be above a third)
+                assert max(3 * worst, margin / 10) * 1.1 > margin / 3
+                continue
+            assert margin / 10 - 1e-15 <= new <= margin / 3 + 1e-15
+            assert 3 * worst <= new * (1 + 1e-12)
+    assert sized_margin(3e-2, [0.05]) == pytest.approx(4.5e-3)
+    assert sized_margin(3e-2, []) is None
+
+
 def test_a_margin_the_deficits_do_not_need_is_refined_and_pays():
     """The margin protects each certificate against the solver's deficit and costs figures
     (C1's is a surplus of rate): when every deficit fits 30 times into it, one more solve at a
-    tenth of it certifies a smaller gamma; with refine_margin = false the first solve stands."""
+    tenth of it (the floor of the sized margin) certifies a smaller gamma; with
+    refine_margin = false the first solve stands."""
     data = tomllib.loads((EXAMPLE.parent / "quickstart.toml").read_text())
     data.setdefault("synthesis", {})["refine_margin"] = False
     first, r0 = synthesize(parse_spec(json.loads(json.dumps(data))), progress=quiet)

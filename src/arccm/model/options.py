@@ -357,8 +357,9 @@ class SynthesisOptions:
     )
     refine_margin: bool = option(
         True,
-        "when every certificate's deficit is within 1/30 of its margin, solve once more with "
-        "a tenth of the margin and keep the better certified result",
+        "size the margin by the solver's deficits: when every certificate's deficit is within "
+        "1/9 of its margin, solve once more with the margin the largest deficit fits three "
+        "times into (at least a tenth of it) and keep the better certified result",
         "bool",
     )
 

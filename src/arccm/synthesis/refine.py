@@ -11,20 +11,25 @@ import numpy as np
 
 from .acceptance import certified_bounds
 
-MARGIN_STEP, MARGIN_HEADROOM = 10.0, 3.0  # a tenth of the margin, if the deficits fit 3x in it
+#: the margin is sized to MARGIN_HEADROOM times the largest deficit-to-margin ratio, at most
+#: MARGIN_STEP times smaller, and solved again when that is at most a MARGIN_WORTH-th of it
+#: (the solve a second time costs is worth a margin three times smaller)
+MARGIN_STEP, MARGIN_HEADROOM, MARGIN_WORTH = 10.0, 3.0, 3.0
 
 
 def refine_margin(session, lam: float, mu: float, first):
     """Margins sized by the solver's achieved accuracy: the margin protects each certificate
-    against the solver's deficit and costs figures (C1's is a surplus of rate). When every
-    deficit would fit ``MARGIN_HEADROOM`` times into a ``MARGIN_STEP``-th of its margin, solve
-    once more with that margin; the better certified result stands."""
+    against the solver's deficit and costs figures (C1's is a surplus of rate). The smallest
+    margin into which every deficit of this solve fits ``MARGIN_HEADROOM`` times (at least a
+    ``MARGIN_STEP``-th of the margin) is solved once more when it is at most a
+    ``MARGIN_WORTH``-th of the margin; the better certified result stands."""
     program, res, verdict = first
     opts = session.options
     ratios = [c["deficit"] / c["margin"] for c in verdict.certificates if c["margin"] > 0]
-    if not opts.refine_margin or not ratios or max(ratios) * MARGIN_STEP * MARGIN_HEADROOM > 1:
+    margin = sized_margin(opts.margin, ratios)
+    if not opts.refine_margin or margin is None:
         return first
-    session.options = dataclasses.replace(opts, margin=opts.margin / MARGIN_STEP)
+    session.options = dataclasses.replace(opts, margin=margin)
     session.say(
         f"  the largest deficit is {max(ratios):.1e} of its margin: solving again with margin "
         f"{session.options.margin:g}"
@@ -36,6 +41,22 @@ def refine_margin(session, lam: float, mu: float, first):
     why = "its certified figure is better" if second[2].accepted else second[2].reason
     session.say(f"  kept the first solve: {why}")
     return first
+
+
+def sized_margin(margin: float, ratios) -> float | None:
+    """The relative margin the deficit-to-margin ``ratios`` of a solve at ``margin`` fit
+    ``MARGIN_HEADROOM`` times into (at least margin / ``MARGIN_STEP``, rounded up to two
+    digits), or None when it would not be a ``MARGIN_WORTH``-th of ``margin``."""
+    if not len(ratios):
+        return None
+    sized = _round_up(margin * max(max(ratios) * MARGIN_HEADROOM, 1.0 / MARGIN_STEP))
+    return sized if sized * MARGIN_WORTH <= margin * (1 + 1e-12) else None
+
+
+def _round_up(x: float) -> float:
+    """x rounded up to two significant digits (a margin a reader can repeat in a spec)."""
+    step = 10.0 ** (np.floor(np.log10(x)) - 1)
+    return float(np.round(np.ceil(x / step - 1e-9) * step, 12))
 
 
 def certified(session, program, verdict) -> tuple[float, float]:
