@@ -181,7 +181,20 @@ def with_options(spec: SystemSpec, **sections: dict) -> SystemSpec:
     """``spec`` with some options of its sections replaced, e.g.
     ``with_options(spec, metric={"degree": 2}, synthesis={"lam": 0.6})``: each section's
     table is updated (not replaced) and the whole spec is parsed again, so every check of a
-    spec file applies."""
+    spec file applies.
+
+    Parameters
+    ----------
+    spec : SystemSpec
+        The spec to start from (it is not changed).
+    **sections : dict
+        Per section (``metric``, ``synthesis``, ``simulation``, ...), the options to replace.
+
+    Returns
+    -------
+    SystemSpec
+        The new spec; its ``source`` names what was replaced.
+    """
     raw = {k: (dict(v) if isinstance(v, dict) else v) for k, v in spec.raw.items()}
     for section, values in sections.items():
         if not isinstance(values, dict):
