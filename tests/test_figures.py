@@ -21,6 +21,15 @@ CCM_SPEC = {
 }
 
 
+@pytest.fixture(autouse=True)
+def _close_figures():
+    """Every figure a test draws is closed after it (pyplot keeps them otherwise)."""
+    import matplotlib.pyplot as plt
+
+    yield
+    plt.close("all")
+
+
 @pytest.fixture(scope="module")
 def ccm_result():
     import arccm

@@ -351,5 +351,8 @@ def max_tube_ratio(metric, dx, du, energy_bound, controller: str = "geodesic") -
     du = np.nan_to_num(du)  # the last step has no control
     for C, D, g in output_gains(metric, controller).values():
         z = np.linalg.norm(dx @ np.atleast_2d(C).T + du @ np.atleast_2d(D).T, axis=1)
-        worst = max(worst, float(np.nanmax(z / (np.sqrt(g) * band))))
+        ratio = z / (np.sqrt(g) * band)
+        ratio = ratio[~np.isnan(ratio)]  # the steps after a divergence are not recorded
+        if ratio.size:
+            worst = max(worst, float(ratio.max()))
     return worst

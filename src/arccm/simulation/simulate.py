@@ -136,7 +136,7 @@ def simulate(
     say(
         f"arccm simulate: lam = {metric.lam:g}, mu = {metric.mu:g}, gamma = {metric.gamma:.4g} "
         f"(mode {metric.mode}), {setup.controller} controller; {setup.t_final:g} s at "
-        f"{setup.rate:g} Hz, x(0) = {setup.x0.round(4).tolist()}"
+        f"{setup.rate:g} Hz, x(0) = {[float(f'{v:.4g}') for v in setup.x0]}"
     )
     dynamics = metric.dynamics
     if setup.backend == "compiled":  # the estimators' f(x), D(x) in the generated C too
