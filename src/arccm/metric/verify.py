@@ -15,12 +15,13 @@ sech², …), with the Jacobian by complex-step differentiation rather than symp
             (outputs) or e_iᵀW (``state_gains``); the value is (λ_max − g)/g
 
 Points: ``samples`` uniform in X × Θ (× the ϑ box), then a deterministic set where worst
-cases sit — every corner of X × Θ × ϑ-box (× the disturbance box), every point with one coordinate at its midpoint
-and the rest at corners, and the centre (a seeded subset of them when there are more than
-``max_structured``). A metric synthesised on a θ-grid (``parameters_as = "grid"``) claims its
-conditions at the grid points only: there the metric parameters take grid values, and the
-same checks with θ uniform in Θ are reported as "off the grid", not claimed. A non-finite value or a W that is not positive definite is a violation,
-never skipped. Realised λ: ½ min of the smallest generalised eigenvalue of (−C1₀, W),
+cases sit — every corner of X × Θ × ϑ-box (× the disturbance box), every point with one
+coordinate at its midpoint and the rest at corners, and the centre (a seeded subset of them
+when there are more than ``max_structured``). A metric synthesised on a θ-grid
+(``parameters_as = "grid"``) claims its conditions at the grid points only: there the metric
+parameters take grid values, and the same checks with θ uniform in Θ are reported as "off
+the grid", not claimed. A non-finite value or a W that is not positive definite is a
+violation, never skipped. Realised λ: ½ min of the smallest generalised eigenvalue of (−C1₀, W),
 C1₀ = C1 without 2λW; realised μ: the largest |eig(W⁻¹ ∂W/∂θᵢ)|. This is evidence, not proof:
 the proof is the SOS certificate (``certificate_basis`` in the file).
 """

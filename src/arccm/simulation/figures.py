@@ -39,7 +39,6 @@ def energy_figure(result):
     fig, (ax, axz) = plt.subplots(1, 2, figsize=(10, 3.8), gridspec_kw={"width_ratios": [2.2, 1]})
     runs = result.runs
     for name, run in runs.items():
-        ls = "-" if name == "adaptive" else "--"
         ax.semilogy(run.t, run.E, color=COLORS[name], lw=1.6, label=f"E, {LABELS[name]}")
     first = next(iter(runs))
     for series, color in (("EB2", "k"), ("EB3", "m")):
@@ -70,10 +69,9 @@ def energy_figure(result):
         and online.EB_online is not None
         and _distinct(online.EB_online, online.EB3)
     ):
-        run = online
         ax.semilogy(
-            run.t,
-            run.EB_online,
+            online.t,
+            online.EB_online,
             color="tab:cyan",
             lw=1.1,
             ls=":",
