@@ -1,0 +1,115 @@
+"""A release a user can pip-install: `python -m build` makes a wheel and an sdist from this
+checkout; the wheel installs into a brand-new venv and runs there on its own files (the
+packaged metric, the C runtime), not on this checkout's."""
+
+import shutil
+import subprocess
+import sys
+import tarfile
+import zipfile
+
+import pytest
+
+from .conftest import ROOT
+
+
+@pytest.fixture(scope="module")
+def dist(tmp_path_factory):
+    """The wheel and sdist, built from a copy of the checkout (setuptools' build/ folder
+    stays out of it, and no file of an earlier build can slip into these)."""
+    source = tmp_path_factory.mktemp("source") / "arccm"
+    skip = (".git", "build", "dist", "*.egg-info", "__pycache__", ".*_cache", ".hypothesis")
+    shutil.copytree(ROOT, source, ignore=shutil.ignore_patterns(*skip))
+    out = tmp_path_factory.mktemp("dist")
+    res = subprocess.run(
+        [sys.executable, "-m", "build", "--sdist", "--wheel", "--outdir", str(out), str(source)],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    return out
+
+
+def test_the_wheel_and_the_sdist_hold_the_package_s_data(dist):
+    (wheel,) = dist.glob("arccm-*.whl")
+    (sdist,) = dist.glob("arccm-*.tar.gz")
+    names = zipfile.ZipFile(wheel).namelist()
+    for needed in ("arccm/data/gessow_lopez_metric.json", "arccm/codegen/runtime.c"):
+        assert needed in names, needed
+    assert not any(n.startswith(("tests/", "benchmarks/")) for n in names)
+    members = tarfile.open(sdist).getnames()
+    assert any(m.endswith("src/arccm/codegen/runtime.c") for m in members)
+    assert any(m.endswith("/README.md") for m in members)
+
+
+def test_the_wheel_installs_in_a_new_venv_and_runs_there(dist, tmp_path):
+    (wheel,) = dist.glob("arccm-*.whl")
+    venv = tmp_path / "venv"
+    # the dependencies come from this interpreter's site-packages; arccm only from the wheel
+    subprocess.run(
+        [sys.executable, "-m", "venv", "--system-site-packages", str(venv)], check=True, timeout=300
+    )
+    python = venv / "bin" / "python"
+    subprocess.run(
+        [
+            python,
+            "-m",
+            "pip",
+            "install",
+            "-q",
+            "--no-deps",
+            "--no-index",
+            "--force-reinstall",
+            str(wheel),
+        ],
+        check=True,
+        timeout=300,
+    )
+    code = (
+        "import arccm, pathlib; m = arccm.load_metric(arccm.packaged_metric_path()); "
+        "print(pathlib.Path(arccm.__file__).resolve()); print(m.lam)"
+    )
+    res = subprocess.run(
+        [python, "-c", code], capture_output=True, text=True, timeout=300, cwd=tmp_path
+    )
+    assert res.returncode == 0, res.stderr
+    where, lam = res.stdout.split()
+    assert str(venv.resolve()) in where and str(ROOT) not in where  # the wheel's, not ours
+    assert float(lam) == 0.5
+    arccm = venv / "bin" / "arccm"
+    out = subprocess.run(
+        [
+            arccm,
+            "simulate",
+            "--t-final",
+            "0.05",
+            "--backend",
+            "python",
+            "--no-figures",
+            "--out",
+            str(tmp_path / "sim"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=tmp_path,
+    )
+    assert out.returncode == 0, out.stderr
+    export = subprocess.run(
+        [
+            arccm,
+            "export",
+            str(where).replace("__init__.py", "data/gessow_lopez_metric.json"),
+            "--lang",
+            "c",
+            "-o",
+            str(tmp_path / "c"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+    )
+    assert export.returncode == 0, export.stderr
+    assert (tmp_path / "c" / "arccm_controller.c").stat().st_size > 1000
