@@ -38,6 +38,32 @@ def test_the_readme_python_block_runs(tmp_path, monkeypatch):
     assert namespace["system"].to_toml().startswith('name = "quickstart"')
 
 
+@pytest.mark.parametrize(
+    "doc", sorted(p.name for p in (ROOT / "docs").glob("*.md") if "```python" in p.read_text())
+)
+def test_every_python_block_of_the_docs_runs(doc, tmp_path, monkeypatch):
+    """Each ```python block of docs/*.md, as printed, in a fresh folder that sees the
+    examples (the blocks name them by their relative paths)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    (tmp_path / "examples").symlink_to(ROOT / "examples")
+    monkeypatch.chdir(tmp_path)
+    blocks = re.findall(r"```python\n(.*?)```", (ROOT / "docs" / doc).read_text(), re.S)
+    checked = 0
+    for k, block in enumerate(blocks):
+        namespace = {}
+        exec(compile(block, f"{doc}, block {k + 1}", "exec"), namespace)  # noqa: S102 - ours
+        for value in namespace.values():  # whatever the block checked, it says ok
+            if hasattr(value, "ok") and isinstance(value.ok, bool):
+                assert value.ok, (doc, k)
+                checked += 1
+    plt.close("all")
+    assert checked or doc != "python.md"  # python.md verifies and simulates: it must say so
+
+
 def test_the_readme_cost_table_is_the_benchmark_writer_s_output(tmp_path):
     """The README's synthesis table has one row per example the benchmark runs, and the
     writer replaces exactly the text between its markers (a missing marker is refused)."""
