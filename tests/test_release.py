@@ -68,48 +68,35 @@ def test_the_wheel_installs_in_a_new_venv_and_runs_there(dist, tmp_path):
     )
     code = (
         "import arccm, pathlib; m = arccm.load_metric(arccm.packaged_metric_path()); "
-        "print(pathlib.Path(arccm.__file__).resolve()); print(m.lam)"
+        "print(pathlib.Path(arccm.__file__).resolve()); print(arccm.packaged_metric_path()); "
+        "print(m.lam)"
     )
-    res = subprocess.run(
-        [python, "-c", code], capture_output=True, text=True, timeout=300, cwd=tmp_path
-    )
-    assert res.returncode == 0, res.stderr
-    where, lam = res.stdout.split()
+    res = _run(tmp_path, python, "-c", code)
+    where, packaged, lam = res.stdout.split()
     assert str(venv.resolve()) in where and str(ROOT) not in where  # the wheel's, not ours
     assert float(lam) == 0.5
     arccm = venv / "bin" / "arccm"
-    out = subprocess.run(
-        [
-            arccm,
-            "simulate",
-            "--t-final",
-            "0.05",
-            "--backend",
-            "python",
-            "--no-figures",
-            "--out",
-            str(tmp_path / "sim"),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        cwd=tmp_path,
+    sim = tmp_path / "sim"
+    _run(
+        tmp_path,
+        arccm,
+        "simulate",
+        "--t-final",
+        "0.05",
+        "--backend",
+        "python",
+        "--no-figures",
+        "--out",
+        sim,
     )
-    assert out.returncode == 0, out.stderr
-    export = subprocess.run(
-        [
-            arccm,
-            "export",
-            str(where).replace("__init__.py", "data/gessow_lopez_metric.json"),
-            "--lang",
-            "c",
-            "-o",
-            str(tmp_path / "c"),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        cwd=tmp_path,
-    )
-    assert export.returncode == 0, export.stderr
+    _run(tmp_path, arccm, "export", packaged, "--lang", "c", "-o", tmp_path / "c")
     assert (tmp_path / "c" / "arccm_controller.c").stat().st_size > 1000
+
+
+def _run(cwd, *cmd) -> subprocess.CompletedProcess:
+    """A command of the new venv, in ``cwd``; it must succeed."""
+    res = subprocess.run(
+        [str(c) for c in cmd], capture_output=True, text=True, timeout=600, cwd=cwd
+    )
+    assert res.returncode == 0, res.stderr[-2000:]
+    return res
