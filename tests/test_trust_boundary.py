@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from arccm import load_metric, parse_spec, simulate
-from arccm.codegen import c_source, compiled
+from arccm.codegen import c_source, c_tables, compiled
 from arccm.codegen.compiled import BuildError, CompiledController, compiler, export_c
 from arccm.errors import ArccmError
 from arccm.online.geodesic import GeodesicSolver
@@ -114,12 +114,12 @@ def test_the_injection_reproducer_synthesises_and_simulates_without_running_its_
 
 def test_c_string_escapes_everything_but_a_safe_set():
     for name in NAMES:
-        literal = c_source.c_string(name)
+        literal = c_tables.c_string(name)
         body = literal[1:-1]
-        assert set(body) <= c_source._C_SAFE | set("\\01234567")
+        assert set(body) <= c_tables._C_SAFE | set("\\01234567")
         raw = bytes(int(body[i + 1 : i + 4], 8) for i in range(len(body)) if body[i] == "\\")
-        assert raw == bytes(b for b in name.encode() if chr(b) not in c_source._C_SAFE)
-        comment = c_source.c_comment(name)
+        assert raw == bytes(b for b in name.encode() if chr(b) not in c_tables._C_SAFE)
+        comment = c_tables.c_comment(name)
         assert "*/" not in comment and "\n" not in comment and "\\" not in comment
 
 

@@ -91,6 +91,46 @@ static void hostile(void) {
     for (int k = 0; k <= ARCCM_POOL; k++) arccm_free(pool[k]);
 }
 
+#ifdef ARCCM_ESTIMATOR
+/* the exported estimator: its NULL and argument rules, theta_hat in Theta at every step */
+static void estimator(void) {
+    arccm_ctx *c = arccm_new();
+    double lo[ARCCM_P > 0 ? ARCCM_P : 1], hi[ARCCM_P > 0 ? ARCCM_P : 1], keep[ARCCM_P > 0 ? ARCCM_P : 1];
+    EXPECT(c != NULL, "a context");
+    for (int i = 0; i < ARCCM_N; i++) x[i] = 0.1;
+    for (int j = 0; j < ARCCM_M; j++) u[j] = 0.2;
+    EXPECT(arccm_estimator_step(c, x, u, 0.01, th) == ARCCM_BAD_ARGUMENT, "step before begin");
+    EXPECT(arccm_estimator_begin(NULL, x, th) == ARCCM_BAD_ARGUMENT, "begin(NULL ctx)");
+    EXPECT(arccm_estimator_begin(c, NULL, th) == ARCCM_BAD_ARGUMENT, "begin(NULL x0)");
+    x[0] = NAN;
+    EXPECT(arccm_estimator_begin(c, x, th) == ARCCM_NOT_FINITE, "begin(x0 NaN)");
+    x[0] = 0.1;
+    EXPECT(arccm_estimator_begin(c, x, th) == 0, "begin");
+    arccm_estimator_box(c, lo, hi);
+    EXPECT(arccm_estimator_box(NULL, lo, hi) == ARCCM_BAD_ARGUMENT, "box(NULL)");
+    EXPECT(arccm_estimator_rate(NULL, lo) == ARCCM_BAD_ARGUMENT, "rate(NULL)");
+    for (int j = 0; j < ARCCM_P; j++) EXPECT(th[j] >= lo[j] && th[j] <= hi[j], "theta_hat(0) in Theta");
+    EXPECT(arccm_estimator_step(c, x, u, 0.0, th) == ARCCM_BAD_ARGUMENT, "dt = 0");
+    EXPECT(arccm_estimator_step(c, x, u, NAN, th) == ARCCM_BAD_ARGUMENT, "dt NaN");
+    EXPECT(arccm_estimator_step(c, x, NULL, 0.01, th) == ARCCM_BAD_ARGUMENT, "NULL u");
+    EXPECT(arccm_estimator_step(c, x, u, 0.01, NULL) == ARCCM_BAD_ARGUMENT || ARCCM_P == 0,
+           "NULL theta_hat");
+    for (int k = 0; k < 500; k++) { /* random measurements: theta_hat stays in Theta */
+        for (int i = 0; i < ARCCM_N; i++) x[i] = 0.3 * (2 * uniform() - 1);
+        for (int j = 0; j < ARCCM_M; j++) u[j] = 2 * uniform() - 1;
+        int st = arccm_estimator_step(c, x, u, 0.01, th);
+        EXPECT(!(st & (ARCCM_BAD_ARGUMENT | ARCCM_NOT_FINITE)), "a finite step");
+        for (int j = 0; j < ARCCM_P; j++)
+            EXPECT(isfinite(th[j]) && th[j] >= lo[j] && th[j] <= hi[j], "theta_hat in Theta");
+    }
+    for (int j = 0; j < ARCCM_P; j++) keep[j] = th[j];
+    x[0] = NAN;
+    EXPECT(arccm_estimator_step(c, x, u, 0.01, th) == ARCCM_NOT_FINITE, "x NaN: ARCCM_NOT_FINITE");
+    for (int j = 0; j < ARCCM_P; j++) EXPECT(th[j] == keep[j], "x NaN: theta_hat kept");
+    arccm_free(c);
+}
+#endif
+
 /* two threads take and give back contexts; each publishes the one it holds and checks that
  * the other does not hold the same */
 static arccm_ctx *volatile held[2];
@@ -124,6 +164,9 @@ int main(int argc, char **argv) {
         return 0;
     } else {
         hostile();
+#ifdef ARCCM_ESTIMATOR
+        estimator();
+#endif
     }
     if (!failed) printf("ok\n");
     return failed;

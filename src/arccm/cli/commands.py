@@ -298,13 +298,15 @@ def cmd_export(args) -> int:
     from ..codegen.compiled import compiler, export_c
     from ..files import check_output_dir
     from ..metric.contraction import load_metric
+    from ..simulation.simulate import packaged_metric_path
 
     check_output_dir(args.out, "-o")
-    metric = load_metric(args.metric)
+    path = Path(args.metric) if args.metric else packaged_metric_path()
+    metric = load_metric(path)
     try:
-        written = export_c(metric, Path(args.out), args.controller)
+        written = export_c(metric, Path(args.out), args.controller, args.estimator)
     except ArccmError as exc:
-        raise ArccmError(f"{args.metric}: {exc}") from None
+        raise ArccmError(f"{path}: {exc}") from None
     names = ", ".join(printable(str(p)) for p in written)
     print(f"wrote {names} ({printable(metric.spec.name)}, C99)")
     if compiler() is None:

@@ -247,13 +247,23 @@ def _backend_argument(ap) -> None:
 
 
 def _export_arguments(ap) -> None:
-    ap.add_argument("metric", help="coefficient file written by 'arccm synthesize'")
+    ap.add_argument(
+        "metric",
+        nargs="?",
+        help="coefficient file written by 'arccm synthesize' (default: the packaged metric)",
+    )
     ap.add_argument("--lang", choices=["c"], default="c", help="the language generated")
     ap.add_argument("-o", "--out", required=True, help="folder for arccm_controller.h and .c")
     ap.add_argument(
         "--controller",
         choices=CONTROLLERS.names(),
         help="the feedback law (default: the one the metric supports)",
+    )
+    ap.add_argument(
+        "--estimator",
+        choices=ESTIMATORS.names(),
+        help="the parameter estimator exported with it, arccm_estimator_step (default: the "
+        "spec's [simulation] estimator, with its options)",
     )
 
 

@@ -24,7 +24,23 @@ from ..model.scenario import TIME
 from ..online.geodesic import GeodesicSolver
 from ..online.reference import SpecReference
 from ..version import __version__
-from .c_tables import array, controller_tables, geodesic_tables, metric_tables, tube_defines
+from .c_estimator import (
+    estimator_bytes,
+    estimator_header,
+    estimator_source,
+    estimator_stack_doubles,
+    estimator_tables,
+)
+from .c_tables import (
+    array,
+    c_comment,
+    c_string,
+    controller_tables,
+    geodesic_tables,
+    metric_tables,
+    number,
+    tube_defines,
+)
 
 POOL = 8  # contexts arccm_new can hand out at once (ARCCM_POOL, overridable when compiling)
 #: arccm_control's status bits (0: the geodesic converged)
@@ -35,26 +51,6 @@ STATUS = {
     "ARCCM_NOT_FINITE": 8,  # a non-finite input or result; u is u_d
     "ARCCM_BAD_ARGUMENT": 16,  # a required pointer is NULL (or ctx is not from arccm_new)
 }
-
-# Text of a file reaches the generated C only through these two functions; every other piece
-# of the source is a number (checked finite), an index, arccm's own identifier or sympy's
-# printing of an expression whose every symbol is one of arccm's array names (_c_body).
-_C_SAFE = frozenset("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789 _.,:;+-=()[]")
-
-
-def c_string(text: str) -> str:
-    """``text`` as a C string literal: its UTF-8 bytes, every byte outside a small safe set
-    (quotes, backslash, ``?`` of trigraphs, ``*``, ``/``, control bytes, NUL, non-ASCII) as a
-    three-digit octal escape, so no text can end the literal, splice a line or form a token."""
-    body = "".join(chr(b) if chr(b) in _C_SAFE else f"\\{b:03o}" for b in str(text).encode("utf-8"))
-    return f'"{body}"'
-
-
-def c_comment(text: str, limit: int = 72) -> str:
-    """``text`` fit for a C comment: the safe characters kept, every other one as ``_`` (no
-    ``*/``, newline or backslash can end the comment), cut to ``limit`` characters."""
-    clean = "".join(c if c in _C_SAFE else "_" for c in str(text))
-    return clean if len(clean) <= limit else clean[: limit - 3] + "..."
 
 
 def _state_names(spec) -> dict:
@@ -91,7 +87,7 @@ def _ccode(expr) -> str:
     return text
 
 
-def stack_bytes(metric, solver: GeodesicSolver, source_text: str) -> int:
+def stack_bytes(metric, solver: GeodesicSolver, source_text: str, estimator=None) -> int:
     """An upper bound of the generated controller's stack use: every local array and every
     generated temporary (counted in ``source_text``) of every function at once — the call
     graph has no recursion, so any chain of calls uses less — plus 256 bytes of frame for
@@ -118,6 +114,7 @@ def stack_bytes(metric, solver: GeodesicSolver, source_text: str) -> int:
         + 2 * m  # arccm_control_info
         + 5 * n  # arccm_plant_rk4
         + len(re.findall(r"const double t\d+ = ", source_text))  # the dynamics' temporaries
+        + estimator_stack_doubles(estimator, n, metric.p)
     )
     if spec.reference is not None:
         ref = SpecReference(spec)
@@ -127,16 +124,18 @@ def stack_bytes(metric, solver: GeodesicSolver, source_text: str) -> int:
     return 8 * doubles + 256 * functions
 
 
-def context_bytes(metric, solver: GeodesicSolver) -> int:
-    """sizeof(arccm_ctx) (8-byte doubles, 4-byte ints): its three ints padded to 16 bytes and
-    its doubles (the warm start, BFGS's arrays, the frozen coefficients, two node sets)."""
+def context_bytes(metric, solver: GeodesicSolver, estimator=None) -> int:
+    """sizeof(arccm_ctx) (8-byte doubles, 4-byte ints): its three ints padded to 16 bytes, its
+    doubles (the warm start, BFGS's arrays, the frozen coefficients, two node sets) and the
+    estimator's state."""
     n, q = metric.n, solver.w.size
     exps = np.asarray(metric.exps)
     used = max(int((exps[:, :n] > 0).any(axis=0).sum()), 1)
     tx = len(np.unique(exps[:, :n], axis=0))
     nt, nz = n * (n + 1) // 2, max(n * solver.Z.shape[1], 1)
     nodes = q * (3 * n + 1 + n * n + used * n * n)
-    return 16 + 8 * (11 * nz + nz * nz + tx * nt + used * nt + 2 * nodes)
+    doubles = 11 * nz + nz * nz + tx * nt + used * nt + 2 * nodes
+    return 16 + 8 * doubles + estimator_bytes(estimator, n, metric.p)
 
 
 def _dynamics(spec) -> str:
@@ -245,14 +244,17 @@ def _reference(spec) -> str:
     )
 
 
-def header(metric, controller: str, solver: GeodesicSolver, source_text: str, pair: str) -> str:
+def header(
+    metric, controller: str, solver: GeodesicSolver, source_text: str, pair: str, estimator=None
+) -> str:
     """arccm_controller.h: the interface (the names are a contract), with every pointer's
     length and NULL rule, each return value, the stack bound and the pool's static RAM."""
     spec = metric.spec
     n, m, p = metric.n, metric.m, metric.p
     sha = metric.file_digest or digest(metric.to_dict())
     status = "\n".join(f"#define {k} {v}" for k, v in STATUS.items())
-    ctx = context_bytes(metric, solver)
+    ctx = context_bytes(metric, solver, estimator)
+    stack = stack_bytes(metric, solver, source_text, estimator)
     names = {
         "system": c_comment(spec.name),
         "states": c_comment(", ".join(spec.states)),
@@ -276,7 +278,7 @@ def header(metric, controller: str, solver: GeodesicSolver, source_text: str, pa
  * Memory: the controller's state lives in a static pool of ARCCM_POOL contexts (default
  * {POOL}; compile with -DARCCM_POOL=K to change it) of {ctx} bytes each ({POOL * ctx} bytes of
  * static RAM at the default). The stack use of any call is at most ARCCM_STACK_BYTES
- * ({stack_bytes(metric, solver, source_text)}): every local array of every function counted at once.
+ * ({stack}): every local array of every function counted at once.
  * Threads: arccm_new and arccm_free may be called from several threads (the pool's slots are
  * taken atomically, with GCC or Clang; other compilers need -DARCCM_SINGLE_THREAD and one
  * thread); a context is used by one thread at a time; arccm_W and arccm_plant_rk4 keep no
@@ -293,7 +295,7 @@ def header(metric, controller: str, solver: GeodesicSolver, source_text: str, pa
 #define ARCCM_N {n}
 #define ARCCM_M {m}
 #define ARCCM_P {p}
-#define ARCCM_STACK_BYTES {stack_bytes(metric, solver, source_text)}
+#define ARCCM_STACK_BYTES {stack}
 #ifndef ARCCM_POOL
 #define ARCCM_POOL {POOL}
 #endif
@@ -350,7 +352,7 @@ int arccm_plant_rk4(const double *x, const double *u, const double *theta, doubl
 /* f := f(x) (n) and D := D(x) (n*p, row-major) of xdot = f(x) + D(x) theta + B u, for
  * estimators. x, f: not NULL; D: may be NULL when p = 0. Returns 0 or ARCCM_BAD_ARGUMENT. */
 int arccm_f_D(const double *x, double *f, double *D);
-{_reference_header(spec)}
+{_reference_header(spec)}{estimator_header(estimator)}{_scenario(metric)}
 #endif
 """
 
@@ -371,10 +373,42 @@ int arccm_reference_rk4(double t, double h, const double *theta_hat, double *z);
 """
 
 
-def generate(metric, controller: str, solver: GeodesicSolver | None = None) -> tuple[str, str]:
-    """(arccm_controller.h, arccm_controller.c) for ``metric`` with the given feedback law."""
+def _scenario(metric) -> str:
+    """The spec's ``[simulation]`` scenario as defines, for a closed loop in C (examples/c):
+    t_final, the control rate, θ* of the plant and x(0) as ``arccm simulate`` takes it."""
+    spec = metric.spec
+    if spec.reference is None:
+        return ""
+    sim, ref = spec.simulation, SpecReference(spec)
+    mid = np.array([0.5 * (lo + hi) for lo, hi in spec.parameters.values()], dtype=float)
+    xd0, _ = ref.output(0.0, mid, np.zeros_like(mid))
+    x0 = np.asarray(sim.x0 if sim.x0 is not None else xd0 + np.asarray(sim.x0_offset or 0.0))
+    given = sim.theta_true if isinstance(sim.theta_true, dict) else {}
+    theta = [given.get(t, m) for t, m in zip(spec.parameters, mid, strict=True)]
+    z0 = ref.z if len(ref.integ) else [0.0]
+
+    def values(v) -> str:
+        return "{" + ", ".join(number(a) for a in np.ravel(v)) + "}"
+
+    return f"""
+/* the spec's [simulation] scenario, for a closed loop on the exported plant (examples/c):
+ * x(0) (n), theta of the plant (p; the midpoint of Theta where the spec gives none), the
+ * reference's integrated states at t = 0 (arccm_reference_states()), t_final and the rate */
+#define ARCCM_SIM_X0 {values(x0)}
+#define ARCCM_SIM_THETA_TRUE {values(theta or [0.0])}
+#define ARCCM_SIM_Z0 {values(z0)}
+#define ARCCM_SIM_T_FINAL {number(sim.t_final)}
+#define ARCCM_SIM_RATE {number(sim.rate)}
+"""
+
+
+def generate(
+    metric, controller: str, solver: GeodesicSolver | None = None, estimator=None
+) -> tuple[str, str]:
+    """(arccm_controller.h, arccm_controller.c) for ``metric`` with the given feedback law and
+    the estimator (:func:`.c_estimator.exported_estimator`; None: none exported)."""
     solver = solver or GeodesicSolver(metric.n)
-    body = source(metric, controller, solver)
+    body = source(metric, controller, solver, estimator)
     pair = f"0x{hashlib.sha256(body.encode()).hexdigest()[:15]}"  # < 2^63: #if arithmetic
     check = (
         f"#if !defined(ARCCM_SOURCE_ID) || ARCCM_SOURCE_ID != {pair}\n"
@@ -382,13 +416,13 @@ def generate(metric, controller: str, solver: GeodesicSolver | None = None) -> t
         "#endif\n"
     )
     text = body.replace(_CHECK_MARK, check, 1)
-    return header(metric, controller, solver, text, pair), text
+    return header(metric, controller, solver, text, pair, estimator), text
 
 
 _CHECK_MARK = "/* arccm: the header check */"
 
 
-def source(metric, controller: str, solver: GeodesicSolver) -> str:
+def source(metric, controller: str, solver: GeodesicSolver, estimator=None) -> str:
     """arccm_controller.c for ``metric`` with the given feedback law. It refuses to compile
     beside a header of another metric (two files of two exports mixed)."""
     n, m, p = metric.n, metric.m, metric.p
@@ -423,7 +457,9 @@ def source(metric, controller: str, solver: GeodesicSolver) -> str:
         _disturbance_matrix(metric.spec),
         _f_D(metric.spec),
         _reference(metric.spec),
+        estimator_tables(estimator, metric),
         _runtime(),
+        estimator_source(estimator),
     ]
     return "\n".join(parts)
 

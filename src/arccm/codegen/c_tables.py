@@ -1,5 +1,6 @@
-"""The numbers of the generated C (:mod:`.c_source`): the metric's, the geodesic's and the
-controller's tables as static arrays and defines, each number checked finite."""
+"""The numbers and text of the generated C (:mod:`.c_source`): the metric's, the geodesic's and
+the controller's tables as static arrays and defines, each number checked finite, and the only
+two ways a file's text reaches the C (:func:`c_string`, :func:`c_comment`)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,26 @@ import numpy as np
 
 from ..errors import ArccmError
 from ..online.geodesic import GeodesicSolver
+
+# Text of a file reaches the generated C only through these two functions; every other piece
+# of the source is a number (checked finite), an index, arccm's own identifier or sympy's
+# printing of an expression whose every symbol is one of arccm's array names (_c_body).
+_C_SAFE = frozenset("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789 _.,:;+-=()[]")
+
+
+def c_string(text: str) -> str:
+    """``text`` as a C string literal: its UTF-8 bytes, every byte outside a small safe set
+    (quotes, backslash, ``?`` of trigraphs, ``*``, ``/``, control bytes, NUL, non-ASCII) as a
+    three-digit octal escape, so no text can end the literal, splice a line or form a token."""
+    body = "".join(chr(b) if chr(b) in _C_SAFE else f"\\{b:03o}" for b in str(text).encode("utf-8"))
+    return f'"{body}"'
+
+
+def c_comment(text: str, limit: int = 72) -> str:
+    """``text`` fit for a C comment: the safe characters kept, every other one as ``_`` (no
+    ``*/``, newline or backslash can end the comment), cut to ``limit`` characters."""
+    clean = "".join(c if c in _C_SAFE else "_" for c in str(text))
+    return clean if len(clean) <= limit else clean[: limit - 3] + "..."
 
 
 def number(v) -> str:

@@ -35,6 +35,7 @@ from ..online.reference import SpecReference
 from ..progress import logger
 from ..registry import CONTROLLERS
 from . import c_source
+from .c_estimator import exported_estimator
 
 # -O3: no change to the floating-point semantics (no -ffast-math, no FMA contraction under
 # -std=c99), so the library computes what the exported -O2 source does, 1.3-1.5x faster
@@ -46,7 +47,13 @@ def supported_controller(metric) -> str:
     return "min-norm" if metric.c2 == "weak" else "geodesic"
 
 
-def export_c(metric, out: Path, controller: str | None = None) -> list[Path]:
+def export_c(
+    metric,
+    out: Path,
+    controller: str | None = None,
+    estimator: str | None = None,
+    estimator_options: dict | None = None,
+) -> list[Path]:
     """Write the C controller of ``metric`` into the folder ``out``: both files staged and
     renamed into place together, so a failure leaves the earlier pair as it was.
 
@@ -59,6 +66,13 @@ def export_c(metric, out: Path, controller: str | None = None) -> list[Path]:
         The folder (created if missing).
     controller : {"geodesic", "min-norm"}, optional
         Default: the one the metric supports.
+    estimator : str, optional
+        The parameter estimator exported with it (``arccm_estimator_step``; frozen, schedule,
+        gradient or set-membership); default the spec's ``[simulation] estimator``, left out
+        with a warning when that one cannot be built (the schedule without θ*) and for a
+        metric without parameters.
+    estimator_options : dict, optional
+        Its options; default the spec's when the estimator is the spec's.
 
     Returns
     -------
@@ -78,7 +92,14 @@ def export_c(metric, out: Path, controller: str | None = None) -> list[Path]:
         )
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    header, source = c_source.generate(metric, controller)
+    try:
+        exported = exported_estimator(metric, estimator, estimator_options) if metric.p else None
+    except ArccmError as exc:
+        if estimator is not None:
+            raise
+        logger.warning("warning: no estimator exported (%s)", exc)
+        exported = None
+    header, source = c_source.generate(metric, controller, estimator=exported)
     files = {out / "arccm_controller.h": header, out / "arccm_controller.c": source}
     with staged() as stage:
         for path, text in files.items():

@@ -21,6 +21,9 @@ struct arccm_ctx {
     double g[NZ1], gn[NZ1], p[NZ1], zn[NZ1], sv[NZ1], yv[NZ1], Hy[NZ1], zt[NZ1], z0[NZ1];
     double C[TX_TERMS * NT], dWu[NU1 * NT];
     nodes_t nd, nn;
+#if HAS_ESTIMATOR
+    est_t est; /* the exported estimator's state (estimator.c) */
+#endif
 };
 static arccm_ctx POOL_CTX[ARCCM_POOL];
 static int POOL_USED[ARCCM_POOL];

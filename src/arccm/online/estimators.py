@@ -22,7 +22,9 @@ import numpy as np
 import sympy
 
 from ..errors import ArccmError
+from ..model.options import is_number
 from ..registry import ESTIMATORS
+from .bounds import rho
 
 
 class Estimator(Protocol):
@@ -63,6 +65,33 @@ def make_estimator(name: str, run: RunContext, options: dict | None = None) -> E
     return plugin.load().from_run(run, **{**plugin.defaults(), **(options or {})})
 
 
+def check_estimator_options(name: str, options: dict | None) -> None:
+    """A registered estimator, and only options it takes, each a finite number > 0."""
+    allowed = [o.name for o in ESTIMATORS.get(name).options]
+    options = options or {}
+    unknown = sorted(set(options) - set(allowed))
+    if options and not allowed:
+        raise ArccmError(f"the {name} estimator takes no options; got {sorted(options)}")
+    if unknown:
+        raise ArccmError(
+            f"estimator_options for {name}: unknown {unknown}; known: {sorted(allowed)}"
+        )
+    for k, v in options.items():
+        if not (is_number(v) and v > 0):
+            raise ArccmError(f"estimator option {k} = {v!r} must be a finite number > 0")
+
+
+def check_rate(metric, est: Estimator, metric_idx) -> None:
+    """ρ̄ = 2λ − μ·r > 0 with the estimator's declared rate r (EB2 needs it)."""
+    rb = float(rho(metric.lam, metric.mu, est.rate_bound(metric_idx)))
+    if rb <= 0:
+        raise ArccmError(
+            f"rho_bar = 2*lam - mu*r = {rb:.4g} <= 0 with the estimator's declared rate "
+            f"r = {est.rate_bound(metric_idx):g}: the adaptation is too fast for this metric; "
+            "lower the rate bound"
+        )
+
+
 class Schedule:
     """θ̂(t) = start for t < t0, linear to ``target`` on [t0, t1], ``target`` afterwards (the
     paper's profile; it is told the answer). |θ̂ − θ*| never exceeds |start − θ*|."""
@@ -94,7 +123,7 @@ class Schedule:
         return self.at(self.t)
 
     def step(self, t, h, x=None, u=None) -> None:
-        self.t = t + h
+        self.t += h  # its own clock, summed as the exported C sums it
 
     def rate_bound(self, indices) -> float:
         rate = np.abs(self.target - self.start) / (self.t1 - self.t0)

@@ -14,30 +14,14 @@ import numpy as np
 from ..errors import ArccmError
 from ..limits import exceeded, limit
 from ..metric.contraction import ContractionMetric
-from ..model.options import is_number
+from ..online.estimators import check_estimator_options
 from ..online.geodesic import GeodesicSolver
 from ..online.reference import SpecReference
-from ..registry import CONTROLLERS, ESTIMATORS
+from ..registry import CONTROLLERS
 from .disturbances import disturbance_signal
 from .engine import RunSetup
 
 MAX_DEGREE, MAX_NODES = 40, 200  # beyond these one geodesic solve takes far longer than a step
-
-
-def _check_estimator(name: str, options: dict | None) -> None:
-    """A registered estimator, and only options it takes, each a finite number > 0."""
-    allowed = [o.name for o in ESTIMATORS.get(name).options]
-    options = options or {}
-    unknown = sorted(set(options) - set(allowed))
-    if options and not allowed:
-        raise ArccmError(f"the {name} estimator takes no options; got {sorted(options)}")
-    if unknown:
-        raise ArccmError(
-            f"estimator_options for {name}: unknown {unknown}; known: {sorted(allowed)}"
-        )
-    for k, v in options.items():
-        if not (is_number(v) and v > 0):
-            raise ArccmError(f"estimator option {k} = {v!r} must be a finite number > 0")
 
 
 def check_run_options(
@@ -91,7 +75,7 @@ def check_run_options(
         )
     chosen = sim.estimator if estimator is None else estimator
     if isinstance(chosen, str):
-        _check_estimator(chosen, estimator_options)
+        check_estimator_options(chosen, estimator_options)
     return float(t_final), float(rate), controller
 
 

@@ -14,10 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from ..codegen.compiled import CompiledDynamics, library
-from ..errors import ArccmError, expect
+from ..errors import expect
 from ..metric.contraction import ContractionMetric
-from ..online.bounds import rho
-from ..online.estimators import RunContext, make_estimator
+from ..online.estimators import RunContext, check_rate, make_estimator
 from ..online.geodesic import GeodesicSolver
 from ..progress import lines
 from . import engine
@@ -160,21 +159,10 @@ def simulate(
             est = make_estimator(o.estimator, context, o.estimator_options)
         else:
             est = o.estimator
-        _check_rate(metric, est, setup.metric_idx)
+        check_rate(metric, est, setup.metric_idx)
         o.reference.reset(o.reference_initial)
         runs[name] = engine.run(name, est, o.reference, setup)
     return SimulationResult(runs, metric, settings)
-
-
-def _check_rate(metric, est, metric_idx) -> None:
-    """ρ̄ = 2λ − μ·r > 0 with the estimator's declared rate r (EB2 needs it)."""
-    rb = float(rho(metric.lam, metric.mu, est.rate_bound(metric_idx)))
-    if rb <= 0:
-        raise ArccmError(
-            f"rho_bar = 2*lam - mu*r = {rb:.4g} <= 0 with the estimator's declared rate "
-            f"r = {est.rate_bound(metric_idx):g}: the adaptation is too fast for this metric; "
-            "lower the rate bound"
-        )
 
 
 def packaged_metric_path() -> Path:
