@@ -1,5 +1,6 @@
 """Code generation: the controller of a metric file as dependency-free C (:mod:`.c_source`),
-and the same code compiled and called through ctypes (:mod:`.compiled`)."""
+its estimator in C (:mod:`.c_estimator`), and the same code compiled and called through
+ctypes (:mod:`.compiled`)."""
 
 from .compiled import CompiledController, export_c
 
