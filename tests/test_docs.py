@@ -4,7 +4,6 @@ and the tutorial notebooks execute on a fresh kernel."""
 
 import importlib.util
 import json
-import os
 import re
 from pathlib import Path
 
@@ -111,29 +110,23 @@ def test_the_file_format_table_matches_the_files_and_the_reader():
 
 
 @pytest.mark.parametrize("name", ["quickstart", "pvtol"])
-def test_the_notebooks_run_on_a_fresh_kernel(name):
-    """Executed as a user would open them (cwd examples/); a cell that raises fails the test."""
+def test_the_notebooks_are_stored_without_outputs(name):
     nbformat = pytest.importorskip("nbformat")
-    nbclient = pytest.importorskip("nbclient")
-    path = ROOT / "examples" / f"{name}.ipynb"
-    nb = nbformat.read(path, as_version=4)
+    nb = nbformat.read(ROOT / "examples" / f"{name}.ipynb", as_version=4)
     assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code"), "strip outputs"
-    env = {"MPLBACKEND": "Agg"}
-    old = {k: os.environ.get(k) for k in env}
-    os.environ.update(env)
-    try:
-        client = nbclient.NotebookClient(
-            nb,
-            timeout=600,
-            kernel_name="python3",
-            resources={"metadata": {"path": str(path.parent)}},
-        )
-        client.execute()
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-    errors = [o for c in nb.cells for o in c.get("outputs", []) if o.get("output_type") == "error"]
-    assert not errors
+
+
+def test_the_docs_site_builds_with_the_gallery_executed(tmp_path):
+    """scripts/build_docs.py: every page of docs/, the notebooks run on a fresh kernel (a cell
+    that raises is a warning, and any warning fails), their figures in the pages, the API."""
+    pytest.importorskip("myst_nb")
+    build = _script("build_docs")
+    assert set(build.NOTEBOOKS) == {p.stem for p in (ROOT / "examples").glob("*.ipynb")}
+    problems = build.build(tmp_path)
+    assert problems == []
+    pages = {p.stem for p in tmp_path.glob("*.html")}
+    assert {p.stem for p in (ROOT / "docs").glob("*.md")} <= pages
+    for name in build.NOTEBOOKS:
+        page = (tmp_path / "gallery" / f"{name}.html").read_text()
+        assert "<img" in page and "Traceback" not in page, name  # executed, figures shown
+    assert (tmp_path / "api" / "arccm.html").exists()
