@@ -1,6 +1,9 @@
-"""The documentation is checked against the code: the README's Python block runs, the API
-reference builds without a warning, the file-format table matches what arccm writes and reads,
-and the tutorial notebooks execute on a fresh kernel."""
+"""The documentation is checked against the code: the README's and the docs' Python blocks run,
+the README's command blocks run as printed and every command line of README and docs/ parses
+with the CLI's own parser (the heavy synthesis and campaign lines of docs/cli.md are checked
+so, their behaviour by the suite's own tests), the API reference and the docs site (with the
+notebooks executed on a fresh kernel) build without a warning, and the file-format table
+matches what arccm writes and reads."""
 
 import importlib.util
 import json
@@ -130,3 +133,89 @@ def test_the_docs_site_builds_with_the_gallery_executed(tmp_path):
         page = (tmp_path / "gallery" / f"{name}.html").read_text()
         assert "<img" in page and "Traceback" not in page, name  # executed, figures shown
     assert (tmp_path / "api" / "arccm.html").exists()
+
+
+def _shell_lines(path: Path) -> list[list[str]]:
+    """The command blocks of a page: indented blocks and unlabelled fences, as lists of
+    commands (comments dropped, `a && b` split); blocks that are tables of output are not
+    commands (they start with no known program)."""
+    import shlex
+
+    text = path.read_text()
+    blocks = re.findall(r"(?:^|\n)\n((?:    .*\n)+)", text)
+    blocks = [re.sub(r"^    ", "", b, flags=re.M) for b in blocks]
+    fences = re.findall(r"^```(\w*)\n(.*?)^```", text, re.S | re.M)
+    blocks += [body for lang, body in fences if lang in ("", "sh", "bash")]
+    programs = ("arccm", "python", "python3", "cd", "make", "cc")
+    out = []
+    for block in blocks:
+        first = block.split(maxsplit=1)
+        if not first or first[0] not in programs:
+            continue
+        commands = []
+        for line in block.splitlines():
+            for part in line.split("&&"):
+                words = shlex.split(part, comments=True)
+                if words:
+                    commands.append(words)
+        out.append(commands)
+    return out
+
+
+DOC_PAGES = ["README.md", *sorted(f"docs/{p.name}" for p in (ROOT / "docs").glob("*.md"))]
+
+
+@pytest.mark.parametrize("page", DOC_PAGES)
+def test_every_command_line_of_the_docs_names_what_exists(page):
+    """Each `arccm` line parses with the CLI's own parser (its command, flags and values
+    exist); each script, benchmark, example file and make variable it names exists."""
+    from arccm.cli.parser import build_parser
+
+    parser = build_parser()
+    for block in _shell_lines(ROOT / page):
+        for words in block:
+            if words[0] == "arccm":
+                try:
+                    parser.parse_args(words[1:])
+                except SystemExit:
+                    pytest.fail(f"{page}: `{' '.join(words)}` does not parse")
+                for w in words[1:]:
+                    if w.startswith("examples/"):
+                        assert (ROOT / w).exists(), (page, w)
+            elif words[0] in ("python", "python3") and words[1].endswith(".py"):
+                script = ROOT / words[1]
+                assert script.exists(), (page, words)
+                flags = [w.split("=")[0] for w in words[2:] if w.startswith("--")]
+                source = script.read_text()
+                assert all(f'"{f}"' in source for f in flags), (page, words)
+            elif words[0] == "make":
+                makefile = (ROOT / "examples" / "c" / "Makefile").read_text()
+                for w in words[1:]:
+                    assert re.search(rf"^{w.split('=')[0]} \?=", makefile, re.M), (page, w)
+            elif words[0] == "cd":
+                assert (ROOT / words[1]).is_dir() or words[1].startswith(".."), (page, words)
+
+
+@pytest.mark.parametrize("block", [0, 1])
+def test_the_readme_s_quick_start_and_contraction_blocks_run_as_printed(block, tmp_path):
+    """The README's runnable blocks beyond the set-up: the quick start (synthesize, verify,
+    simulate) and the contraction analysis, each command as printed, in a fresh folder that
+    sees the examples; every command exits 0 and writes what the README says."""
+    import subprocess
+    import sys
+
+    blocks = [b for b in _shell_lines(ROOT / "README.md") if b[0][0] == "arccm"]
+    assert len(blocks) == 2
+    (tmp_path / "examples").symlink_to(ROOT / "examples")
+    env = {**__import__("os").environ, "MPLBACKEND": "Agg"}
+    for words in blocks[block]:
+        res = subprocess.run(
+            [sys.executable, "-m", "arccm", *words[1:]],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            env=env,
+        )
+        assert res.returncode == 0, (words, res.stderr[-2000:])
+    out = tmp_path / ("quick" if block == 0 else "contraction")
+    assert (out / "summary.json").exists() and (out / "energy.png").exists()
