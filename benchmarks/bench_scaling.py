@@ -11,7 +11,7 @@ src folder of another arccm checkout) the default treatment also runs on that co
 same run, for the ratio column. The shipped examples are rows too (--examples).
 
     python benchmarks/bench_scaling.py [--quick] [--examples] [--baseline SRC] [--timeout S]
-        [--out DIR] [--readme]
+        [--out DIR] [--readme] [--systems n,p,k[;n,p,k...]] [--treatments auto,...]
 
 --readme writes the shipped examples' rows into README.md between its bench_scaling markers
 (atomically), so the README's table is always a run's output.
@@ -191,15 +191,32 @@ def main(argv=None) -> int:
         "--states", action="store_true", help="only the family over n = 4 ... 12 states"
     )
     ap.add_argument("--start", type=int, default=0, help="--states: skip the first systems")
+    ap.add_argument("--systems", help="the chains to run, 'n,p,k;n,p,k' (default: the family)")
+    ap.add_argument(
+        "--treatments",
+        default=",".join(TREATMENTS),
+        help="comma-separated, of " + ", ".join(TREATMENTS),
+    )
     args = ap.parse_args(argv)
+    treatments = [t for t in args.treatments.split(",") if t]
+    if not set(treatments) <= set(TREATMENTS):
+        ap.error(f"--treatments: each of {', '.join(TREATMENTS)}")
+    chains = systems(args.quick)
+    if args.systems:
+        try:
+            chains = [tuple(int(v) for v in s.split(",")) for s in args.systems.split(";")]
+        except ValueError:
+            ap.error("--systems: 'n,p,k' triples separated by ';'")
+        if any(len(c) != 3 or c[0] < 2 for c in chains):
+            ap.error("--systems: 'n,p,k' triples with n >= 2")
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []
     if args.states:
         return states_family(args)
-    for n, p, k in systems(args.quick):
+    for n, p, k in chains:
         text = chain_spec(n, p, k, None)
         count = affine_count(text)
-        for how in TREATMENTS:
+        for how in treatments:
             row = {"system": f"chain n={n} p={p} k={k}", "affine": count, "treatment": how}
             if how == "vertices" and count > 8:
                 row.update(status=f"skipped: 2^{count} vertices", seconds=None)

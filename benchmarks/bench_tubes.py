@@ -14,7 +14,10 @@ with its ISS tube. From d√E/dt ≤ −λ√E + ‖B_w w‖_M and ‖v‖_M ≤
 |p − p_d| ≤ √(g_p·E) ≤ √(g_p/w_lo)·|B_w| w̄/λ, with |B_w| = |(cos φ, −sin φ)| = 1 and g_p the
 certified gain of the position channel.
 
-    python benchmarks/bench_tubes.py [--rows ccm,rccm-p,rccm-all]
+    python benchmarks/bench_tubes.py [--rows ccm,rccm-p,rccm-all] [--samples N]
+    python benchmarks/bench_tubes.py --spec my_disturbed.toml --rows spec   # a spec's own outputs
+
+The exit code is 1 if a row failed.
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ spec = load_spec(sys.argv[1])
 t0 = time.perf_counter()
 m, r = synthesize(spec, progress=lambda s: None)
 seconds = time.perf_counter() - t0
-rep = verify(m, samples=100_000)
+rep = verify(m, samples=int(sys.argv[2]))
 peak = max(resource.getrusage(w).ru_maxrss for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
 print(json.dumps({"seconds": seconds, "peak_gb": peak / 2**20, "verify": rep.ok,
     "lam": m.lam, "cond": r.solver["condition_bound"], "tubes": m.record.get("tubes", {})}))
@@ -51,13 +54,14 @@ from arccm.metric.tubes import gain
 spec = load_spec(sys.argv[1])
 t0 = time.perf_counter()
 m, r = synthesize(spec, lam=float(sys.argv[2]), progress=lambda s: None)
+samples = int(sys.argv[3])
 seconds = time.perf_counter() - t0
 C = np.zeros((2, 6)); C[0, 0] = C[1, 1] = 1.0  # the position (px, pz)
 g, _ = gain(m, C)
 tube = math.sqrt(g / m.w_lo) * 1.0 / m.lam  # |B_w| = 1, w_bar = 1
 peak = max(resource.getrusage(w).ru_maxrss for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
 print(json.dumps({"seconds": seconds, "peak_gb": peak / 2**20, "lam": m.lam,
-    "verify": verify(m, samples=100_000).ok,
+    "verify": verify(m, samples=samples).ok,
     "tubes": {"position (ISS)": {"tube": tube}}}))
 """
 
@@ -91,20 +95,32 @@ def _spec_text(outputs: dict, lam: float) -> str:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rows", default=",".join(ROWS), help="comma-separated: " + ", ".join(ROWS))
+    ap.add_argument(
+        "--rows", default=",".join(ROWS), help="comma-separated: " + ", ".join([*ROWS, "spec"])
+    )
+    ap.add_argument("--spec", type=Path, help="row 'spec': this spec with its own outputs")
+    ap.add_argument("--samples", type=int, default=100_000, help="verify's random samples")
     args = ap.parse_args()
     print(f"{'row':<10} {'lam':>5} {'time s':>7} {'peak GB':>8} {'verify':>6}  tubes | anchor")
+    failed = 0
     for row in args.rows.split(","):
-        outputs, anchor, lam_anchor = ROWS[row]
         with tempfile.TemporaryDirectory() as tmp:
-            spec = Path(tmp) / f"pvtol_wind_{row}.toml"
-            spec.write_text(_spec_text(outputs, lam_anchor / 2))
-            child = [CHILD, str(spec)]
-            if outputs is None:  # the plain CCM that ignores w
-                child = [CCM_CHILD, str(ROOT / "examples" / "pvtol.toml"), str(lam_anchor / 2)]
+            if row == "spec":
+                if args.spec is None:
+                    ap.error("row 'spec' needs --spec PATH")
+                anchor, child = "(no anchor)", [CHILD, str(args.spec), str(args.samples)]
+            else:
+                outputs, anchor, lam_anchor = ROWS[row]
+                spec = Path(tmp) / f"pvtol_wind_{row}.toml"
+                spec.write_text(_spec_text(outputs, lam_anchor / 2))
+                child = [CHILD, str(spec), str(args.samples)]
+                if outputs is None:  # the plain CCM that ignores w
+                    pvtol = str(ROOT / "examples" / "pvtol.toml")
+                    child = [CCM_CHILD, pvtol, str(lam_anchor / 2), str(args.samples)]
             out = subprocess.run([sys.executable, "-c", *child], capture_output=True, text=True)
         if out.returncode:
             print(f"{row:<10} failed: {out.stderr.strip().splitlines()[-1]}")
+            failed += 1
             continue
         r = json.loads(out.stdout.strip().splitlines()[-1])
         tubes = ", ".join(
@@ -114,7 +130,7 @@ def main() -> int:
             f"{row:<10} {r['lam']:>5.2f} {r['seconds']:>7.1f} {r['peak_gb']:>8.2f} "
             f"{str(r['verify']):>6}  {tubes} | {anchor}"
         )
-    return 0
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

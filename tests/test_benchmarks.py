@@ -1,8 +1,7 @@
 """Every benchmark script runs (a smoke run at a tiny size, in a fresh process): a script the
 docs cite must not crash on today's code (issue 32: bench_controllers did). The figures they
-print are measured by the scripts themselves, never asserted here. bench_scaling (its README
-writer is tested in test_docs), bench_tubes (the PVTOL rows, minutes each) are left to their
-own runs."""
+print are measured by the scripts themselves, never asserted here; bench_scaling and
+bench_tubes run one small system (their full rows take minutes each)."""
 
 import subprocess
 import sys
@@ -26,13 +25,16 @@ SMOKE = {
     ],
     "bench_sos.py": ["--ks", "1", "--solvers", "clarabel"],
     "bench_synthesis.py": ["--grids", "2", "--spec", "examples/quickstart.toml"],
+    "bench_scaling.py": ["--systems", "3,1,0", "--treatments", "auto", "--out", "{tmp}"],
+    "bench_tubes.py": ["--spec", "examples/disturbed.toml", "--rows", "spec", "--samples", "500"],
 }
 
 
 @pytest.mark.parametrize("script", sorted(SMOKE))
-def test_each_benchmark_script_runs_at_a_tiny_size(script):
+def test_each_benchmark_script_runs_at_a_tiny_size(script, tmp_path):
+    args = [a.replace("{tmp}", str(tmp_path)) for a in SMOKE[script]]
     res = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / script), *SMOKE[script]],
+        [sys.executable, str(ROOT / "benchmarks" / script), *args],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -43,6 +45,5 @@ def test_each_benchmark_script_runs_at_a_tiny_size(script):
     assert len(res.stdout.strip().splitlines()) >= 2  # a header and at least one row
 
 
-def test_every_benchmark_script_is_smoke_run_or_named_as_left_out():
-    scripts = {p.name for p in (ROOT / "benchmarks").glob("bench_*.py")}
-    assert scripts == set(SMOKE) | {"bench_scaling.py", "bench_tubes.py"}
+def test_every_benchmark_script_is_smoke_run():
+    assert {p.name for p in (ROOT / "benchmarks").glob("bench_*.py")} == set(SMOKE)
