@@ -219,3 +219,40 @@ def test_the_readme_s_quick_start_and_contraction_blocks_run_as_printed(block, t
         assert res.returncode == 0, (words, res.stderr[-2000:])
     out = tmp_path / ("quick" if block == 0 else "contraction")
     assert (out / "summary.json").exists() and (out / "energy.png").exists()
+
+
+@pytest.mark.slow
+def test_the_cli_page_s_command_blocks_run_as_printed(tmp_path):
+    """docs/cli.md's blocks (synthesis with bisection and a λ sweep, a 200-run campaign, the
+    export and its compile, examples/c's make), each command as printed in one folder that
+    sees the examples, after the README's quick start (whose quick.json the make line uses);
+    the line that needs a running Dask scheduler is the only one left out. Minutes: run with
+    `python3 -m pytest -m slow`."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    (tmp_path / "examples").mkdir()
+    for path in (ROOT / "examples").iterdir():
+        if path.is_dir():
+            shutil.copytree(path, tmp_path / "examples" / path.name)
+        else:
+            (tmp_path / "examples" / path.name).symlink_to(path)
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    readme = [b for b in _shell_lines(ROOT / "README.md") if b[0][0] == "arccm"][0]
+    cwd = tmp_path
+    for words in [*readme, *(w for b in _shell_lines(ROOT / "docs" / "cli.md") for w in b)]:
+        if "--scheduler" in words:
+            continue
+        if words[0] == "cd":
+            cwd = cwd / words[1]
+            continue
+        if words[0] == "arccm":
+            words = [sys.executable, "-m", "arccm", *words[1:]]
+        if words[0] == "make":
+            words = [*words, f"ARCCM={sys.executable} -m arccm"]
+        res = subprocess.run(words, cwd=cwd, capture_output=True, text=True, env=env)
+        assert res.returncode == 0, (words, res.stderr[-2000:])
+    assert (tmp_path / "examples" / "c" / "closed_loop.csv").exists()
+    assert (tmp_path / "camp").is_dir() and (tmp_path / "sweep").is_dir()

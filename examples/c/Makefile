@@ -23,10 +23,15 @@ closed_loop: main.c arccm_controller.c arccm_controller.h
 
 arccm_controller.h: arccm_controller.c
 
-arccm_controller.c: $(METRIC)
+# exported again whenever METRIC or ESTIMATOR differ from the last export's (.export holds them)
+arccm_controller.c: .export $(METRIC)
 	$(ARCCM) export $(METRIC) -o . --estimator $(ESTIMATOR)
 
-clean:
-	rm -f closed_loop closed_loop.csv arccm_controller.c arccm_controller.h
+.export: FORCE
+	@echo '$(METRIC) $(ESTIMATOR)' | cmp -s - $@ || echo '$(METRIC) $(ESTIMATOR)' > $@
 
-.PHONY: run clean
+clean:
+	rm -f closed_loop closed_loop.csv arccm_controller.c arccm_controller.h .export
+
+FORCE:
+.PHONY: run clean FORCE
