@@ -311,3 +311,26 @@ def test_the_compiled_reference_follows_the_spec_reference(toy_metric, make):
     np.testing.assert_allclose(compiled.z, python.z, rtol=1e-11, atol=1e-13)
     compiled.reset({})  # back to x_d(0) of the integrated states
     np.testing.assert_array_equal(compiled.z, SpecReference(spec).z)
+
+
+def test_a_disturbed_plant_runs_the_c_controller_and_follows_the_python_run(tmp_path):
+    """A signal given in advance on the compiled backend: the controller in C, the plant
+    with w(t) in Python; the run agrees with the python backend's (the worst case, which
+    needs the geodesic's end covector, stays on python and says so when asked by name)."""
+    import tomllib
+
+    from arccm.errors import ArccmError
+
+    spec = parse_spec(tomllib.loads((ROOT / "examples" / "disturbed.toml").read_text()), "d")
+    metric, _ = synthesize(spec, progress=lambda s: None)
+    runs = {
+        b: simulate(metric, t_final=1.0, rate=200, disturbance="sine", backend=b, verbose=False)
+        for b in ("compiled", "python")
+    }
+    assert runs["compiled"].settings["backend"] == "compiled"
+    c, p = runs["compiled"].runs["adaptive"], runs["python"].runs["adaptive"]
+    assert np.ptp(p.x[:, 0] - p.x_d[:, 0]) > 1e-3  # the disturbance moves the state
+    np.testing.assert_allclose(c.x, p.x, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(c.E, p.E, rtol=1e-6, atol=1e-12)
+    with pytest.raises(ArccmError, match="worst-case disturbance runs on the python backend"):
+        simulate(metric, t_final=0.1, rate=100, disturbance="worst", backend="compiled")

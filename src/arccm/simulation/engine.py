@@ -79,9 +79,6 @@ def run(name: str, estimator, reference, setup: RunSetup) -> Run:
     if setup.backend == "compiled":  # the generated C controller, plant and reference
         ctrl = CompiledController(metric, setup.controller, setup.degree, setup.nodes)
         reference = CompiledReference.wrap(ctrl.lib, reference, metric.spec)
-
-        def plant_step(xx, uu, tk):
-            return ctrl.plant_step(xx, uu, setup.theta_true, h)
     else:
         ctrl = make_controller(
             setup.controller,
@@ -91,17 +88,17 @@ def run(name: str, estimator, reference, setup: RunSetup) -> Run:
             solver_class=setup.solver_class,
         )
 
-        def plant_step(xx, uu, tk):
-            if setup.disturbance is None:  # time-invariant: t is not read
-                return rk4(
-                    lambda _, v: dyn.drift_point(v, setup.theta_true) + dyn.B @ uu, tk, xx, h
-                )
+    def plant_step(xx, uu, tk):
+        if setup.disturbance is None:  # time-invariant: t is not read
+            if setup.backend == "compiled":
+                return ctrl.plant_step(xx, uu, setup.theta_true, h)
+            return rk4(lambda _, v: dyn.drift_point(v, setup.theta_true) + dyn.B @ uu, tk, xx, h)
 
-            def rhs(t, v):
-                w = setup.disturbance(t)
-                return dyn.drift_point(v, setup.theta_true) + dyn.B @ uu + dyn.Bw(v)[0] @ w
+        def rhs(t, v):  # the C plant has no w: a disturbed plant steps in Python
+            w = setup.disturbance(t)
+            return dyn.drift_point(v, setup.theta_true) + dyn.B @ uu + dyn.Bw(v)[0] @ w
 
-            return rk4(rhs, tk, xx, h)
+        return rk4(rhs, tk, xx, h)
 
     rng = np.random.default_rng([setup.seed, 0 if name == "adaptive" else 1])
 

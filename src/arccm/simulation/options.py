@@ -18,7 +18,7 @@ from ..online.estimators import check_estimator_options
 from ..online.geodesic import GeodesicSolver
 from ..online.reference import SpecReference
 from ..registry import CONTROLLERS
-from .disturbances import disturbance_signal
+from .disturbances import Signal, disturbance_signal
 from .engine import RunSetup
 
 MAX_DEGREE, MAX_NODES = 40, 200  # beyond these one geodesic solve takes far longer than a step
@@ -284,9 +284,11 @@ def prepare(metric: ContractionMetric, o: RunOptions, say) -> tuple[RunSetup, di
     w_of_t = disturbance_signal(metric, o.disturbance, o.seed)
     if w_of_t is not None:
         settings["disturbance"] = o.disturbance
-    if settings["backend"] == "compiled" and (w_of_t is not None or not metric.m):
+    # the worst case answers the geodesic's end covector, which the python solver gives
+    worst = w_of_t is not None and not isinstance(w_of_t, Signal)
+    if settings["backend"] == "compiled" and (worst or not metric.m):
         if o.backend == "compiled":
-            what = "a disturbed plant" if w_of_t is not None else "a system without inputs"
+            what = "the worst-case disturbance" if worst else "a system without inputs"
             raise ArccmError(f"{what} runs on the python backend; use --backend python")
         settings["backend"] = "python"
     setup = RunSetup(
