@@ -226,8 +226,9 @@ def test_the_cli_page_s_command_blocks_run_as_printed(tmp_path):
     """docs/cli.md's blocks (synthesis with bisection and a λ sweep, a 200-run campaign, the
     export and its compile, examples/c's make), each command as printed in one folder that
     sees the examples, after the README's quick start (whose quick.json the make line uses);
-    the line that needs a running Dask scheduler is the only one left out. Minutes: run with
-    `python3 -m pytest -m slow`."""
+    the line that needs a running Dask scheduler is the only one left out, and the campaign's
+    exit code is the page's (1: two corner runs leave X). Minutes: `python3 -m pytest -m slow`."""
+    import csv
     import os
     import shutil
     import subprocess
@@ -253,6 +254,14 @@ def test_the_cli_page_s_command_blocks_run_as_printed(tmp_path):
         if words[0] == "make":
             words = [*words, f"ARCCM={sys.executable} -m arccm"]
         res = subprocess.run(words, cwd=cwd, capture_output=True, text=True, env=env)
+        if "campaign" in words:  # as the page says: 2 corner runs leave X, the exit code is 1
+            rows = list(csv.DictReader((cwd / "camp" / "runs.csv").open()))
+            bad = [r for r in rows if r["status"] != "ok"]
+            assert res.returncode == 1 and len(rows) == 200, res.stderr[-2000:]
+            assert [r["run"] for r in bad] == ["4", "6"], bad
+            assert all(r["status"] == "uncertified" and "left X" in r["message"] for r in bad)
+            assert all(float(r["max_E_over_EB2"]) <= 1 for r in rows)
+            continue
         assert res.returncode == 0, (words, res.stderr[-2000:])
     assert (tmp_path / "examples" / "c" / "closed_loop.csv").exists()
     assert (tmp_path / "camp").is_dir() and (tmp_path / "sweep").is_dir()
