@@ -62,6 +62,17 @@ def test_a_plain_ccm_draws_one_run_and_no_estimates(ccm_result, tmp_path):
     assert (out / "states.png").stat().st_size > 1000
 
 
+def test_a_plain_ccm_runs_once_and_its_table_names_no_adaptation(ccm_result):
+    """Without parameters the frozen run would be the same run: one run, and the table has
+    no μ, γ, c or final |θ̂ − θ*| (they would read 0, 0, 1, 0)."""
+    from arccm.simulation.outputs import format_table
+
+    assert list(ccm_result.runs) == ["adaptive"]
+    table = format_table(ccm_result.summary())
+    assert "gamma" not in table and "mu =" not in table and "theta_hat" not in table
+    assert table.splitlines()[1].split() == ["run"] and "max E / EB2" in table
+
+
 def test_the_schedule_window_is_drawn_only_inside_the_run(toy_metric):
     import arccm
 

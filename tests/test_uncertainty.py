@@ -150,6 +150,10 @@ def test_a_lam_sweep_writes_every_metric_the_table_and_the_trade_off(tmp_path):
     # a larger λ costs condition: the certified bounds grow with λ where both certify
     conds = [float(r.split(",")[3]) for r in certified]
     assert conds == sorted(conds)
+    # a plain CCM (no parameters): no γ, ρ̄ or c to read as 0, 0, 1
+    for r in certified:
+        cells = dict(zip(rows[0].split(","), r.split(","), strict=False))
+        assert cells["gamma"] == cells["rho_bar"] == cells["matched_damping"] == ""
     res = run_cli("synthesize", spec, "--lam-sweep", "1:0.5:3", "-o", out)
     assert res.returncode == 2 and "0 < LOW < HIGH" in res.stderr
 

@@ -178,7 +178,7 @@ class RunOptions:
     nodes: int | None = None
     adapt_start: float | None = None
     adapt_end: float | None = None
-    controllers: tuple = ("adaptive", "frozen")
+    controllers: tuple | None = None
     progress: object = None
     geodesic_solver: type = GeodesicSolver
     check_domain: bool = True
@@ -207,6 +207,8 @@ class RunOptions:
         )
         if self.reference is None:
             self.reference = SpecReference(spec)
+        if self.controllers is None:  # without parameters the frozen run is the same run
+            self.controllers = ("adaptive", "frozen") if spec.p else ("adaptive",)
         self.given_estimator_options = self.estimator_options  # what check_run_options sees
         if self.estimator_options is None:
             self.estimator_options = sim.estimator_options

@@ -87,14 +87,20 @@ def format_table(summary: dict) -> str:
     """The printed table: the metric's figures, then every labelled figure of
     :data:`arccm.simulation.results.RUN_FIGURES` per run."""
     names = [k for k in ("adaptive", "frozen") if k in summary]
+    plain = not summary["settings"].get("theta_true")  # a plain CCM: no μ, γ, c or θ̂
+    head = f"lam = {summary['lam']:g} (distance rate), "
+    if not plain:
+        head += (
+            f"mu = {summary['mu']:g}, gamma = {summary['gamma']:.4g} "
+            f"(alpha = {summary['alpha']:.4g}), c = {summary['matched_damping']:.4g}, "
+        )
+    labels = ["run"] if plain and names == ["adaptive"] else names
     lines = [
-        f"lam = {summary['lam']:g} (distance rate), mu = {summary['mu']:g}, "
-        f"gamma = {summary['gamma']:.4g} (alpha = {summary['alpha']:.4g}), "
-        f"c = {summary['matched_damping']:.4g}, mode {summary['mode']}",
-        f"{'':<30}" + "".join(f"{n:>14}" for n in names),
+        head + f"mode {summary['mode']}",
+        f"{'':<30}" + "".join(f"{n:>14}" for n in labels),
     ]
     for f in RUN_FIGURES:
-        if f.label is not None:
+        if f.label is not None and not (plain and f.key == "final_theta_error"):
             cells = "".join(f"{f.fmt.format(summary[n][f.key]):>14}" for n in names)
             lines.append(f"{f.label:<30}" + cells)
     return "\n".join(lines)

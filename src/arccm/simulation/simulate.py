@@ -43,7 +43,7 @@ def simulate(
     nodes: int | None = None,
     adapt_start: float | None = None,
     adapt_end: float | None = None,
-    controllers=("adaptive", "frozen"),
+    controllers=None,
     progress=None,
     geodesic_solver=GeodesicSolver,
     check_domain: bool = True,
@@ -89,8 +89,10 @@ def simulate(
         Chebyshev degree of the geodesic and its quadrature nodes (default degree + 2).
     adapt_start, adapt_end : float, optional
         Override the schedule's window.
-    controllers : tuple of str
-        The runs: ``"adaptive"`` (the estimator's θ̂) and/or ``"frozen"`` (θ̂ at the midpoint).
+    controllers : tuple of str, optional
+        The runs: ``"adaptive"`` (the estimator's θ̂) and/or ``"frozen"`` (θ̂ at the midpoint);
+        default both, and ``("adaptive",)`` alone for a metric without parameters (a plain
+        CCM, where the two would be the same run).
     progress : callable, optional
         Receives the progress lines (default: the ``arccm`` logger and a progress bar).
     geodesic_solver : type
@@ -132,8 +134,9 @@ def simulate(
     say = lines(progress, verbose)
     o.fill_from(metric.spec)
     setup, settings = prepare(metric, o, say)
+    figures = f", mu = {metric.mu:g}, gamma = {metric.gamma:.4g}" if metric.p else ""
     say(
-        f"arccm simulate: lam = {metric.lam:g}, mu = {metric.mu:g}, gamma = {metric.gamma:.4g} "
+        f"arccm simulate: lam = {metric.lam:g}{figures} "
         f"(mode {metric.mode}), {setup.controller} controller; {setup.t_final:g} s at "
         f"{setup.rate:g} Hz, x(0) = {[float(f'{v:.4g}') for v in setup.x0]}"
     )

@@ -43,6 +43,8 @@ COLUMNS = (
     "output_tube",  # the largest certified output tube (with disturbances and outputs)
     "output_tubes",
 )
+#: the columns of the adaptive figures, empty for a metric without parameters
+PARAMETER_COLUMNS = ("gamma", "rho_bar", "matched_damping")
 
 
 def parse_sweep(text: str) -> np.ndarray:
@@ -88,6 +90,7 @@ def solve_one(
     rate = spec.synthesis.adaptation_rate or 0.0
     row.update(
         status="certified" if report.ok else "verify failed",
+        plain=not spec.p,
         gamma=metric.gamma,
         condition_bound=cond,
         rho_bar=2 * metric.lam - metric.mu * rate,
@@ -153,11 +156,12 @@ def run_sweep(
         _save_metric(row, out)
         table[row["lam"]] = row
         _write_table(table, out)
-        what = (
-            f"gamma {row['gamma']:.5g}, condition bound {row['condition_bound']:.5g}"
-            if "gamma" in row
-            else row["message"][:120]
-        )
+        if "gamma" not in row:
+            what = row["message"][:120]
+        elif row.get("plain"):
+            what = f"condition bound {row['condition_bound']:.5g}"
+        else:
+            what = f"gamma {row['gamma']:.5g}, condition bound {row['condition_bound']:.5g}"
         say(
             f"  lam = {row['lam']:.4g}: {row['status']}, {what} ({len(rows)}/{len(lams)}, "
             f"{time.perf_counter() - t0:.0f} s)"
@@ -224,7 +228,9 @@ def _write_table(table: dict, out: Path) -> None:
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(COLUMNS)
     for lam in sorted(table):
-        w.writerow([_cell(table[lam].get(c, "")) for c in COLUMNS])
+        row = table[lam]
+        blank = PARAMETER_COLUMNS if row.get("plain") else ()  # a plain CCM has no γ, ρ̄, c
+        w.writerow([_cell("" if c in blank else row.get(c, "")) for c in COLUMNS])
     write_atomic(out / "sweep.csv", lambda tmp: tmp.write_text(buf.getvalue()))
 
 
