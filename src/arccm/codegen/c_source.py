@@ -5,8 +5,9 @@ dynamics F, A = ∂F/∂x and D from the embedded spec (sympy's C printer), solv
 exactly as :class:`arccm.GeodesicSolver` does (Chebyshev curve, Gauss–Legendre nodes, BFGS with
 the same line search, warm start with linear extrapolation, fallback to the straight line),
 and applies the feedback the metric supports: the geodesic integral u = u_d + Σ_q w_q Y(γ_q) m_q
-(strong C2) or the pointwise min-norm law (weak C2). It includes only ``<math.h>`` and
-``<string.h>``, and allocates nothing: contexts come from a fixed pool.
+(strong C2) or the pointwise min-norm law (weak C2), and the exported estimator
+(:mod:`.c_estimator`). It includes only ``<math.h>`` and ``<string.h>``, and allocates
+nothing: contexts come from a fixed pool.
 """
 
 from __future__ import annotations
