@@ -240,21 +240,25 @@ def test_a_lost_worker_is_retried_not_recorded_as_a_failed_run(toy_metric, tmp_p
     assert sum("trying again" in line for line in lines) >= 2  # runs 0 and 2 (and a neighbour)
 
 
-def test_options_are_checked_before_a_cluster_starts(toy_metric, tmp_path):
-    """fault pass U22: --t-final -1 started a cluster and failed every run."""
-    import time
+def test_options_are_checked_before_a_cluster_starts(toy_metric, tmp_path, monkeypatch):
+    """fault pass U22: --t-final -1 started a cluster and failed every run. Each bad option
+    is refused before the cluster is asked for (its start is replaced by a failure here)."""
+    from arccm.simulation import campaign
 
+    def no_cluster(*args, **kwargs):
+        raise AssertionError("a cluster was started before the options were checked")
+
+    monkeypatch.setattr(campaign, "dask_client", no_cluster)
     for bad, needle in (
         ({"t_final": -1.0}, "t_final"),
         ({"rate": float("nan")}, "rate"),
         ({"x0_radius": float("inf")}, "x0_radius"),
     ):
-        t0 = time.perf_counter()
         with pytest.raises(ArccmError, match=needle):
             run_campaign(
                 toy_metric, Settings(**{**TOY.__dict__, **bad}), tmp_path, workers=2, progress=quiet
             )
-        assert time.perf_counter() - t0 < 2 and not (tmp_path / "runs.csv").exists()
+        assert not (tmp_path / "runs.csv").exists()
     with pytest.raises(ArccmError, match="ARCCM_LIMIT_WORKERS"):
         run_campaign(toy_metric, TOY, tmp_path, workers=1000, progress=quiet)
 

@@ -140,10 +140,9 @@ def test_non_ascii_names_are_rejected(tmp_path):
     ],
 )
 def test_bad_overrides_fail_before_the_solve(tmp_path, extra, needle):
-    t0 = time.perf_counter()
     res, out = synth(tmp_path, SPEC, *extra)
     assert needle in one_line_error(res)
-    assert not out.exists() and time.perf_counter() - t0 < 30
+    assert not out.exists() and "step 1" not in res.stderr  # nothing was solved
 
 
 @pytest.mark.parametrize("target", ["dir", "/proc/arccm.json", "", "missing/m.json"])
@@ -181,16 +180,22 @@ def test_simulate_options_are_checked(tmp_path):
 
 
 # ---- 5. size guard --------------------------------------------------------------------------
-def test_a_program_too_large_for_memory_is_refused_quickly(tmp_path):
+def test_a_program_too_large_for_memory_is_refused_before_its_solve(tmp_path, monkeypatch):
+    """Refused from its size estimate: no solver process is started (its start fails here)."""
+    from arccm.sos import program
+
+    def no_solve(*args, **kwargs):
+        raise AssertionError("a solve started")
+
+    monkeypatch.setattr(program, "run_interruptible", no_solve)
     text = (
         EXAMPLE.read_text()  # both within their limits; W quadratic in θ keeps θ in the bases
         .replace("degree = 4 ", "degree = 12 ")
         .replace("parameter_degree = 1 ", "parameter_degree = 2 ")
     )
-    t0 = time.perf_counter()
     res, out = synth(tmp_path, text)
     assert "lower the degrees" in one_line_error(res)
-    assert time.perf_counter() - t0 < 30 and not out.exists()
+    assert not out.exists()
 
 
 # ---- 6. Ctrl-C and other signals ------------------------------------------------------------
@@ -234,11 +239,12 @@ def test_a_signal_stops_a_solve_promptly_leaves_no_solver_and_keeps_the_old_file
     time.sleep(0.5)
     assert len(_alive_in_session(proc.pid)) == 2  # arccm and its solver child
     proc.send_signal(sig)
-    t1 = time.perf_counter()
-    rc = proc.wait(timeout=30)
-    assert rc == code and time.perf_counter() - t1 < 3.0
+    rc = proc.wait(timeout=60)  # a hang guard; promptness is checked by what was left undone
+    assert rc == code
+    said = proc.stderr.read()
+    assert "step 1" not in said  # stopped inside the first solve, not after it
     if code > 0:
-        assert ("interrupted" if code == 130 else "stopped by") in proc.stderr.read()
+        assert ("interrupted" if code == 130 else "stopped by") in said
     deadline = time.perf_counter() + 5
     while _alive_in_session(proc.pid) and time.perf_counter() < deadline:
         time.sleep(0.1)

@@ -1,11 +1,14 @@
 """Work is bounded before it is done: every limit answers at once, with its name and its fix.
 
 Each case is a reproducer of fault pass 3 (group 1) or a variant; each must be refused (or
-accepted) within seconds and without a traceback, naming the limit or the real problem.
+accepted) without a traceback, naming the limit or the real problem, and before anything of
+the work's size is built: the refusal's peak allocation (tracemalloc, which sees numpy's and
+sympy's) stays small, where doing the work would take gigabytes.
 """
 
+import contextlib
 import json
-import time
+import tracemalloc
 
 import pytest
 
@@ -39,11 +42,21 @@ def toy(**changes):
     return data
 
 
+@contextlib.contextmanager
+def bounded(megabytes: float = 64):
+    """The work inside allocates at most ``megabytes`` at its peak."""
+    tracemalloc.start()
+    try:
+        yield
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak <= megabytes * 2**20, f"peak allocation {peak / 2**20:.1f} MB"
+
+
 def refused(text, needle):
-    t0 = time.perf_counter()
-    with pytest.raises(ExpressionError, match=needle):
+    with bounded(), pytest.raises(ExpressionError, match=needle):
         parse(text, NAMES)
-    assert time.perf_counter() - t0 < 2.0, text[:40]
 
 
 @pytest.mark.parametrize(
@@ -136,10 +149,8 @@ def test_every_limit_names_its_variable():
     ],
 )
 def test_option_counts_are_limited_before_any_work(table, field, value, needle):
-    t0 = time.perf_counter()
-    with pytest.raises(ArccmError, match=needle):
+    with bounded(), pytest.raises(ArccmError, match=needle):
         parse_spec(toy(**{f"{table}__{field}": value}))
-    assert time.perf_counter() - t0 < 5
 
 
 def test_a_grid_too_large_in_total_is_refused_before_it_is_built():
@@ -214,10 +225,10 @@ def test_endless_files_are_read_only_up_to_their_limit(monkeypatch, tmp_path):
     monkeypatch.setenv("ARCCM_LIMIT_METRIC_BYTES", "1000000")
     monkeypatch.setenv("ARCCM_LIMIT_SPEC_BYTES", "1000000")
     for cmd in (["verify", "/dev/zero"], ["synthesize", "/dev/zero", "-o", tmp_path / "m.json"]):
-        t0 = time.perf_counter()
-        res = run_cli(*cmd)
+        with bounded(16):  # read up to the 1 MB limit, not on
+            res = run_cli(*cmd)
         assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
-        assert "exceeds the limit" in res.stderr and time.perf_counter() - t0 < 10
+        assert "exceeds the limit" in res.stderr
     big = tmp_path / "big.txt"
     big.write_bytes(b"x" * 1_000_001)
     with pytest.raises(LimitError, match="ARCCM_LIMIT_SPEC_BYTES"):

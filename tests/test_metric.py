@@ -191,15 +191,26 @@ def test_evaluation_inputs_are_checked(toy_metric):
         simulate(m, controllers=(), progress=lambda s: None)
 
 
-def test_verify_memory_is_bounded_by_chunks():
-    """fault pass S-4: a 30-state W made (20001, 30, 30, 30) arrays at once."""
-    from arccm.metric.verify import CHUNK_BYTES, _chunk_for
+def test_verify_memory_is_bounded_by_chunks(toy_metric, monkeypatch):
+    """fault pass S-4 (a 30-state W made (20001, 30, 30, 30) arrays at once): verify's peak
+    allocation, as tracemalloc sees numpy's, stays within CHUNK_BYTES and does not grow with
+    the number of samples; unchunked, 10⁵ samples of this system take about 16 MB."""
+    import tracemalloc
 
-    class Fake:
-        n, m, p, exps = 30, 1, 0, np.zeros((1, 30))
+    from arccm import verify
+    from arccm.metric import verify as verify_module
 
-    chunk = _chunk_for(Fake)
-    assert 1 <= chunk and chunk * 8 * 4 * 30**3 <= CHUNK_BYTES
+    monkeypatch.setattr(verify_module, "CHUNK_BYTES", 2**21)
+    peaks = []
+    for samples in (25_000, 100_000):
+        tracemalloc.start()
+        try:
+            assert verify(toy_metric, samples=samples).ok
+            peaks.append(tracemalloc.get_traced_memory()[1])
+        finally:
+            tracemalloc.stop()
+    assert max(peaks) <= 2**21
+    assert peaks[1] <= 1.25 * peaks[0]  # 4x the samples, the same chunks
 
 
 def test_the_metric_is_written_before_its_closing_check(tmp_path, monkeypatch):
