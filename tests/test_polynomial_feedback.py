@@ -90,9 +90,9 @@ def test_the_geodesic_feedback_keeps_u_in_its_tube_and_a_larger_w_leaves_it(poly
     run = arccm.simulate(poly, disturbance="worst", controllers=("adaptive",), verbose=False)
     assert run.ok and 0.5 < run.runs["adaptive"].tube_ratio <= 1.0
     big = {"w": f"{6 * W_BAR}*sin(3*t)"}
-    with pytest.warns(UserWarning, match="outside X"):  # it is pushed out of the box too
-        run = arccm.simulate(poly, disturbance=big, controllers=("adaptive",), verbose=False)
+    run = arccm.simulate(poly, disturbance=big, controllers=("adaptive",), verbose=False)
     assert run.runs["adaptive"].tube_ratio > 1.0
+    assert run.runs["adaptive"].left_domain > 0 and not run.ok  # pushed out of the box too
 
 
 def test_the_file_carries_the_polynomial_and_checks_it(poly, tmp_path):
