@@ -97,3 +97,106 @@ def test_the_documented_exports_are_arccm_s_exports():
     text = (SRC.parents[1] / "docs" / "architecture.md").read_text()
     listed = text.split("re-exports the public entry points:")[1].split("(`arccm.__all__`")[0]
     assert set(re.findall(r"`(\w+)`", listed)) == set(arccm.__all__)
+
+
+def _module_of(parts: tuple[str, ...]) -> str:
+    """The module file an import of arccm.<parts> loads (a name imported from a package is
+    the package's __init__)."""
+    path = SRC.joinpath(*parts)
+    if (path / "__init__.py").exists():
+        return ".".join((*parts, "__init__"))
+    if path.with_suffix(".py").exists() or not parts:
+        return ".".join(parts) or "__init__"
+    return _module_of(parts[:-1])
+
+
+def _import_cycles(modules) -> list[list[str]]:
+    """Every cycle of the import graph of ``modules`` (imports inside functions included)."""
+    graph = {}
+    for path in modules:
+        name = ".".join(path.relative_to(SRC).with_suffix("").parts)
+        graph[name] = {_module_of(t) for _, t in _imports(path)} - {name}
+    found, state, stack = [], {}, []
+
+    def visit(u):
+        state[u] = "open"
+        stack.append(u)
+        for v in sorted(graph.get(u, ())):
+            if state.get(v) == "open":
+                found.append([*stack[stack.index(v) :], v])
+            elif v not in state:
+                visit(v)
+        stack.pop()
+        state[u] = "done"
+
+    for u in sorted(graph):
+        if u not in state:
+            visit(u)
+    return found
+
+
+def test_no_two_modules_import_each_other():
+    """No import cycle, not even through an import inside a function (issue 31: contraction
+    imported verify lazily while verify imported contraction)."""
+    assert _import_cycles(MODULES) == []
+
+
+def test_the_cycle_checker_sees_a_lazy_cycle(tmp_path):
+    global SRC
+    (tmp_path / "arccm" / "metric").mkdir(parents=True)
+    a, b = tmp_path / "arccm" / "metric" / "a.py", tmp_path / "arccm" / "metric" / "b.py"
+    a.write_text("from .b import f\n")
+    b.write_text("def g():\n    from .a import h\n")
+    real, SRC = SRC, tmp_path / "arccm"
+    try:
+        assert _import_cycles([a, b]) == [["metric.a", "metric.b", "metric.a"]]
+    finally:
+        SRC = real
+
+
+def _private_reads(path: Path) -> list[tuple[int, str]]:
+    """``obj._name`` reads and writes in ``path`` of a private name the module does not define itself
+    (as a function, a class, a module or class name, or an attribute it assigns on self or
+    cls); ``os._exit`` aside."""
+    tree = ast.parse(path.read_text())
+    defined = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
+            defined.add(node.name)
+        elif (
+            isinstance(node, ast.Attribute)
+            and isinstance(node.ctx, ast.Store)
+            and isinstance(node.value, ast.Name)
+            and node.value.id in ("self", "cls")
+        ):
+            defined.add(node.attr)
+        elif isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store):
+            defined.add(node.id)
+    out = []
+    for node in ast.walk(tree):
+        if (
+            isinstance(node, ast.Attribute)
+            and node.attr.startswith("_")
+            and not node.attr.startswith("__")
+            and node.attr not in defined
+            and not (isinstance(node.value, ast.Name) and node.value.id == "os")
+        ):
+            out.append((node.lineno, node.attr))
+    return out
+
+
+@pytest.mark.parametrize("path", MODULES, ids=lambda p: str(p.relative_to(SRC)))
+def test_no_module_reads_another_s_private_attributes(path):
+    """A private name is its module's: another room asks through a public name (issue 31:
+    prog._templates in uncertainty, program._objective in the cvxpy backend)."""
+    assert _private_reads(path) == []
+
+
+def test_the_private_reader_sees_a_reach(tmp_path):
+    bad = tmp_path / "bad.py"
+    bad.write_text(
+        "def f(program, probe):\n"
+        "    probe._templates = program._templates\n"
+        "    return program._objective, program.public\n"
+    )
+    assert sorted(set(_private_reads(bad))) == [(2, "_templates"), (3, "_objective")]

@@ -17,6 +17,7 @@ import pytest
 from arccm import load_metric, simulate
 from arccm.errors import ArccmError, MetricFileError
 from arccm.metric import ContractionMetric, digest
+from arccm.metric.verify import spot_check
 
 from .conftest import run_cli
 
@@ -69,6 +70,21 @@ def test_an_edit_with_a_recomputed_digest_fails_the_spot_check(toy_metric, name)
         simulate(metric, t_final=0.1, progress=lambda s: None)
 
 
+def test_a_metric_whose_W_is_not_positive_definite_is_refused_even_when_uncertified_runs_are(
+    toy_metric,
+):
+    """No energy without W ≻ 0: --uncertified does not let such a metric run."""
+
+    def negate_W(d):
+        d["W"]["coefficients"] = (-np.array(d["W"]["coefficients"])).tolist()
+
+    metric = ContractionMetric.from_dict(edited(toy_metric, negate_W))
+    assert spot_check(metric).not_positive_definite > 0
+    with pytest.raises(ArccmError, match="not positive definite on X x Theta"):
+        simulate(metric, t_final=0.1, uncertified=True, progress=lambda s: None)
+    assert spot_check(toy_metric).not_positive_definite == 0
+
+
 def test_uncertified_runs_say_so_in_the_summary(toy_metric, tmp_path):
     p = write(tmp_path, edited(toy_metric, EDITS["gamma halved"]))
     res = run_cli(
@@ -82,7 +98,7 @@ def test_uncertified_runs_say_so_in_the_summary(toy_metric, tmp_path):
 
 
 def test_a_genuine_file_is_certified_and_its_digest_is_its_content(toy_metric, tmp_path):
-    assert toy_metric.certified and toy_metric.spot_check.ok
+    assert toy_metric.certified and spot_check(toy_metric).ok
     data = toy_metric.to_dict()
     assert data["digest"]["value"] == digest(data)
     again = load_metric(write(tmp_path, data))

@@ -30,6 +30,7 @@ import numpy as np
 from ..errors import ArccmError, Diverged
 from ..files import staged
 from ..limits import LIMITS, limit
+from ..metric.verify import spot_check
 from ..online.geodesic import GeodesicSolver
 from ..online.reference import SpecReference
 from ..progress import logger
@@ -85,7 +86,7 @@ def export_c(
             f"the metric is uncertified ({metric.uncertified}); re-run 'arccm synthesize' "
             "before exporting its controller"
         )
-    if not metric.spot_check.ok:
+    if not spot_check(metric).ok:
         raise ArccmError(
             "the metric fails the spot check of its conditions (run 'arccm verify' on it); "
             "re-run 'arccm synthesize' before exporting its controller"

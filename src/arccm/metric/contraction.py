@@ -115,7 +115,6 @@ class ContractionMetric:
         self.uncertified: str | None = None
         #: the sha256 the file it was loaded from records (None: not loaded, or uncertified)
         self.file_digest: str | None = None
-        self._spot = None
         self._B_R_inv = np.linalg.inv(self.dynamics.B[self.actuated, :])
         coords = spec.coordinates
         self._T = None if coords is None else coords.T
@@ -157,16 +156,6 @@ class ContractionMetric:
         """eᵢ with |θ̂ᵢ − ϑᵢ| ≤ eᵢ covered by the C1-R certificate (default: Θ's full widths)."""
         full = {t: hi - lo for t, (lo, hi) in self.spec.parameters.items()}
         return {**full, **self.record.get("estimation_error", {})}
-
-    @property
-    def spot_check(self):
-        """:func:`arccm.metric.verify.verify` at 500 samples and up to 1500 corner and face points
-        (about 0.1 s), computed once: what ``simulate`` checks before it runs."""
-        if self._spot is None:
-            from .verify import verify
-
-            self._spot = verify(self, samples=500, max_structured=1500, seed=1)
-        return self._spot
 
     @property
     def certified(self) -> bool:

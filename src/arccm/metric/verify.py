@@ -29,6 +29,7 @@ the proof is the SOS certificate (``certificate_basis`` in the file).
 from __future__ import annotations
 
 import time
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -73,6 +74,8 @@ class VerificationReport:
         An eigenvalue above this counts as a violation.
     notes : list of str
         What the table adds below the conditions.
+    not_positive_definite : int
+        Points where W is not positive definite (or not finite): no energy is defined there.
     """
 
     samples: int
@@ -84,6 +87,7 @@ class VerificationReport:
     structured_points: int = 0
     tol: float = TOL
     notes: list[str] = field(default_factory=list)
+    not_positive_definite: int = 0
 
     @property
     def ok(self) -> bool:
@@ -496,4 +500,18 @@ def verify(
         time.perf_counter() - t0,
         structured_points=int(structured[0].shape[0]),
         notes=notes,
+        not_positive_definite=int(check.not_pd),
     )
+
+
+#: the spot check of each metric object, computed once (dropped with the metric)
+_SPOT_CHECKS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def spot_check(metric: ContractionMetric) -> VerificationReport:
+    """:func:`verify` at 500 samples and up to 1500 corner and face points (about 0.1 s),
+    computed once per metric object: what ``simulate`` and ``export`` check before they run."""
+    report = _SPOT_CHECKS.get(metric)
+    if report is None:
+        report = _SPOT_CHECKS[metric] = verify(metric, samples=500, max_structured=1500, seed=1)
+    return report

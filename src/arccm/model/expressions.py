@@ -16,10 +16,12 @@ real number (``1/0``, ``0/0``, ``log(0)``, ``sqrt(-1)``, ``10**10**10`` left ove
 from __future__ import annotations
 
 import ast
+import keyword
 import math
 
 import sympy
 
+from ..errors import SpecError
 from ..limits import LimitError, exceeded, limit
 
 #: functions an expression may call (by plain name) and the constant ``pi``
@@ -276,3 +278,14 @@ def _token(node) -> str:
 
 
 __all__ = ["CONSTANTS", "FUNCTIONS", "ExpressionError", "LimitError", "degree_and_terms", "parse"]
+
+
+def check_identifier(nm, source, fld) -> None:
+    """A name a spec may declare: an ASCII identifier, not a Python keyword, not the name of
+    a function or constant of the expressions (SpecError naming the field otherwise)."""
+    if isinstance(nm, str) and keyword.iskeyword(nm):
+        raise SpecError(source, fld, f"'{nm}' is a Python keyword; choose another name")
+    if not isinstance(nm, str) or not nm.isascii() or not nm.isidentifier():
+        raise SpecError(source, fld, f"{nm!r} is not a valid name (ASCII letters, digits, _)")
+    if nm in FUNCTIONS or nm in CONSTANTS:
+        raise SpecError(source, fld, f"'{nm}' is the name of a function; choose another name")

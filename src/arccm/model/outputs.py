@@ -11,14 +11,12 @@ import sympy
 
 from ..errors import SpecError
 from ..limits import exceeded, limit
-from .expressions import ExpressionError, parse
+from .expressions import ExpressionError, check_identifier, parse
 from .options import is_number
 
 
 def read_disturbances(raw, source) -> dict[str, float]:
     """``[disturbances]``: name = w̄ > 0, the box |w| ≤ w̄."""
-    from .spec import check_identifier
-
     if not isinstance(raw, dict):
         raise SpecError(source, "disturbances", "must be a table of name = bound (|w| <= bound)")
     out = {}
@@ -39,8 +37,6 @@ def read_disturbances(raw, source) -> dict[str, float]:
 def read_outputs(spec, raw) -> None:
     """``[outputs]``: name = "expression" linear in the states and inputs (z = c x + d u), or
     a list of them: one channel z = C x + D u whose tube bounds |z − z_d|₂."""
-    from .spec import check_identifier
-
     if not isinstance(raw, dict):
         raise SpecError(spec.source, "outputs", 'must be a table of name = "expression"')
     if len(raw) > limit("outputs"):

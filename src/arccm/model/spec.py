@@ -9,7 +9,6 @@ and the fix.
 from __future__ import annotations
 
 import functools
-import keyword
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -22,7 +21,7 @@ from ..errors import SpecError, did_you_mean
 from ..limits import exceeded, limit, read_bounded
 from . import toml_text
 from .coordinates import Coordinates
-from .expressions import CONSTANTS, FUNCTIONS, ExpressionError, parse
+from .expressions import ExpressionError, check_identifier, parse
 from .option_checks import check_options
 from .options import MetricOptions, SynthesisOptions, is_number, read_options
 from .outputs import read_disturbances, read_outputs
@@ -337,15 +336,6 @@ def parse_spec(data: dict, source: str = "spec") -> SystemSpec:
 
 
 # ---- helpers ------------------------------------------------------------------------------
-def check_identifier(nm, source, fld):
-    if isinstance(nm, str) and keyword.iskeyword(nm):
-        raise SpecError(source, fld, f"'{nm}' is a Python keyword; choose another name")
-    if not isinstance(nm, str) or not nm.isascii() or not nm.isidentifier():
-        raise SpecError(source, fld, f"{nm!r} is not a valid name (ASCII letters, digits, _)")
-    if nm in FUNCTIONS or nm in CONSTANTS:
-        raise SpecError(source, fld, f"'{nm}' is the name of a function; choose another name")
-
-
 def _names(data, key, source, required):
     val = data.get(key)
     if val is None:

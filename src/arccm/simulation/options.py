@@ -14,6 +14,7 @@ import numpy as np
 from ..errors import ArccmError
 from ..limits import exceeded, limit
 from ..metric.contraction import ContractionMetric
+from ..metric.verify import spot_check
 from ..online.estimators import check_estimator_options
 from ..online.geodesic import GeodesicSolver
 from ..online.reference import SpecReference
@@ -80,14 +81,19 @@ def check_run_options(
 
 
 def check_metric(metric: ContractionMetric, *, uncertified: bool = False, checked: bool = False):
-    """Refuse a metric that cannot be simulated honestly: W not positive definite (always), a
-    file that fails its digest or a failed spot check of its conditions (unless
-    ``uncertified``). The spot check is :func:`arccm.metric.verify.verify` at 500 samples and up to
-    1500 corner and face points (about 0.1 s), run once per metric object."""
+    """Refuse a metric that cannot be simulated honestly: W not positive definite at a point
+    of the spot check (always), a file that fails its digest or a failed spot check of its
+    conditions (unless ``uncertified``). The spot check is
+    :func:`arccm.metric.verify.spot_check`, run once per metric object."""
     if checked:
         return
-    _check_positive_definite(metric)
-    report = metric.spot_check
+    report = spot_check(metric)
+    if report.not_positive_definite:
+        raise ArccmError(
+            "the metric's W is not positive definite on X x Theta (at "
+            f"{report.not_positive_definite} of {report.samples + report.structured_points} "
+            "points checked); it cannot define an energy (run 'arccm verify' on it)"
+        )
     if uncertified:
         return
     if not metric.certified:
@@ -106,29 +112,6 @@ def check_metric(metric: ContractionMetric, *, uncertified: bool = False, checke
             f"{worst.violations + worst.structured_violations} of "
             f"{report.samples + report.structured_points} points; run 'arccm verify' on it (pass "
             "--uncertified to simulate it anyway)"
-        )
-
-
-def _check_positive_definite(metric: ContractionMetric, samples: int = 4000) -> None:
-    """Refuse a metric whose W is not positive definite on X × Θ (corners and samples)."""
-    from ..metric.verify import sample_box, structured_points
-
-    spec = metric.spec
-    box = [spec.domain[s] for s in spec.states] + [spec.parameters[t] for t in spec.parameters]
-    lo, hi = np.array(box).T
-    rng = np.random.default_rng(0)
-    unit = np.vstack(
-        [structured_points(len(box), 4096, rng), sample_box(rng, [(0, 1)] * len(box), samples)]
-    )
-    pts = lo + (hi - lo) * unit
-    W = metric.W(pts[:, : spec.n], pts[:, spec.n :])
-    with np.errstate(all="ignore"):
-        finite = np.isfinite(W).all(axis=(1, 2))
-        ok = finite.all() and np.linalg.eigvalsh(W)[:, 0].min() > 0
-    if not ok:
-        raise ArccmError(
-            "the metric's W is not positive definite on X x Theta; it cannot define an energy "
-            "(run 'arccm verify' on it)"
         )
 
 
@@ -235,7 +218,7 @@ def prepare(metric: ContractionMetric, o: RunOptions, say) -> tuple[RunSetup, di
     )
     _check_geodesic(o.degree, o.nodes)
     check_metric(metric, uncertified=o.uncertified, checked=o.checked)
-    if o.uncertified and not o.checked and not (metric.certified and metric.spot_check.ok):
+    if o.uncertified and not o.checked and not (metric.certified and spot_check(metric).ok):
         say(
             "  warning: simulating an uncertified metric ("
             + (metric.uncertified or "its spot check failed")
@@ -270,9 +253,9 @@ def prepare(metric: ContractionMetric, o: RunOptions, say) -> tuple[RunSetup, di
         "integrator": "RK4, zero-order hold",
         "backend": resolve_backend(o.backend, o.geodesic_solver),
         "metric_file": metric.record.get("source_file", ""),
-        "certified": metric.certified and metric.spot_check.ok,
+        "certified": metric.certified and spot_check(metric).ok,
         "uncertified_reason": metric.uncertified
-        or (None if metric.spot_check.ok else "the spot check of its conditions failed"),
+        or (None if spot_check(metric).ok else "the spot check of its conditions failed"),
     }
     if settings["estimator"] == "schedule":
         settings["adaptation_window"] = list(o.window)

@@ -58,7 +58,7 @@ def to_cvxpy(program):
         E = sp.csr_array(E)
         E.resize((E.shape[0], 1 + nd))
         constraints.append(E[:, 1:] @ d + E[:, [0]].toarray().ravel() == 0)
-    obj = sp.csr_array(program._objective)
+    obj = sp.csr_array(program.objective_row)
     obj.resize((1, 1 + nd))
     c = obj[:, 1:].toarray().ravel()
     offset = float(obj[0, 0]) if obj.shape[1] else 0.0

@@ -158,6 +158,19 @@ class SOSProgram:
         self._sense = 1.0
         self._templates: dict[bytes, gb.Template] = {}
 
+    def scratch(self) -> SOSProgram:
+        """An empty program over the same variables and symmetry that shares this one's Gram
+        basis cache: a cost probe whose bases the real program then reuses."""
+        probe = SOSProgram(self.variables, symmetric=self.symmetric)
+        probe._templates = self._templates
+        return probe
+
+    @property
+    def objective_row(self) -> sp.csr_array:
+        """The objective c as a row over (1, decision variables), the sense applied
+        (minimised): c[0] the constant, c[1 + i] decision variable i's coefficient."""
+        return self._objective
+
     # ---- decision variables ----------------------------------------------------------
     def new_poly(self, monomials, shape=(1, 1), symmetric: bool = False, mask=None) -> PolyMatrix:
         """A free polynomial matrix Σ_t v^{α_t} D_t (new decision variables; ``mask`` (T, r, c)

@@ -26,7 +26,6 @@ import itertools
 
 import numpy as np
 
-from ..sos import SOSProgram
 from ..sos.conic import svec_size
 from ..sos.poly import PolyMatrix, monomials
 from . import symmetry
@@ -51,8 +50,7 @@ def impose(form, prog, C: PolyMatrix, rows, box: dict, name: str, eps, md) -> st
     else:
         costs = {}
         for label, candidate in (("sos", box), ("uncertain", narrow)):
-            scratch = SOSProgram(form.vars, symmetric=prog.symmetric)
-            scratch._templates = prog._templates  # shared cache: the real solve reuses them
+            scratch = prog.scratch()  # its bases cached for the real program
             impose_negative(form, scratch, C, rows, candidate, name, eps, md)
             costs[label] = _cost(scratch)
         label = min(costs, key=costs.get)
@@ -203,8 +201,7 @@ def _dominated(
         if chosen in seen or len(_vertices(form, at_vertices, stab)) > AUTO_MAX_VERTICES:
             continue
         seen.append(chosen)
-        scratch = SOSProgram(form.vars, symmetric=prog.symmetric)
-        scratch._templates = prog._templates  # shared cache: the real solve reuses them
+        scratch = prog.scratch()  # its bases cached for the real program
         _impose(form, scratch, C, rows, affine, chosen, domain, box, stab, name, eps, md)
         costs[label] = _cost(scratch)
     cheapest = min(costs.values())
