@@ -18,8 +18,8 @@ from ..model.options import PARAMETERS_AS
 from ..model.spec import SystemSpec
 from ..progress import bar, lines
 from ..registry import MODES, SOLVERS
-from .acceptance import judge
-from .base import Formulation, Parameters, Program
+from .acceptance import Attempt, judge
+from .base import Formulation, Parameters
 from .refine import certified, refine_damping, refine_margin
 from .search import search
 
@@ -210,25 +210,21 @@ def synthesize(
     session = _Session(spec, form, solver, solver_options, solver_log, say)
     session.bar = bar(solves, "synthesize", "solve", progress, verbose)
     with session.bar:
-        program, res, verdict, lam, mu = _search_and_solve(session, lam, mu, rate)
-        program, res, verdict = refine_margin(session, lam, mu, (program, res, verdict))
-        program, res, verdict = refine_damping(session, lam, mu, (program, res, verdict))
+        best, lam, mu = _search_and_solve(session, lam, mu, rate)
+        best = refine_damping(session, lam, mu, refine_margin(session, lam, mu, best))
+    program, res, verdict = best.program, best.result, best.verdict
     gamma = 1.0 / verdict.beta if verdict.beta is not None else 0.0
-    w_lo, w_hi = certified(session, program, verdict)
     result = _result(
         spec,
         form,
-        program,
-        res,
-        verdict,
-        lam,
-        mu,
-        gamma,
-        session.steps,
-        solver,
-        t_start,
-        (w_lo, w_hi),
-        session.options.margin,
+        best,
+        lam=lam,
+        mu=mu,
+        gamma=gamma,
+        steps=session.steps,
+        solver=solver,
+        t_start=t_start,
+        bounds=certified(session, best),
     )
     say(
         f"  SOS certificates: {verdict.certified}/{len(verdict.certificates)} checked, each "
@@ -258,7 +254,7 @@ def _search_and_solve(session, lam, mu, rate):
     :class:`SynthesisFailed`."""
     spec, opts = session.spec, session.spec.synthesis
     lam, mu = search(
-        lambda lv, mv: session.attempt(lv, mv)[2].accepted,
+        lambda lv, mv: session.attempt(lv, mv).verdict.accepted,
         lam,
         mu,
         opts.bisection_steps,
@@ -267,14 +263,15 @@ def _search_and_solve(session, lam, mu, rate):
         spec.source,
     )
     lam, mu = float(lam), float(mu if not isinstance(mu, list) else mu[1])
-    program, res, verdict = session.attempt(lam, mu, final=True)
+    best = session.attempt(lam, mu, final=True)
+    verdict = best.verdict
     if not verdict.accepted:
         raise SynthesisFailed(
             f"{spec.source}: synthesis at lam = {lam:g}, mu = {mu:g} ({session.form.mode} mode) "
             f"is not certified: {verdict.reason}; lower lam, raise mu, enlarge the degree or "
             "shrink the domain"
         )
-    return program, res, verdict, lam, mu
+    return best, lam, mu
 
 
 def _announce(spec, form, say) -> None:
@@ -306,17 +303,18 @@ class _Session:
         )
         self.solver_settings = SOLVERS.get(solver).settings
         self.settings = {**self.solver_settings.get("defaults", {}), **(solver_options or {})}
-        self.options = spec.synthesis  # the margin refinement may lower its margin
+        self.options = spec.synthesis  # an attempt may be given others (a lower margin)
         self.steps: list[dict] = []
         self.bar = bar(0, "", "", progress=say)  # replaced by synthesize's bar
 
-    def attempt(self, lv, mv, final=False, bound=None):
-        """(program, result, verdict) of one solve at (λ, μ); ``bound`` caps the objective
-        (the damping refinement)."""
+    def attempt(self, lv, mv, final=False, bound=None, options=None) -> Attempt:
+        """One solve at (λ, μ) with the ``[synthesis]`` options (default the spec's);
+        ``bound`` caps the objective (the damping refinement)."""
         t0 = time.perf_counter()
         quiet = not (final or not self.steps)
+        options = options or self.options
         program = self.form.program(
-            lv, mv, self.options, progress=None if quiet else self.say, bound=bound
+            lv, mv, options, progress=None if quiet else self.say, bound=bound
         )
         t_form = time.perf_counter() - t0
         res = self._solve(program, self.settings)
@@ -325,7 +323,7 @@ class _Session:
         if final and res.output.x is None and not res.status.startswith("infeasible"):
             verdict.reason += _diagnosis(program.sos.best_margin(self.solver, **self.settings))
         self._record(lv, mv, program, res, verdict, bound, t_form)
-        return program, res, verdict
+        return Attempt(program, res, verdict, options)
 
     def _solve(self, program, settings):
         try:
@@ -406,7 +404,8 @@ def _metric(spec, form, program, res, verdict, result: SynthesisResult) -> Contr
     exps, coef = Wn.exps[keep][:, : spec.n + spec.p], coef[keep]
     if spec.coordinates is not None:  # W_x(x) = T⁻¹ W_z(T x) T⁻ᵀ
         exps, coef = spec.coordinates.metric_to_x(exps, coef, spec.n, spec.p)
-    w_lo, w_hi = result.solver["certified_bounds"].values()
+    bounds = result.solver["certified_bounds"]
+    w_lo, w_hi = bounds["w_lo"], bounds["w_hi"]
     feedback = None
     if program.Y is not None:  # spec.coordinates is None here (option_checks)
         Yn = res.value(program.Y)
@@ -454,20 +453,10 @@ def _diagnosis(margin) -> str:
 
 
 def _result(
-    spec,
-    form,
-    program: Program,
-    res,
-    verdict,
-    lam,
-    mu,
-    gamma,
-    steps,
-    solver,
-    t_start,
-    bounds,
-    margin,
-):
+    spec, form, best: Attempt, *, lam, mu, gamma, steps, solver, t_start, bounds
+) -> SynthesisResult:
+    """The SynthesisResult of the solve that stands (``bounds``: its certified (w_lo, w_hi))."""
+    program, res, verdict = best.program, best.result, best.verdict
     certs = verdict.certificates
     deficits = np.array([c["deficit"] for c in certs])
     prog = program.sos
@@ -493,7 +482,7 @@ def _result(
         sos_certificate={
             "constraints": len(certs),
             "certified": verdict.certified,
-            "margin": margin,
+            "margin": best.options.margin,
             "margins": program.margins,
             "worst_deficit": float(deficits.max()) if deficits.size else 0.0,
             "min_gram_eig": float(min((c["min_gram_eig"] for c in certs), default=0.0)),

@@ -23,6 +23,7 @@ cheapest. ``[metric] remainders`` (when given) decides for the remainders alone.
 from __future__ import annotations
 
 import itertools
+from typing import NamedTuple
 
 import numpy as np
 
@@ -65,23 +66,41 @@ def impose(form, prog, C: PolyMatrix, rows, box: dict, name: str, eps, md) -> st
     return how_covered
 
 
+class _Condition(NamedTuple):
+    """One condition C(v) ⪯ −εI to impose: C, the states of its rows, its multi-affine
+    variables and their domain, the box of its SOS indeterminates, its symmetry stabiliser,
+    its name, ε and the multiplier degree."""
+
+    C: PolyMatrix
+    rows: list
+    affine: list
+    domain: dict
+    box: dict
+    stab: object
+    name: str
+    eps: float
+    md: int
+
+
 def impose_negative(form, prog, C: PolyMatrix, rows, box: dict, name: str, eps, md) -> str:
     """Impose C(v) ⪯ −εI (``rows``: the states of C's rows) with ``box`` the SOS
     indeterminates; returns the treatment used."""
     affine, domain = _split_variables(form, C, box)
     stab = symmetry.stabilizer(C, form.generators, form.vars, form.spec.states, rows)
-    dominated, why = _dominated(form, prog, affine, C, rows, domain, box, stab, name, eps, md)
-    how, degree = _impose(form, prog, C, rows, affine, dominated, domain, box, stab, name, eps, md)
+    cond = _Condition(C, rows, affine, domain, box, stab, name, eps, md)
+    dominated, why = _dominated(form, prog, cond)
+    how, degree = _impose(form, prog, cond, dominated)
     form.treatments[name] = {"treatment": how, "why": why}
     if degree is not None:
         form.treatments[name]["dominator_degree"] = degree
     return how
 
 
-def _impose(form, prog, C, rows, affine, dominated, domain, box, stab, name, eps, md):
+def _impose(form, prog, cond: _Condition, dominated):
     """The constraints of one treatment: ``dominated`` variables dominated, the rest of
-    ``affine`` at their vertices (one per orbit); returns (the treatment, the dominators'
+    ``cond.affine`` at their vertices (one per orbit); returns (the treatment, the dominators'
     degree and why, or None without dominators)."""
+    C, rows, affine, domain, box, stab, name, eps, md = cond
     at_vertices = [v for v in affine if v not in dominated]
     if not dominated:
         how = "vertices"
@@ -175,15 +194,14 @@ AUTO_MAX_VERTICES = 64
 COST_POWER = 1.5  # fitted to solve times measured on this class of machine (docs/math.md §5)
 
 
-def _dominated(
-    form, prog, affine, C, rows, domain, box, stab, name, eps, md
-) -> tuple[list[str], str]:
+def _dominated(form, prog, cond: _Condition) -> tuple[list[str], str]:
     """(the affine variables to dominate, why). ``[synthesis] uncertainty`` (``[metric]
     remainders`` for the remainders, when given); under ``auto`` the candidates — everything
     at its vertices, the states and parameters at their vertices with the remainders
     dominated, everything dominated — are formulated on a scratch program, and the most exact
     one whose estimated solver cost (_cost) is at most AUTO_PREFERENCE times the cheapest is
     taken."""
+    affine, stab = cond.affine, cond.stab
     rem = form.spec.metric.remainders
     forced = {v: rem for v in affine if v in form.remainders and rem is not None}
     how = form.uncertainty
@@ -202,7 +220,7 @@ def _dominated(
             continue
         seen.append(chosen)
         scratch = prog.scratch()  # its bases cached for the real program
-        _impose(form, scratch, C, rows, affine, chosen, domain, box, stab, name, eps, md)
+        _impose(form, scratch, cond, chosen)
         costs[label] = _cost(scratch)
     cheapest = min(costs.values())
     label = next(k for k, v in costs.items() if v <= AUTO_PREFERENCE * cheapest)
