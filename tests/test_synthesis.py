@@ -350,6 +350,8 @@ def test_condition_objective_reaches_the_closed_form_bound(refine):
     margin = result.sos_certificate["margin"]
     assert margin == pytest.approx(3e-2) or (refine and margin == pytest.approx(3e-3))
     assert result.solver["condition_bound"] == pytest.approx(1.0, abs=1e-4)
+    assert result.condition_bound == result.solver["condition_bound"] and result.ok
+    assert result.sos_certificate["certified"] == result.sos_certificate["constraints"] > 0
     assert result.solver["imposed_bounds"]["w_hi"] == pytest.approx(
         0.01 * (1 + 2 * margin), rel=1e-4
     )

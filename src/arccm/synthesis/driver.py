@@ -47,6 +47,10 @@ class SynthesisResult:
         The program's size (PSD blocks, rows, decision variables).
     timings : dict
         Seconds: total, final solve and build.
+    ok : bool
+        Every SOS certificate checked (property).
+    condition_bound : float
+        The certified w_hi / w_lo (property).
     """
 
     lam: float
@@ -59,6 +63,18 @@ class SynthesisResult:
     sos_certificate: dict = field(default_factory=dict)
     problem: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        """Every SOS certificate of the solve that stands checked within its margin (as on
+        the other result objects: ``VerificationReport.ok``, ``SimulationResult.ok``)."""
+        c = self.sos_certificate
+        return bool(c.get("constraints")) and c.get("certified") == c.get("constraints")
+
+    @property
+    def condition_bound(self) -> float:
+        """w_hi / w_lo of the certified bounds: the condition number W is proven within."""
+        return float(self.solver["condition_bound"])
 
     def to_dict(self) -> dict:
         """The record written to the metric file (everything but λ, μ, γ, c, which the file
