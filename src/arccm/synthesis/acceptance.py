@@ -8,7 +8,6 @@ and a finite γ (β = 1/γ > 0). The same rule decides every bisection step and 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import NamedTuple
 
 import numpy as np
 
@@ -16,16 +15,6 @@ from .base import Program
 
 #: β at or below this is "γ unbounded": the unmatched uncertainty is not absorbed
 BETA_MIN = 1e-12
-
-
-class Attempt(NamedTuple):
-    """One solve: the program built, the solver's result, the verdict on it, and the
-    ``[synthesis]`` options it was built with (the margin refinement changes the margin)."""
-
-    program: Program
-    result: object
-    verdict: Verdict
-    options: object
 
 
 @dataclass
@@ -40,6 +29,17 @@ class Verdict:
     @property
     def certified(self) -> int:
         return sum(c["certified"] for c in self.certificates)
+
+
+@dataclass(frozen=True)
+class Attempt:
+    """One solve: the program built, the solver's result, the verdict on it, and the
+    ``[synthesis]`` options it was built with (the margin refinement changes the margin)."""
+
+    program: Program
+    result: object
+    verdict: Verdict
+    options: object
 
 
 def group_slack(certs: list[dict]) -> dict[str, float]:

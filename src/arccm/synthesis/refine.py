@@ -80,7 +80,7 @@ def _figure(session, attempt: Attempt) -> float:
 def refine_damping(session, lam: float, mu: float, first: Attempt) -> Attempt:
     """The second stage: the smallest matched damping c whose objective stays within
     ``damping_slack`` of the first solve's; the first solve stands if this one fails."""
-    program, res, verdict, opts = first
+    program, res, verdict, opts = first.program, first.result, first.verdict, first.options
     if isinstance(program.damping, float) or opts.damping_slack <= 0:
         return first
     slack = 1.0 + opts.damping_slack
