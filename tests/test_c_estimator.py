@@ -48,7 +48,7 @@ def _agree(csv, run, tol):
     x, th, u, E, status = _columns(csv)
     assert len(x) == len(run.t)
     assert np.abs(x - run.x).max() <= tol
-    assert np.abs(th - run.theta_hat).max() <= tol
+    assert np.abs(th - run.theta_hat).max(initial=0.0) <= tol  # p = 0: no column
     assert np.abs(u[:-1] - run.u[:-1]).max() <= tol * max(1.0, np.abs(run.u[:-1]).max())
     assert np.all(np.abs(E - run.E) <= tol * np.maximum(run.E, 1e-12))
     assert not np.any(status.astype(int) & 24)  # no ARCCM_NOT_FINITE / ARCCM_BAD_ARGUMENT
@@ -154,3 +154,24 @@ def test_an_estimator_without_a_c_form_or_its_data_is_refused_by_name(toy_metric
         export_c(toy_metric, tmp_path, estimator="gradient", estimator_options={"gian": 1.0})
     h, _ = export_c(toy_metric, tmp_path)  # the spec's schedule cannot be built: left out
     assert "arccm_estimator_step" not in h.read_text()
+
+
+def test_a_plain_ccm_closes_the_loop_in_c_without_an_estimator(tmp_path):
+    """The shipped quadrotor (9 states, no parameters, min-norm law): main.c runs without an
+    estimator and follows the Python run."""
+    from arccm import load_metric
+
+    metric = load_metric(ROOT / "examples" / "quadrotor.metric.json")
+    h, _ = export_c(metric, tmp_path)
+    assert "arccm_estimator_step" not in h.read_text()
+    exe = tmp_path / "loop"
+    res = subprocess.run(
+        [*compiler(), "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic",
+         f"-I{tmp_path}", EXAMPLE / "main.c", tmp_path / "arccm_controller.c", "-o", exe, "-lm"],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    out = subprocess.run([exe, "0.5"], capture_output=True, text=True, cwd=tmp_path)
+    assert out.returncode == 0 and "no estimator" in out.stderr, out.stderr
+    (tmp_path / "loop.csv").write_text(out.stdout)
+    _agree(tmp_path / "loop.csv", _python_run(metric, None, 0.5), 1e-6)

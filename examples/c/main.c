@@ -12,8 +12,15 @@
 
 #include "arccm_controller.h"
 
-#if !defined(ARCCM_ESTIMATOR) || !defined(ARCCM_SIM_X0)
-#error "export a metric whose spec has a [reference] and an estimator (see the Makefile)"
+#if !defined(ARCCM_SIM_X0)
+#error "export a metric whose spec has a [reference] (see the Makefile)"
+#endif
+#if defined(ARCCM_ESTIMATOR)
+#define ESTIMATOR ARCCM_ESTIMATOR
+#elif ARCCM_P == 0
+#define ESTIMATOR "no" /* a plain CCM: no parameters, theta_hat is empty */
+#else
+#error "export the metric with an estimator (arccm export --estimator NAME)"
 #endif
 
 #define PN (ARCCM_P > 0 ? ARCCM_P : 1)
@@ -35,10 +42,17 @@ int main(int argc, char **argv) {
         return 2;
     }
     arccm_ctx *ctx = arccm_new();
-    if (!ctx || arccm_estimator_begin(ctx, x, theta_hat) != 0) {
-        fprintf(stderr, "closed_loop: no context, or x(0) is not finite\n");
+    if (!ctx) {
+        fprintf(stderr, "closed_loop: no context left in the pool\n");
         return 1;
     }
+    theta_hat_dot[0] = theta_hat[0] = 0.0;
+#if defined(ARCCM_ESTIMATOR)
+    if (arccm_estimator_begin(ctx, x, theta_hat) != 0) {
+        fprintf(stderr, "closed_loop: x(0) is not finite\n");
+        return 1;
+    }
+#endif
     printf("t");
     for (int i = 0; i < ARCCM_N; i++) printf(",x%d", i + 1);
     for (int i = 0; i < ARCCM_N; i++) printf(",x%d_d", i + 1);
@@ -47,7 +61,9 @@ int main(int argc, char **argv) {
     printf(",E,status\n");
     for (long k = 0; k <= steps; k++) {
         const double t = k * h;
+#if defined(ARCCM_ESTIMATOR)
         arccm_estimator_rate(ctx, theta_hat_dot);
+#endif
         if (arccm_reference(t, z, theta_hat, theta_hat_dot, x_d, u_d) != 0) {
             fprintf(stderr, "closed_loop: the reference failed at t = %g s\n", t);
             return 1;
@@ -72,14 +88,16 @@ int main(int argc, char **argv) {
         }
         for (int i = 0; i < ARCCM_N; i++) x[i] = x_next[i];
         arccm_reference_rk4(t, h, theta_hat, z);
+#if defined(ARCCM_ESTIMATOR)
         arccm_estimator_step(ctx, x, u, h, theta_hat); /* x measured at t + h */
+#endif
     }
     double err = 0.0;
     for (int j = 0; j < ARCCM_P; j++) err += (theta_hat[j] - theta[j]) * (theta_hat[j] - theta[j]);
     fprintf(stderr,
             "closed_loop: %s, %s estimator, %g s at %g Hz: final E = %.4g, final |theta_hat - "
             "theta| = %.4g, %ld step(s) outside X x Theta, %ld geodesic fallback(s)\n",
-            ARCCM_SYSTEM, ARCCM_ESTIMATOR, t_final, (double)ARCCM_SIM_RATE, energy, sqrt(err),
+            ARCCM_SYSTEM, ESTIMATOR, t_final, (double)ARCCM_SIM_RATE, energy, sqrt(err),
             outside, fallbacks);
     arccm_free(ctx);
     return 0;
