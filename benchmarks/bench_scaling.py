@@ -379,13 +379,14 @@ def plot_states(rows, path: Path) -> None:
 
 
 def write_readme(rows, path: Path) -> None:
-    """The examples' rows (default treatment, ratio to the baseline) between the README's
-    markers; the file is replaced atomically."""
+    """The examples' rows (default treatment, and the ratio to the baseline when the run had
+    one) between the README's markers; the file is replaced atomically."""
     base = {r["system"]: r for r in rows if r["treatment"] == "baseline"}
+    head = "| example | time s | peak GB | certified γ | certified cond bound |"
     lines = [
         README_BEGIN,
-        "| example | time s | peak GB | certified γ | certified cond bound | time / baseline |",
-        "|---|---|---|---|---|---|",
+        head + (" time / baseline |" if base else ""),
+        "|---|---|---|---|---|" + ("---|" if base else ""),
     ]
     for r in rows:
         if r["system"].startswith("chain") or r["treatment"] == "baseline":
@@ -398,7 +399,8 @@ def write_readme(rows, path: Path) -> None:
         else:
             ratio = "– (baseline cannot run it)" if b else ""
         time_s = f"{r['seconds']:.1f}" if r["status"] == "ok" else r["status"]
-        lines.append(f"| {r['system']} | {time_s} | {_figures(r)} | {ratio} |")
+        cells = f"| {r['system']} | {time_s} | {_figures(r)} |"
+        lines.append(cells + (f" {ratio} |" if base else ""))
     lines.append(README_END)
     text = path.read_text()
     head, sep, rest = text.partition(README_BEGIN)

@@ -84,6 +84,9 @@ def test_the_readme_cost_table_is_the_benchmark_writer_s_output(tmp_path):
     out = readme.read_text()
     assert out.startswith("before\n") and out.endswith("after\n") and "old" not in out
     assert "| toy | 2.0 | 0.10 | 1.5 | – | 0.25 |" in out
+    bench.write_readme([{**row, "gamma": 1.5}], readme)  # a run without a baseline
+    out = readme.read_text()
+    assert "| toy | 2.0 | 0.10 | 1.5 | – |\n" in out and "baseline" not in out
     readme.write_text("no markers\n")
     with pytest.raises(SystemExit, match="markers"):
         bench.write_readme([row], readme)
