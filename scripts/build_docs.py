@@ -13,6 +13,7 @@ makes the build fail, and a test runs it.
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 import sys
@@ -61,8 +62,6 @@ def _kernel(line: str) -> bool:
 
 def _env() -> dict:
     """The environment without MPLBACKEND, so the kernel draws figures inline into the page."""
-    import os
-
     return {k: v for k, v in os.environ.items() if k != "MPLBACKEND"}
 
 
