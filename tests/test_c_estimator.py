@@ -55,6 +55,18 @@ def _agree(csv, run, tol):
     return th
 
 
+def _build_main(folder):
+    """examples/c/main.c built strictly on the export in ``folder``."""
+    exe = folder / "loop"
+    res = subprocess.run(
+        [*compiler(), "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic",
+         f"-I{folder}", EXAMPLE / "main.c", folder / "arccm_controller.c", "-o", exe, "-lm"],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    return exe
+
+
 @pytest.mark.skipif(shutil.which("make") is None, reason="no make here")
 def test_make_in_examples_c_tracks_the_paper_example_as_the_python_run(tmp_path, packaged_metric):
     """The README's `make` (here with T_FINAL = 2 s and this interpreter's arccm): the C loop's
@@ -78,13 +90,7 @@ def test_every_estimator_in_c_follows_the_python_one(tmp_path, toy_metric, name)
     """main.c built on an export of the toy aRCCM: each step as the Python estimator's
     (4 s: the schedule's window opens at 3 s), θ̂ in Θ, its rate within the declared bound."""
     export_c(toy_metric, tmp_path, estimator=name)
-    exe = tmp_path / "loop"
-    res = subprocess.run(
-        [*compiler(), "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic",
-         f"-I{tmp_path}", EXAMPLE / "main.c", tmp_path / "arccm_controller.c", "-o", exe, "-lm"],
-        capture_output=True, text=True,
-    )  # fmt: skip
-    assert res.returncode == 0, res.stderr
+    exe = _build_main(tmp_path)
     out = subprocess.run([exe, "4"], capture_output=True, text=True, cwd=tmp_path)
     assert out.returncode == 0, out.stderr
     (tmp_path / "loop.csv").write_text(out.stdout)
@@ -164,13 +170,7 @@ def test_a_plain_ccm_closes_the_loop_in_c_without_an_estimator(tmp_path):
     metric = load_metric(ROOT / "examples" / "quadrotor.metric.json")
     h, _ = export_c(metric, tmp_path)
     assert "arccm_estimator_step" not in h.read_text()
-    exe = tmp_path / "loop"
-    res = subprocess.run(
-        [*compiler(), "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic",
-         f"-I{tmp_path}", EXAMPLE / "main.c", tmp_path / "arccm_controller.c", "-o", exe, "-lm"],
-        capture_output=True, text=True,
-    )  # fmt: skip
-    assert res.returncode == 0, res.stderr
+    exe = _build_main(tmp_path)
     out = subprocess.run([exe, "0.5"], capture_output=True, text=True, cwd=tmp_path)
     assert out.returncode == 0 and "no estimator" in out.stderr, out.stderr
     (tmp_path / "loop.csv").write_text(out.stdout)

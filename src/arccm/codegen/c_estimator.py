@@ -15,7 +15,13 @@ from importlib import resources
 import numpy as np
 
 from ..errors import ArccmError
-from ..online.estimators import RunContext, check_estimator_options, check_rate, make_estimator
+from ..online.estimators import (
+    RunContext,
+    check_estimator_options,
+    check_rate,
+    make_estimator,
+    theta_hat0,
+)
 from ..registry import ESTIMATORS
 from .c_tables import array, c_comment, c_string, number
 
@@ -51,7 +57,7 @@ def exported_estimator(metric, name: str | None = None, options: dict | None = N
     if options is None:
         options = sim.estimator_options if name == sim.estimator else None
     check_estimator_options(name, options)
-    mid = np.array([0.5 * (lo + hi) for lo, hi in spec.parameters.values()], dtype=float)
+    mid = theta_hat0(spec)
     theta_true = mid
     if name == "schedule" and spec.p:  # the scripted profile is told θ*: the spec's scenario
         given = sim.theta_true

@@ -22,6 +22,7 @@ import sympy
 from ..errors import ArccmError
 from ..metric.file_format import digest
 from ..model.scenario import TIME
+from ..online.estimators import theta_hat0
 from ..online.geodesic import GeodesicSolver
 from ..online.reference import SpecReference
 from ..version import __version__
@@ -381,7 +382,7 @@ def _scenario(metric) -> str:
     if spec.reference is None:
         return ""
     sim, ref = spec.simulation, SpecReference(spec)
-    mid = np.array([0.5 * (lo + hi) for lo, hi in spec.parameters.values()], dtype=float)
+    mid = theta_hat0(spec)
     xd0, _ = ref.output(0.0, mid, np.zeros_like(mid))
     x0 = np.asarray(sim.x0 if sim.x0 is not None else xd0 + np.asarray(sim.x0_offset or 0.0))
     given = sim.theta_true if isinstance(sim.theta_true, dict) else {}

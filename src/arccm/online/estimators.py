@@ -59,6 +59,11 @@ class RunContext:
         return float(np.linalg.norm(0.5 * (hi - lo)))
 
 
+def theta_hat0(spec) -> np.ndarray:
+    """θ̂(0) of every run and export: the midpoint of Θ."""
+    return np.array([0.5 * (lo + hi) for lo, hi in spec.parameters.values()], dtype=float)
+
+
 def make_estimator(name: str, run: RunContext, options: dict | None = None) -> Estimator:
     """The estimator registered as ``name``, its options defaulted from the registry."""
     plugin = ESTIMATORS.get(name)

@@ -15,7 +15,7 @@ from ..errors import ArccmError
 from ..limits import exceeded, limit
 from ..metric.contraction import ContractionMetric
 from ..metric.verify import spot_check
-from ..online.estimators import check_estimator_options
+from ..online.estimators import check_estimator_options, theta_hat0
 from ..online.geodesic import GeodesicSolver
 from ..online.reference import SpecReference
 from ..registry import CONTROLLERS
@@ -225,7 +225,7 @@ def prepare(metric: ContractionMetric, o: RunOptions, say) -> tuple[RunSetup, di
             + "): the energy bounds are not certified"
         )
     theta_true = theta_true_of(spec, o.theta_true)
-    mid = _midpoint(spec)
+    mid = theta_hat0(spec)
     err = np.array([metric.estimation_error[t] for t in spec.parameters])
     if metric.mode == "rigorous" and np.any(np.abs(mid - theta_true) > err + 1e-12):
         raise ArccmError(
@@ -334,11 +334,6 @@ def resolve_backend(backend: str | None, solver_class=GeodesicSolver) -> str:
     if backend == "compiled" and solver_class is not GeodesicSolver:
         raise ArccmError("a custom geodesic_solver runs in the python backend only")
     return backend
-
-
-def _midpoint(spec) -> np.ndarray:
-    """θ̂(0): the midpoint of Θ."""
-    return np.array([0.5 * (lo + hi) for lo, hi in spec.parameters.values()], dtype=float)
 
 
 def _check_geodesic(degree, nodes) -> None:
