@@ -58,7 +58,7 @@ def run(metric, controller, t_final, rate):
         wall = time.perf_counter() - t0
     finally:
         engine_module.make_controller = original
-    r = result["adaptive"]
+    r = result.runs["adaptive"]
     nominal = r.E[0] * np.exp(-2.0 * metric.lam * r.t)
     return {
         "peak |u|": float(np.max(np.abs(r.u))),
@@ -80,10 +80,10 @@ def main(argv=None) -> int:
         "gessow_lopez (aRCCM)": load_metric(simulate_module.packaged_metric_path()),
         "flexible_joint (CCM)": synthesize(
             load_spec(ROOT / "examples" / "flexible_joint.toml"), progress=lambda s: None
-        )[0],
+        ).metric,
         "planar_thrust (weak C2)": synthesize(
             load_spec(ROOT / "examples" / "planar_thrust.toml"), progress=lambda s: None
-        )[0],
+        ).metric,
     }
     cols = ["peak |u|", "rms u", "max E/EB3", "max E/(E0 e^-2lam t)", "E(t_final)", "ok", "wall s"]
     print("| system | controller | " + " | ".join(cols) + " |")

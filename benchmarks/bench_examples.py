@@ -22,7 +22,8 @@ import json, resource, sys, time
 from arccm import load_spec, simulate, synthesize, verify
 spec = load_spec(sys.argv[1])
 t0 = time.perf_counter()
-m, r = synthesize(spec, progress=lambda s: None)
+r = synthesize(spec, progress=lambda s: None)
+m = r.metric
 t_syn = time.perf_counter() - t0
 rep = verify(m, samples=100_000)
 t_final = float(sys.argv[2]) if sys.argv[2] != "spec" else None

@@ -229,7 +229,7 @@ def _pvtol_metric():
     """examples/pvtol.toml synthesised here (about 40 s): the PVTOL has no shipped metric."""
     from arccm import load_spec, synthesize
 
-    metric, _ = synthesize(load_spec(ROOT / "examples" / "pvtol.toml"), progress=lambda s: None)
+    metric = synthesize(load_spec(ROOT / "examples" / "pvtol.toml"), progress=lambda s: None).metric
     return metric
 
 

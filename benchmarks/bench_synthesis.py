@@ -28,8 +28,9 @@ data = tomllib.loads(open(spec).read())
 if pdeg != "spec":
     data["metric"]["parameter_degree"] = int(pdeg)
 t0 = time.perf_counter()
-m, r = synthesize(parse_spec(data, "example"), mode=mode, parameters_as=how, grid=grid,
+r = synthesize(parse_spec(data, "example"), mode=mode, parameters_as=how, grid=grid,
                   progress=lambda s: None)
+m = r.metric
 print(json.dumps({"total_s": time.perf_counter() - t0,
     "solve_s": sum(s["solve_s"] for s in r.search),
     "iterations": sum(s["iterations"] for s in r.search), "solves": len(r.search),

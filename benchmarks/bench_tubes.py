@@ -38,7 +38,8 @@ import json, resource, sys, time
 from arccm import load_spec, synthesize, verify
 spec = load_spec(sys.argv[1])
 t0 = time.perf_counter()
-m, r = synthesize(spec, progress=lambda s: None)
+r = synthesize(spec, progress=lambda s: None)
+m = r.metric
 seconds = time.perf_counter() - t0
 rep = verify(m, samples=int(sys.argv[2]))
 peak = max(resource.getrusage(w).ru_maxrss for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
@@ -53,7 +54,8 @@ from arccm import load_spec, synthesize, verify
 from arccm.metric.tubes import gain
 spec = load_spec(sys.argv[1])
 t0 = time.perf_counter()
-m, r = synthesize(spec, lam=float(sys.argv[2]), progress=lambda s: None)
+r = synthesize(spec, lam=float(sys.argv[2]), progress=lambda s: None)
+m = r.metric
 samples = int(sys.argv[3])
 seconds = time.perf_counter() - t0
 C = np.zeros((2, 6)); C[0, 0] = C[1, 1] = 1.0  # the position (px, pz)

@@ -94,7 +94,7 @@ def toy_metric_file(tmp_path_factory):
     from arccm import parse_spec, synthesize
 
     spec = parse_spec(tomllib.loads(TOY_SPEC), "toy.toml")
-    metric, _ = synthesize(spec, progress=lambda s: None)
+    metric = synthesize(spec, progress=lambda s: None).metric
     path = tmp_path_factory.mktemp("toy") / "toy.json"
     metric.save(path)
     return path

@@ -26,7 +26,7 @@ def test_the_largest_rate_of_a_linear_system_is_its_spectral_abscissa():
     """The bisection's λ approaches −max Re eig(A) = 1 from below (the margin costs a little),
     its constant W satisfies A W + W Aᵀ + 2λW ≺ 0 by our own eigenvalues, and λ = 1.05 is
     refused: no metric contracts faster than the slowest mode."""
-    metric, _ = arccm.synthesize(_linear([0.2, 2.0]), verbose=False)
+    metric = arccm.synthesize(_linear([0.2, 2.0]), verbose=False).metric
     assert metric.m == 0 and metric.record["c2"] == "strong"
     assert 0.95 <= metric.lam <= 1.0
     W = metric.W(np.zeros(2), [])
@@ -52,7 +52,7 @@ def _nonlinear():
 
 @pytest.fixture(scope="module")
 def cubic():
-    metric, _ = arccm.synthesize(_nonlinear(), verbose=False)
+    metric = arccm.synthesize(_nonlinear(), verbose=False).metric
     return metric
 
 
@@ -107,7 +107,7 @@ def test_robust_contraction_for_every_parameter():
         metric={"degree": 2},
         synthesis={"lam": 0.3},
     )
-    metric, _ = arccm.synthesize(spec, verbose=False)
+    metric = arccm.synthesize(spec, verbose=False).metric
     rng = np.random.default_rng(4)
     pts = [*rng.uniform(-1, 1, (200, 2)), *[np.array([a, b]) for a in (-1, 1) for b in (-1, 1)]]
     worst = -np.inf
@@ -129,7 +129,7 @@ def test_the_example_finds_its_closed_form_rate():
     bisection lands just below."""
     from .conftest import ROOT
 
-    metric, _ = arccm.synthesize(
+    metric = arccm.synthesize(
         arccm.load_spec(ROOT / "examples" / "contraction.toml"), verbose=False
-    )
+    ).metric
     assert 0.95 <= metric.lam <= 1.0 and metric.m == 0

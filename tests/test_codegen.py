@@ -42,7 +42,7 @@ def _cache(tmp_path_factory, monkeypatch):
 @pytest.fixture(scope="module")
 def transformed_metric():
     """B acting on two rows: the controller works in z = T x (the TRANSFORM path)."""
-    metric, _ = synthesize(parse_spec(SHARED, "shared.toml"), verbose=False)
+    metric = synthesize(parse_spec(SHARED, "shared.toml"), verbose=False).metric
     assert metric.spec.coordinates is not None
     return metric
 
@@ -133,7 +133,7 @@ def test_a_polynomial_Y_is_exported_and_agrees():
         metric={"degree": 2, "feedback": "polynomial"},
         synthesis={"lam": 0.5, "w_hi": 10.0},
     )
-    metric, _ = synthesize(spec, verbose=False)
+    metric = synthesize(spec, verbose=False).metric
     assert metric.Y_terms is not None
     _, source = c_source.generate(metric, "geodesic")
     assert "#define POLY_Y 1" in source and "double Y_COEF[" in source
@@ -147,7 +147,7 @@ def test_the_min_norm_laws_worst_case_term_is_exported_and_agrees():
     from .test_tubes import _system
 
     spec = _system(metric={"degree": 2, "c2": "weak", "states": ["x1", "x2"]}, outputs={"z": "x1"})
-    metric, _ = synthesize(spec, verbose=False)
+    metric = synthesize(spec, verbose=False).metric
     _, source = c_source.generate(metric, "min-norm")
     assert "#define QD 1" in source and "disturbance_matrix(x, Bw)" in source
     assert max(_compare(metric, 200)) <= 1e-6
@@ -164,7 +164,7 @@ def test_a_closed_loop_on_the_c_controller_follows_the_python_one(toy_metric):
         b: simulate(toy_metric, t_final=1.0, rate=200, verbose=False, backend=b)
         for b in ("compiled", "python")
     }
-    c, p = runs["compiled"]["adaptive"], runs["python"]["adaptive"]
+    c, p = runs["compiled"].runs["adaptive"], runs["python"].runs["adaptive"]
     assert runs["compiled"].summary()["backend"] == "compiled"
     assert runs["python"].summary()["backend"] == "python"
     np.testing.assert_allclose(c.E, p.E, rtol=1e-6, atol=1e-12)
@@ -322,7 +322,7 @@ def test_a_disturbed_plant_runs_the_c_controller_and_follows_the_python_run(tmp_
     from arccm.errors import ArccmError
 
     spec = parse_spec(tomllib.loads((ROOT / "examples" / "disturbed.toml").read_text()), "d")
-    metric, _ = synthesize(spec, progress=lambda s: None)
+    metric = synthesize(spec, progress=lambda s: None).metric
     runs = {
         b: simulate(metric, t_final=1.0, rate=200, disturbance="sine", backend=b, verbose=False)
         for b in ("compiled", "python")

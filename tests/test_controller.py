@@ -131,11 +131,11 @@ def test_min_norm_decreases_at_the_nominal_rate_at_every_step(tmp_path):
     (E(t_{k+1}) ≤ E(t_k)e^{−2λh} up to the zero-order hold)."""
     from arccm import load_spec, simulate, synthesize
 
-    metric, _ = synthesize(
+    metric = synthesize(
         load_spec(ROOT / "examples" / "flexible_joint.toml"), progress=lambda s: 0
-    )
+    ).metric
     result = simulate(metric, controller="min-norm", t_final=1.0, rate=400, progress=lambda s: 0)
-    run = result["adaptive"]
+    run = result.runs["adaptive"]
     assert result.settings["controller"] == run.controller == "min-norm"
     assert np.all(run.decrease <= 1e-9 * run.E + 1e-15)
     h = run.t[1] - run.t[0]
@@ -144,4 +144,4 @@ def test_min_norm_decreases_at_the_nominal_rate_at_every_step(tmp_path):
     assert result.ok and result.summary()["adaptive"]["nominal_decrease_violations"] == 0
     geodesic = simulate(metric, controller="geodesic", t_final=1.0, rate=400, progress=lambda s: 0)
     # the min-norm feedback acts only as much as the decrease needs
-    assert np.max(np.abs(run.u)) < np.max(np.abs(geodesic["adaptive"].u))
+    assert np.max(np.abs(run.u)) < np.max(np.abs(geodesic.runs["adaptive"].u))

@@ -63,10 +63,10 @@ def test_metric_to_x_is_the_congruence_of_the_substituted_polynomial():
 def test_b_on_two_rows_is_certified_in_x_and_contracts(tmp_path):
     spec = parse_spec(SHARED, "shared")
     assert spec.coordinates is not None and spec.actuated == [2]
-    metric, _ = synthesize(spec, progress=lambda s: None)
+    metric = synthesize(spec, progress=lambda s: None).metric
     report = verify(metric, samples=5000)  # C1 with B = [0, 0.5, 1]^T, in x
     assert report.ok and report.realised_lam >= metric.lam
-    run = simulate(metric, progress=lambda s: None)["adaptive"]
+    run = simulate(metric, progress=lambda s: None).runs["adaptive"]
     assert np.all(run.E <= run.E[0] * np.exp(-2 * metric.lam * run.t) * (1 + 1e-3) + 1e-12)
     path = tmp_path / "m.json"
     metric.save(path)

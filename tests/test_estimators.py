@@ -50,7 +50,7 @@ def gradient_run(packaged_metric):
 
 
 def test_gradient_estimate_converges_and_beats_the_frozen_baseline(gradient_run, packaged_metric):
-    a, f = gradient_run["adaptive"], gradient_run["frozen"]
+    a, f = gradient_run.runs["adaptive"], gradient_run.runs["frozen"]
     lo, hi = np.array(list(packaged_metric.spec.parameters.values())).T
     diameter = np.linalg.norm(hi - lo)
     err = np.linalg.norm(a.theta_hat[-1] - gradient_run.theta_true)
@@ -62,7 +62,7 @@ def test_gradient_estimate_converges_and_beats_the_frozen_baseline(gradient_run,
 
 
 def test_estimate_stays_in_theta_and_within_its_rate(gradient_run):
-    a = gradient_run["adaptive"]
+    a = gradient_run.runs["adaptive"]
     spec = gradient_run.metric.spec
     lo, hi = np.array(list(spec.parameters.values())).T
     assert np.all(a.theta_hat >= lo - 1e-12) and np.all(a.theta_hat <= hi + 1e-12)
@@ -84,9 +84,9 @@ def test_without_excitation_the_bounds_still_hold():
     data = toy_with_scenario()
     data["reference"] = {"x1": "0.0", "x2": "0.0"}  # a constant reference: no excitation
     data["simulation"]["estimator"] = "gradient"
-    metric, _ = synthesize(parse_spec(data, "toy"), progress=quiet)
+    metric = synthesize(parse_spec(data, "toy"), progress=quiet).metric
     result = simulate(metric, progress=quiet)
-    run = result["adaptive"]
+    run = result.runs["adaptive"]
     for bound in (run.EB2, run.EB3, run.EB_online):
         assert run.violations(bound) == 0
     assert result.ok
@@ -94,9 +94,9 @@ def test_without_excitation_the_bounds_still_hold():
 
 def test_noise_is_seeded_and_cli_options_reach_the_estimator(packaged_metric, tmp_path):
     kw = dict(estimator="gradient", noise=1e-3, t_final=0.2, rate=200, progress=quiet)
-    a = simulate(packaged_metric, seed=3, **kw)["adaptive"]
-    b = simulate(packaged_metric, seed=3, **kw)["adaptive"]
-    c = simulate(packaged_metric, seed=4, **kw)["adaptive"]
+    a = simulate(packaged_metric, seed=3, **kw).runs["adaptive"]
+    b = simulate(packaged_metric, seed=3, **kw).runs["adaptive"]
+    c = simulate(packaged_metric, seed=4, **kw).runs["adaptive"]
     np.testing.assert_array_equal(a.u, b.u)
     assert not np.array_equal(a.u, c.u)
     res = run_cli(
@@ -118,7 +118,7 @@ def test_noise_is_seeded_and_cli_options_reach_the_estimator(packaged_metric, tm
     assert summary["adaptive"]["estimator"] == "Gradient"
     assert summary["adaptive"]["rate_declared"] == 0.5
     header = (tmp_path / "trajectory.csv").read_text().splitlines()[0]
-    assert "EB_online" in header.split(",")
+    assert "EB_online_adaptive" in header.split(",")
 
 
 @pytest.mark.parametrize("seed", range(20))
@@ -134,7 +134,7 @@ def test_set_membership_never_excludes_the_true_theta(packaged_metric, seed):
         controllers=("adaptive",),
         progress=quiet,
     )
-    run = result["adaptive"]
+    run = result.runs["adaptive"]
     th = result.theta_true
     assert np.all(run.set_lo <= th + 1e-12) and np.all(run.set_hi >= th - 1e-12)
     width = run.set_hi - run.set_lo
@@ -155,5 +155,5 @@ def test_set_membership_with_a_violated_bound_reports_an_empty_set(packaged_metr
         controllers=("adaptive",),
         progress=quiet,
     )
-    assert result["adaptive"].set_empty
+    assert result.runs["adaptive"].set_empty
     assert result.summary()["adaptive"]["set_empty"] is True

@@ -14,12 +14,13 @@ def test_pvtol_ccm_certifies_the_true_trigonometric_dynamics_and_contracts():
     data = tomllib.loads((ROOT / "examples" / "pvtol.toml").read_text())
     data["metric"]["degree"] = 2  # the shipped degree 4 runs in benchmarks/bench_examples.py
     data["simulation"].update(t_final=1.0, rate=500)
-    metric, result = synthesize(parse_spec(data, "pvtol"), progress=lambda s: None)
+    result = synthesize(parse_spec(data, "pvtol"), progress=lambda s: None)
+    metric = result.metric
     assert result.sos_certificate["certified"] == result.sos_certificate["constraints"]
     assert {s["function"] for s in metric.record["surrogates"]} == {"sin", "cos"}
     report = verify(metric, samples=5000)  # true sin and cos
     assert report.ok and report.realised_lam >= metric.lam
-    run = simulate(metric, progress=lambda s: None)["adaptive"]
+    run = simulate(metric, progress=lambda s: None).runs["adaptive"]
     assert np.all(run.E <= run.E[0] * np.exp(-2 * metric.lam * run.t) * (1 + 1e-3) + 1e-12)
     np.testing.assert_allclose(run.u[-1], [0.486 * 9.81 / 2] * 2, atol=0.5)  # hovering
 
@@ -27,10 +28,10 @@ def test_pvtol_ccm_certifies_the_true_trigonometric_dynamics_and_contracts():
 def test_flexible_joint_arm_ccm_tracks_its_swinging_reference():
     data = tomllib.loads((ROOT / "examples" / "flexible_joint.toml").read_text())
     data["simulation"].update(t_final=2.0, rate=500)
-    metric, _ = synthesize(parse_spec(data, "arm"), progress=lambda s: None)
+    metric = synthesize(parse_spec(data, "arm"), progress=lambda s: None).metric
     assert metric.record["certificate_basis"].startswith("C1 (a plain CCM")
     assert verify(metric, samples=5000).ok
-    run = simulate(metric, progress=lambda s: None)["adaptive"]
+    run = simulate(metric, progress=lambda s: None).runs["adaptive"]
     assert np.all(run.E <= run.E[0] * np.exp(-2 * metric.lam * run.t) * (1 + 1e-3) + 1e-12)
 
 
@@ -43,7 +44,7 @@ def test_pvtol_drag_arccm_shipped_metric_is_certified_and_adapts():
     assert {s["function"] for s in metric.record["surrogates"]} == {"sin", "cos"}
     assert verify(metric, samples=5000).ok
     out = simulate(metric, t_final=1.5, rate=500, progress=lambda s: None)
-    run, summary = out["adaptive"], out.summary()["adaptive"]
+    run, summary = out.runs["adaptive"], out.summary()["adaptive"]
     assert out.ok and summary["max_E_over_EB2"] <= 1 and summary["max_E_over_EB3"] <= 1
     start = np.linalg.norm(run.theta_hat[0] - out.theta_true)
     assert np.linalg.norm(run.theta_hat[-1] - out.theta_true) < 0.7 * start
@@ -68,7 +69,7 @@ def test_quadrotor_shipped_metric_is_weak_c2_and_its_min_norm_feedback_contracts
     np.testing.assert_allclose(Ws[2][:6, :6], Ws[0][:6, :6], atol=1e-12)
     assert np.abs(Ws[1] - Ws[0]).max() > 1e-6
     out = simulate(metric, t_final=1.0, rate=500, progress=lambda s: None)
-    run = out["adaptive"]
+    run = out.runs["adaptive"]
     assert out.ok and out.settings["controller"] == "min-norm"
     assert np.all(run.decrease <= 1e-9 * run.E + 1e-15)
     assert np.all(run.E <= run.E[0] * np.exp(-2 * metric.lam * run.t) * (1 + 1e-3) + 1e-12)
@@ -86,5 +87,5 @@ def test_pvtol_wind_shipped_metric_certifies_its_position_and_thrust_tubes():
     report = verify(metric, samples=5000)
     assert report.ok and any(c.name == "gains" for c in report.conditions)
     out = simulate(metric, disturbance="worst", t_final=1.0, rate=500, progress=lambda s: None)
-    run = out["adaptive"]
+    run = out.runs["adaptive"]
     assert out.ok and 0 < run.tube_ratio <= 1.0 and run.bound_ratio(run.EB2) <= 1.0

@@ -288,8 +288,8 @@ def test_a_long_run_of_a_certified_metric_holds_its_sampled_bound(toy_metric):
         sims[rate] = arccm.simulate(toy_metric, t_final=40, rate=rate, estimator="gradient",
                                     verbose=False, controllers=("adaptive",))  # fmt: skip
         assert sims[rate].ok
-    s200 = sims[200]["adaptive"].sampling.max()
-    s400 = sims[400]["adaptive"].sampling.max()
+    s200 = sims[200].runs["adaptive"].sampling.max()
+    s400 = sims[400].runs["adaptive"].sampling.max()
     assert 0.4 < s400 / s200 < 0.6  # the allowance is O(h)
 
 
@@ -298,7 +298,7 @@ def test_the_sampled_bound_is_not_vacuous(toy_metric):
     much of the transient (E meets the certified EB3 within 0.2 % at its start)."""
     sim = arccm.simulate(toy_metric, t_final=5, estimator="gradient", verbose=False,
                          controllers=("adaptive",))  # fmt: skip
-    run = sim["adaptive"]
+    run = sim.runs["adaptive"]
     assert run.violations(run.EB3) == 0 and run.violations(0.5 * run.EB3) > 100
     assert run.sampling.max() < 0.2 * np.sqrt(run.E[0])
 

@@ -34,7 +34,7 @@ def _close_figures():
 def ccm_result():
     import arccm
 
-    metric, _ = arccm.synthesize(arccm.parse_spec(CCM_SPEC), verbose=False)
+    metric = arccm.synthesize(arccm.parse_spec(CCM_SPEC), verbose=False).metric
     return arccm.simulate(metric, verbose=False)
 
 
@@ -94,7 +94,7 @@ def test_a_bound_both_runs_share_is_drawn_once_and_titles_are_honest(toy_metric)
     seen = set()
     for estimator in ("frozen", "gradient"):  # the runs equal, then not
         sim = arccm.simulate(toy_metric, t_final=0.5, rate=100, estimator=estimator, verbose=False)
-        run_a, run_f = sim["adaptive"], sim["frozen"]
+        run_a, run_f = sim.runs["adaptive"], sim.runs["frozen"]
         energy = sim.plot().energy
         labels = _labels(energy.axes[0])
         for series in ("EB2", "EB3"):

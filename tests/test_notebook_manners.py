@@ -29,7 +29,7 @@ def test_results_print_short_and_show_as_tables(toy_metric):
 
     sim = arccm.simulate(toy_metric, t_final=0.05, rate=100, verbose=False)
     report = arccm.verify(toy_metric, samples=500)
-    for obj in (toy_metric, sim, sim["adaptive"], report):
+    for obj in (toy_metric, sim, sim.runs["adaptive"], report):
         assert len(repr(obj)) < 240 and "\n" not in repr(obj)
     for obj in (toy_metric, sim, report):
         assert obj._repr_html_().startswith("<table>")
@@ -40,10 +40,72 @@ def test_records_are_one_row_per_run_and_step(toy_metric):
     import arccm
 
     sim = arccm.simulate(toy_metric, t_final=0.05, rate=100, verbose=False)
-    run = sim["adaptive"]
+    run = sim.runs["adaptive"]
     cols = run.to_dict()
     assert {"t", "E", "EB2", "x1", "x1_d", "u", "a_hat"} <= set(cols)
     assert all(len(v) == run.t.size for v in cols.values())
     records = sim.to_records()
     assert len(records) == 2 * run.t.size and records[0]["run"] == "adaptive"
     assert np.isclose(records[3]["E"], run.E[3]) and records[-1]["run"] == "frozen"
+
+
+def test_every_result_has_ok_to_dict_and_to_pandas(toy_metric):
+    import tomllib
+
+    import arccm
+    from .conftest import TOY_SPEC
+
+    result = arccm.synthesize(arccm.parse_spec(tomllib.loads(TOY_SPEC), "toy"), verbose=False)
+    assert isinstance(result, arccm.SynthesisResult)
+    assert isinstance(result.metric, arccm.ContractionMetric) and result.ok
+    report = arccm.verify(result.metric, samples=300)
+    sim = arccm.simulate(toy_metric, t_final=0.05, rate=100, verbose=False)
+    run = sim.runs["adaptive"]
+    for obj in (result, report, sim, run):
+        assert isinstance(obj.ok, bool) and isinstance(obj.to_dict(), dict)
+    frames = {
+        "synthesis": (result.to_pandas(), len(result.search)),
+        "verify": (report.to_pandas(), len(report.conditions)),
+        "simulate": (sim.to_pandas(), 2 * run.t.size),
+        "run": (run.to_pandas(), run.t.size),
+    }
+    for name, (frame, rows) in frames.items():
+        assert len(frame) == rows, name
+    assert list(frames["run"][0].columns) == list(run.to_dict())
+    assert np.allclose(frames["run"][0]["E"], run.E)
+    assert list(frames["verify"][0]["name"]) == [c.name for c in report.conditions]
+    assert frames["synthesis"][0]["accepted"].iloc[-1]
+
+
+def test_the_old_shapes_warn_once_with_the_new_one(toy_metric, monkeypatch):
+    import warnings
+
+    import pytest
+
+    import arccm
+    from arccm import deprecation
+
+    monkeypatch.setattr(deprecation, "_warned", set())
+    sim = arccm.simulate(toy_metric, t_final=0.02, rate=100, verbose=False)
+    with pytest.warns(FutureWarning, match=r'runs\["<run>"\]'):
+        assert sim["adaptive"] is sim.runs["adaptive"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sim["frozen"]  # once only: no second warning
+    result = arccm.SynthesisResult(lam=0.5, mu=0.0, gamma=1.0, damping=0.0, status="optimal")
+    result.metric = toy_metric
+    with pytest.warns(FutureWarning, match="result.metric"):
+        metric, same = result
+    assert metric is toy_metric and same is result
+
+
+def test_to_pandas_without_pandas_names_the_fix(monkeypatch):
+    import sys
+
+    import pytest
+
+    from arccm.display import data_frame
+
+    monkeypatch.setitem(sys.modules, "pandas", None)
+    with pytest.raises(ImportError, match="pip install pandas"):
+        data_frame([{"a": 1}])

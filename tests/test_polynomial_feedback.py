@@ -15,7 +15,7 @@ OUTPUTS = {"z": "x1", "u": "u"}
 
 @pytest.fixture(scope="module")
 def poly():
-    metric, _ = arccm.synthesize(_system(outputs=OUTPUTS), verbose=False)
+    metric = arccm.synthesize(_system(outputs=OUTPUTS), verbose=False).metric
     return metric
 
 
@@ -78,10 +78,10 @@ def test_the_input_tube_is_certified_tight_and_in_the_objective(poly):
     # the objective bounds every output's alpha; the cancellation Y is far worse for u
     alpha = poly.record["solver"]["objective_alpha"]
     assert u["alpha"] <= 1.001 * alpha and tubes["z"]["alpha"] <= 1.001 * alpha
-    other, _ = arccm.synthesize(
+    other = arccm.synthesize(
         _system(outputs=OUTPUTS, metric={"degree": 2, "feedback": "matched_cancellation"}),
         verbose=False,
-    )
+    ).metric
     assert other.Y_terms is None
     assert other.record["tubes"]["u"]["tube"] > 1.5 * u["tube"]
 
@@ -130,7 +130,7 @@ def test_an_arccm_with_a_polynomial_Y_keeps_its_energy_bounds_and_tubes():
         reference={"x1": "0.5*sin(t)", "x2": "0.5*cos(t) + 0.5*sin(t) - 0.25*a*sin(t)**2"},
         simulation={"t_final": 4.0, "rate": 400, "theta_true": {"a": 0.25, "b": -0.4}},
     )
-    metric, _ = arccm.synthesize(spec, verbose=False)
+    metric = arccm.synthesize(spec, verbose=False).metric
     assert metric.Y_terms is not None and metric.record["tubes"]["u"]["certified"]
     assert arccm.verify(metric, samples=5000).ok
     out = arccm.simulate(metric, disturbance="worst", estimator="gradient", verbose=False)

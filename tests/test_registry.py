@@ -83,7 +83,7 @@ def test_a_registered_estimator_runs_from_the_spec_and_the_api(toy_metric):
             controllers=("adaptive",),
             progress=lambda s: None,
         )
-        run = result["adaptive"]
+        run = result.runs["adaptive"]
         expected = 0.75 * np.array(result.settings["theta_hat0"]) + 0.25 * result.theta_true
         assert run.estimator == "Halfway" and np.allclose(run.theta_hat[-1], expected)
         with pytest.raises(ArccmError, match="unknown \\['gain'\\]"):

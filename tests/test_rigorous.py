@@ -76,12 +76,14 @@ def corners():
 
 @pytest.fixture(scope="module")
 def rigorous_toy():
-    return synthesize(toy_spec(), progress=quiet)
+    result = synthesize(toy_spec(), progress=quiet)
+    return result.metric, result
 
 
 @pytest.fixture(scope="module")
 def paper_toy():
-    return synthesize(toy_spec(mode="paper"), parameters_as="grid", progress=quiet)
+    result = synthesize(toy_spec(mode="paper"), parameters_as="grid", progress=quiet)
+    return result.metric, result
 
 
 def test_rigorous_metric_satisfies_c1r_by_hand_at_random_points_and_corners(rigorous_toy):
@@ -118,14 +120,14 @@ def test_paper_mode_metric_violates_c1r_at_the_corners(paper_toy):
 def test_continuous_gamma_is_at_least_the_grid_gamma():
     """The continuous program implies every grid point's constraints: γ_cont ≥ γ_grid."""
     spec = toy_spec(mode="paper")
-    grid, _ = synthesize(spec, parameters_as="grid", grid=2, progress=quiet)
-    cont, _ = synthesize(spec, parameters_as="continuous", progress=quiet)
+    grid = synthesize(spec, parameters_as="grid", grid=2, progress=quiet).metric
+    cont = synthesize(spec, parameters_as="continuous", progress=quiet).metric
     assert cont.gamma >= grid.gamma * (1 - 1e-4)
 
 
 def test_estimation_error_box_gives_a_smaller_gain_or_gamma(rigorous_toy):
     full, _ = rigorous_toy
-    tight, _ = synthesize(toy_spec(estimation_error={"a": 0.2, "b": 0.3}), progress=quiet)
+    tight = synthesize(toy_spec(estimation_error={"a": 0.2, "b": 0.3}), progress=quiet).metric
     assert tight.estimation_error == {"a": 1.0, "b": 0.3}  # a acts on x1: Θ × Θ is covered
     assert (tight.gamma, tight.matched_damping) != (full.gamma, full.matched_damping)
     assert tight.gamma + 1e-6 * tight.matched_damping <= full.gamma + 1e-6 * full.matched_damping
@@ -178,7 +180,7 @@ def test_a_non_polynomial_matched_parameter_term_gets_a_surrogate_in_c1_r():
     data["dynamics"]["x2"] = "-b*sin(x1) + u"
     spec = parse_spec(data, "toy")
     assert [str(s.term) for s in formulation(spec).surrogates] == ["sin(x1)"]
-    metric, _ = synthesize(spec, progress=quiet)
+    metric = synthesize(spec, progress=quiet).metric
     report = verify(metric, samples=20_000)
     assert report.ok and any(c.name == "C1-R" and c.claimed for c in report.conditions)
 
@@ -211,7 +213,8 @@ def test_the_decoupled_mismatch_is_sound_smaller_and_never_better_than_the_exact
     and every corner of X × Θ × Θ, and θ̂ leaves the Gram bases (a smaller program)."""
     decoupled, rd = rigorous_toy
     assert decoupled.record["mismatch"]["how"] == "decoupled"
-    exact, re_ = synthesize(toy_spec(mismatch="exact"), progress=quiet)
+    re_ = synthesize(toy_spec(mismatch="exact"), progress=quiet)
+    exact = re_.metric
     assert exact.record["mismatch"] == {"how": "exact", "why": "mismatch = 'exact'"}
     rng = np.random.default_rng(5)
     for metric in (decoupled, exact):

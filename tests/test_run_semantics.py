@@ -14,11 +14,11 @@ def test_a_run_that_leaves_x_is_not_ok_and_says_why(toy_metric):
     sim = arccm.simulate(
         toy_metric, t_final=0.05, rate=200, x0=x0, check_domain=False, verbose=False
     )
-    run = sim["adaptive"]
+    run = sim.runs["adaptive"]
     assert run.left_domain > 0
     assert run.bounds_held and not run.ok and not sim.ok
     assert any("left X" in f for f in run.failures())
-    inside = arccm.simulate(toy_metric, t_final=0.05, rate=200, verbose=False)["adaptive"]
+    inside = arccm.simulate(toy_metric, t_final=0.05, rate=200, verbose=False).runs["adaptive"]
     assert inside.ok and inside.failures() == [] and inside.left_domain == 0
 
 
@@ -100,7 +100,7 @@ def test_a_grid_metric_is_verified_where_it_is_claimed_and_reported_elsewhere(mo
     from .conftest import TOY_SPEC
 
     spec = parse_spec(tomllib.loads(TOY_SPEC), "toy.toml")
-    metric, _ = synthesize(spec, parameters_as="grid", grid=3, progress=lambda s: None)
+    metric = synthesize(spec, parameters_as="grid", grid=3, progress=lambda s: None).metric
     assert metric.record["grid"]["parameters_as"] == "grid"
     seen = []
     original = verify_module._Checker.__call__
@@ -133,7 +133,7 @@ def test_a_schedule_window_past_t_final_is_warned_about(toy_metric):
         toy_metric, t_final=0.05, rate=200, estimator="schedule", progress=lines.append
     )
     assert any("schedule estimator adapts on [3, 7] s" in line for line in lines)
-    assert (sim["adaptive"].theta_hat == sim["adaptive"].theta_hat[0]).all()
+    assert (sim.runs["adaptive"].theta_hat == sim.runs["adaptive"].theta_hat[0]).all()
     lines.clear()
     arccm.simulate(toy_metric, t_final=0.05, rate=200, estimator="gradient", progress=lines.append)
     assert not any("schedule estimator" in line for line in lines)

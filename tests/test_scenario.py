@@ -48,12 +48,12 @@ def toy_with_scenario():
 
 
 def test_a_rigorous_toy_metric_simulates_from_its_spec(tmp_path):
-    metric, _ = synthesize(parse_spec(toy_with_scenario(), "toy"), progress=quiet)
+    metric = synthesize(parse_spec(toy_with_scenario(), "toy"), progress=quiet).metric
     result = simulate(metric, progress=quiet)
     assert result.ok
     for run in result.runs.values():
         assert run.violations(run.EB2) == 0 and run.violations(run.EB3) == 0
-    np.testing.assert_allclose(result["adaptive"].theta_hat[-1], [0.8, 0.3])
+    np.testing.assert_allclose(result.runs["adaptive"].theta_hat[-1], [0.8, 0.3])
     p = tmp_path / "toy.json"
     metric.save(p)
     res = run_cli("simulate", p, "--out", tmp_path / "o", "--no-figures")
@@ -75,8 +75,8 @@ def test_a_plain_ccm_decays_at_twice_lam(tmp_path):
         "reference": {"x1": 0.0, "x2": "0.0"},
         "simulation": {"x0_offset": [0.3, -0.3], "t_final": 2.0, "rate": 400},
     }
-    metric, _ = synthesize(parse_spec(data, "cubic"), progress=quiet)
-    run = simulate(metric, progress=quiet)["adaptive"]
+    metric = synthesize(parse_spec(data, "cubic"), progress=quiet).metric
+    run = simulate(metric, progress=quiet).runs["adaptive"]
     bound = run.E[0] * np.exp(-2 * metric.lam * run.t)
     assert np.all(run.E <= bound * (1 + 1e-3) + 1e-12)
 
@@ -139,10 +139,10 @@ def test_parameters_on_actuated_rows_only_get_a_finite_gamma_and_a_valid_bound()
             "estimator": "frozen",
         },
     }
-    metric, _ = synthesize(parse_spec(data, "matched"), progress=quiet)
+    metric = synthesize(parse_spec(data, "matched"), progress=quiet).metric
     assert metric.gamma == pytest.approx(0.05, rel=1e-3)  # limited by gamma_min alone
     assert verify(metric, samples=3000).ok
     result = simulate(metric, progress=quiet)
-    run = result["frozen"]
+    run = result.runs["frozen"]
     assert run.violations(run.EB2) == 0 and run.violations(run.EB3) == 0
     assert np.any(run.E > run.E[0] * np.exp(-2 * metric.lam * run.t) * 1.01)

@@ -32,7 +32,7 @@ def test_short_adaptive_run_stays_under_eb2_and_eb3(short_run):
         assert run.violations(run.EB3) == 0, name
         assert run.fallbacks == 0
         assert np.median(run.residual) < 1e-4
-    a = short_run["adaptive"]
+    a = short_run.runs["adaptive"]
     np.testing.assert_allclose(a.theta_hat[-1], THETA_STAR)
     # during adaptation ρ = 2λ − μ Σ|θ̂̇_metric|, with |θ̂̇| = |θ* − mid| per second here
     m = short_run.metric
@@ -42,7 +42,7 @@ def test_short_adaptive_run_stays_under_eb2_and_eb3(short_run):
 
 
 def test_initial_energy_lies_between_independent_bounds(short_run):
-    run = short_run["adaptive"]
+    run = short_run.runs["adaptive"]
     m = short_run.metric
     dx = run.x[0] - run.x_d[0]
     s = np.linspace(0.0, 1.0, 2001)
@@ -77,9 +77,10 @@ def test_cli_writes_every_output(tmp_path):
         header = next(csv.reader(fh))
     needed = (
         "t E_adaptive E_frozen EB2_adaptive EB2_frozen EB3_adaptive EB3_frozen rho_adaptive "
-        "x1 x2 x3 x1d x2d x3d u theta_hat_1 theta_hat_4 x1_frozen u_frozen"
+        "EB_online_adaptive x1 x2 x3 x1_d x2_d x3_d u theta1_hat theta4_hat x1_frozen u_frozen"
     ).split()
     assert set(needed) <= set(header)
+    assert not {"x1d", "theta_hat_1", "EB_online"} & set(header)  # one naming scheme
     assert "max E / EB2" in res.stdout
 
 
@@ -162,8 +163,8 @@ def test_simulate_and_campaign_files_share_one_column_rule(short_run):
     from arccm.simulation.results import SimulationResult
 
     both = trajectory_columns(short_run)
-    run = short_run["adaptive"]
-    one = trajectory_columns(SimulationResult({"adaptive": run}, short_run.metric), aliases=False)
+    run = short_run.runs["adaptive"]
+    one = trajectory_columns(SimulationResult({"adaptive": run}, short_run.metric))
     assert list(one)[:5] == ["t", "E", "EB2", "EB3", "EB_online"]
     for name, values in one.items():
         twin = (
@@ -172,7 +173,7 @@ def test_simulate_and_campaign_files_share_one_column_rule(short_run):
             else (f"{name}_adaptive")
         )
         assert np.array_equal(both[twin], values, equal_nan=True), name
-    assert np.array_equal(both["E_frozen"], short_run["frozen"].E)
+    assert np.array_equal(both["E_frozen"], short_run.runs["frozen"].E)
 
 
 def test_the_backend_defaults_to_compiled_only_where_a_compiler_exists(monkeypatch):

@@ -91,7 +91,7 @@ def sine_spec(degree):
 
 
 def test_true_trigonometric_dynamics_are_certified_up_to_the_closed_form_rate():
-    metric, _ = synthesize(sine_spec(5), progress=lambda s: None)
+    metric = synthesize(sine_spec(5), progress=lambda s: None).metric
     sur = metric.record["surrogates"][0]
     assert (sur["function"], sur["state"], sur["degree"]) == ("sin", "x1", 5)
     resolution = 0.6 / 2**8
@@ -101,8 +101,8 @@ def test_true_trigonometric_dynamics_are_certified_up_to_the_closed_form_rate():
 
 
 def test_a_coarse_surrogate_costs_rate_because_its_remainder_is_certified():
-    fine, _ = synthesize(sine_spec(5), progress=lambda s: None)
-    coarse, _ = synthesize(sine_spec(1), progress=lambda s: None)
+    fine = synthesize(sine_spec(5), progress=lambda s: None).metric
+    coarse = synthesize(sine_spec(1), progress=lambda s: None).metric
     eps = coarse.record["surrogates"][0]["derivative_bound"]
     assert eps > 0.05
     assert coarse.lam < fine.lam - 0.25 * eps  # ½·ε of the rate is lost at x1 = 0
@@ -134,7 +134,7 @@ def scalar_spec(row, domain, remainders="vertices", lam=(0.2, 0.8)):
     ],
 )
 def test_any_smooth_function_is_certified_below_its_equilibrium_cap(row, domain, cap):
-    metric, _ = synthesize(scalar_spec(row, domain, lam=(0.2, 1.2)), progress=lambda s: None)
+    metric = synthesize(scalar_spec(row, domain, lam=(0.2, 1.2)), progress=lambda s: None).metric
     assert 0.3 <= metric.lam <= cap
     assert verify(metric, samples=5000).ok  # on the true function
 
@@ -168,7 +168,7 @@ def test_dominated_remainders_are_sound_cheaper_and_no_better_than_vertices():
     # and one of S_m ± E_m for each flipped remainder
     assert count[("vertices", False)] == 128 and count[("dominated", False)] == 14
     assert count[("vertices", True)] == 64 and count[("dominated", True)] < 14
-    dominated, _ = synthesize(s, progress=lambda m: None)
+    dominated = synthesize(s, progress=lambda m: None).metric
     assert verify(dominated, samples=5000).ok
     # the exact treatment reaches 0.972 on this system (measured; 40 s, not run here)
     assert 0.85 <= dominated.lam <= 0.972 + 1.3 / 2**6
@@ -177,7 +177,7 @@ def test_dominated_remainders_are_sound_cheaper_and_no_better_than_vertices():
 def test_dominated_equals_vertices_for_one_remainder():
     row = "-x1 + 0.5*sin(x1)"
     lams = [
-        synthesize(scalar_spec(row, (-1.5, 1.5), how), progress=lambda s: None)[0].lam
+        synthesize(scalar_spec(row, (-1.5, 1.5), how), progress=lambda s: None).metric.lam
         for how in ("vertices", "dominated")
     ]
     assert lams[0] == pytest.approx(lams[1], abs=0.6 / 2**7)
@@ -220,7 +220,8 @@ def test_a_parameter_times_a_non_polynomial_term_is_certified_on_the_true_functi
     enters β D Dᵀ; verify evaluates the true sin (samples and every corner). Against the
     polynomial a·x1 (|sin x| ≤ |x|, the same sign) γ is of the same size, not orders larger."""
     spec = parse_spec(json.loads(json.dumps(THETA_SIN)))
-    metric, result = synthesize(spec, progress=lambda s: None)
+    result = synthesize(spec, progress=lambda s: None)
+    metric = result.metric
     assert result.sos_certificate["certified"] == result.sos_certificate["constraints"]
     assert [s.term for s in formulation(spec).surrogates] == [sympy.sin(sympy.Symbol("x1"))]
     report = verify(metric, samples=20_000, seed=7)

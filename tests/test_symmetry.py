@@ -65,7 +65,8 @@ def odd_pair():
     out = {}
     for symmetric in (False, True):
         data = {**ODD, "synthesis": {**ODD["synthesis"], "symmetry": symmetric}}
-        metric, result = synthesize(parse_spec(data), progress=lambda s: None)
+        result = synthesize(parse_spec(data), progress=lambda s: None)
+        metric = result.metric
         out[symmetric] = (metric, result)
     return out
 

@@ -37,7 +37,8 @@ def quiet(_):
 
 
 def test_plain_ccm_rate_matches_closed_form():
-    metric, result = synthesize(parse_spec(dict(CUBIC)), progress=quiet)
+    result = synthesize(parse_spec(dict(CUBIC)), progress=quiet)
+    metric = result.metric
     assert 1.0 - 1.5 / 2**6 - 1e-9 <= metric.lam <= 1.0  # bisection resolution 1/64
     assert [s["status"] for s in result.search][:2] == ["infeasible", "optimal"]  # 1.5 no, 0.5 yes
     assert result.sos_certificate["certified"] == result.sos_certificate["constraints"]
@@ -68,7 +69,8 @@ def small_metric():
     data = tomllib.loads(EXAMPLE.read_text())
     data["metric"].update(degree=2, parameter_degree=1, grid=2, parameters_as="grid")
     data["synthesis"].update(lam=0.3, mu=1.0, mode="paper")
-    metric, result = synthesize(parse_spec(data, "example-small"), progress=quiet)
+    result = synthesize(parse_spec(data, "example-small"), progress=quiet)
+    metric = result.metric
     return metric, result
 
 
@@ -259,13 +261,14 @@ def test_example_on_a_3x3_grid_at_full_degree():
     """The paper's degrees (W quartic in x, quadratic in θ) on a 3×3 grid (about 10 s)."""
     data = tomllib.loads(EXAMPLE.read_text())
     data["metric"]["parameter_degree"] = 2
-    metric, result = synthesize(
+    result = synthesize(
         parse_spec(data),
         grid=3,
         mode="paper",
         parameters_as="grid",
         progress=quiet,
     )
+    metric = result.metric
     assert result.sos_certificate["certified"] == result.sos_certificate["constraints"]
     assert 0 < metric.gamma < 100
     report = verify(metric, samples=20000)
@@ -273,9 +276,8 @@ def test_example_on_a_3x3_grid_at_full_degree():
 
 
 def test_mu_bisection_finds_the_smallest_feasible_mu():
-    metric, result = synthesize(
-        toy_spec(lam=0.3, mu=[1e-4, 3.0], bisection_steps=3), progress=quiet
-    )
+    result = synthesize(toy_spec(lam=0.3, mu=[1e-4, 3.0], bisection_steps=3), progress=quiet)
+    metric = result.metric
     tried = [(s["mu"], s["accepted"]) for s in result.search[:-1]]
     assert tried[0][0] == 1e-4  # the hard end first: with the margins relative to μ·w_lo, a
     # W independent of θ makes even μ = 1e-4 feasible here, and then it is the answer
@@ -287,10 +289,11 @@ def test_mu_bisection_finds_the_smallest_feasible_mu():
 
 
 def test_joint_search_maximises_rho_bar():
-    metric, result = synthesize(
+    result = synthesize(
         toy_spec(lam=[0.1, 0.9], mu=[0.2, 2.0], adaptation_rate=0.5, bisection_steps=2),
         progress=quiet,
     )
+    metric = result.metric
     steps = result.search[:-1]
     best = {}
     for s in steps:  # largest accepted λ for each μ tried
@@ -320,7 +323,8 @@ def test_general_constant_b_two_inputs_acting_together(tmp_path):
         "reference": {"x1": 0.0, "x2": "0.0", "x3": "0.0"},
         "simulation": {"x0_offset": [0.3, -0.2, 0.2], "t_final": 1.0, "rate": 400},
     }
-    metric, result = synthesize(parse_spec(data, "pair"), progress=quiet)
+    result = synthesize(parse_spec(data, "pair"), progress=quiet)
+    metric = result.metric
     assert result.sos_certificate["certified"] == result.sos_certificate["constraints"]
     rng = np.random.default_rng(0)
     x = rng.uniform(-1, 1, (6, 3))
@@ -333,7 +337,7 @@ def test_general_constant_b_two_inputs_acting_together(tmp_path):
         atol=1e-9,
     )
     assert verify(metric, samples=3000).ok
-    run = simulate(metric, progress=quiet)["adaptive"]
+    run = simulate(metric, progress=quiet).runs["adaptive"]
     assert np.all(run.E <= run.E[0] * np.exp(-2 * metric.lam * run.t) * (1 + 1e-3) + 1e-12)
 
 
@@ -345,7 +349,8 @@ def test_condition_objective_reaches_the_closed_form_bound(refine):
     absorb the margins: both are w."""
     data = json.loads(json.dumps(CUBIC))
     data["synthesis"] = {"lam": 0.8, "objective": "condition", "refine_margin": refine}
-    metric, result = synthesize(parse_spec(data), progress=quiet)
+    result = synthesize(parse_spec(data), progress=quiet)
+    metric = result.metric
     assert result.solver["objective"] == "condition"
     margin = result.sos_certificate["margin"]
     assert margin == pytest.approx(3e-2) or (refine and margin == pytest.approx(3e-3))
@@ -388,9 +393,11 @@ def test_a_margin_the_deficits_do_not_need_is_refined_and_pays():
     refine_margin = false the first solve stands."""
     data = tomllib.loads((EXAMPLE.parent / "quickstart.toml").read_text())
     data.setdefault("synthesis", {})["refine_margin"] = False
-    first, r0 = synthesize(parse_spec(json.loads(json.dumps(data))), progress=quiet)
+    r0 = synthesize(parse_spec(json.loads(json.dumps(data))), progress=quiet)
+    first = r0.metric
     data["synthesis"]["refine_margin"] = True
-    refined, r1 = synthesize(parse_spec(data), progress=quiet)
+    r1 = synthesize(parse_spec(data), progress=quiet)
+    refined = r1.metric
     assert r0.sos_certificate["margin"] == pytest.approx(3e-2)
     assert r1.sos_certificate["margin"] == pytest.approx(3e-3)
     assert len(r1.search) == len(r0.search) + 1  # exactly one more solve

@@ -60,7 +60,8 @@ def test_a_sympy_expression_outside_the_spec_language_is_a_spec_error(rhs, messa
 
 
 def test_a_system_is_accepted_wherever_a_spec_is():
-    metric, result = arccm.synthesize(_toy(), verbose=False)
+    result = arccm.synthesize(_toy(), verbose=False)
+    metric = result.metric
     assert metric.certified and result.sos_certificate["certified"] > 0
     assert metric.spec.name == "toy"
 

@@ -29,7 +29,7 @@ def _system(**extra):
 
 @pytest.fixture(scope="module")
 def robust():
-    metric, _ = arccm.synthesize(_system(), verbose=False)
+    metric = arccm.synthesize(_system(), verbose=False).metric
     return metric
 
 
@@ -224,7 +224,7 @@ def test_set_membership_keeps_the_true_theta_under_a_disturbance(monkeypatch):
         reference={"x1": 0.0, "x2": "0.8*sin(t)"},
         simulation={"theta_true": {"a": 0.7}, "x0_offset": [0.1, -0.1], "t_final": 5.0},
     )
-    metric, _ = arccm.synthesize(spec, verbose=False)
+    metric = arccm.synthesize(spec, verbose=False).metric
 
     def consistent_sets():
         run = arccm.simulate(
@@ -269,7 +269,7 @@ def test_an_output_with_an_input_gets_a_certified_gain_through_the_cancelling_Y(
     spec = _system(
         outputs={"zu": "x1 + 0.1*u"}, metric={"degree": 2, "feedback": "matched_cancellation"}
     )
-    metric, _ = arccm.synthesize(spec, verbose=False)
+    metric = arccm.synthesize(spec, verbose=False).metric
     tube = metric.record["tubes"]["zu"]
     assert tube["certified"] and "vertices" in tube["how"]
     rng = np.random.default_rng(5)
@@ -303,7 +303,7 @@ def test_the_min_norm_law_with_its_worst_case_term_keeps_a_weak_c2_metric_in_its
         outputs={"z": "x1"},
         simulation={"t_final": 4.0, "rate": 500},
     )
-    metric, _ = arccm.synthesize(spec, verbose=False)
+    metric = arccm.synthesize(spec, verbose=False).metric
     assert metric.c2 == "weak" and metric.record["tubes"]["z"]["certified"]
     for disturbance in ("worst", {"w": f"{-W_BAR}"}):
         run = arccm.simulate(
@@ -319,7 +319,8 @@ def test_the_papers_example_with_a_disturbance_combines_both_channels():
     from pathlib import Path
 
     spec = arccm.load_spec(Path(__file__).parents[1] / "examples" / "gessow_lopez_disturbed.toml")
-    metric, result = arccm.synthesize(spec, verbose=False)
+    result = arccm.synthesize(spec, verbose=False)
+    metric = result.metric
     assert "every disturbance |w| <= 0.1" in metric.record["certificate_basis"]
     assert result.solver["objective"] == "tube"
     assert arccm.verify(metric, samples=5000).ok

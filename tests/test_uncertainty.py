@@ -69,7 +69,8 @@ def test_dominated_constraints_grow_linearly_and_vertices_exponentially():
 def solved(how):
     data = json.loads(json.dumps(THREE))
     data["synthesis"]["uncertainty"] = how
-    return synthesize(parse_spec(data), progress=lambda s: None)
+    result = synthesize(parse_spec(data), progress=lambda s: None)
+    return result.metric, result
 
 
 def test_domination_is_sound():
@@ -94,7 +95,8 @@ def test_the_arm_solves_at_the_defaults_with_its_certified_bound():
     """The stiff flexible-link arm on |x1| ≤ π ended in numerical_error at every λ with the
     old defaults; its certified condition bound is the ratio of W's certified bounds, and no
     sampled eigenvalue of W lies outside them."""
-    metric, result = synthesize(load_spec(ARM), progress=lambda s: None)
+    result = synthesize(load_spec(ARM), progress=lambda s: None)
+    metric = result.metric
     assert result.solver["condition_bound"] == pytest.approx(metric.w_hi / metric.w_lo)
     assert result.solver["condition_bound"] < 380  # the MATLAB code: 379, surrogate alone
     x = np.random.default_rng(0).uniform(-1, 1, (20_000, 4)) * np.array([np.pi, 5, np.pi, 5])
@@ -234,8 +236,8 @@ def test_term_sparse_dominators_are_smaller_still_certify_and_never_beat_the_ful
     assert not keep[:, 0, 2].any() and not keep[:, 1, 2].any()  # zero where E is
     entries = _support(E, [0, 1, 2], mons, "entries")
     assert entries[:, 0, 1].all() and not entries[:, 0, 2].any()  # every monomial, E's entries
-    full, _ = synthesize(dominated_three("full"), progress=lambda s: None)
-    sparse, _ = synthesize(sparse_spec, progress=lambda s: None)
+    full = synthesize(dominated_three("full"), progress=lambda s: None).metric
+    sparse = synthesize(sparse_spec, progress=lambda s: None).metric
     assert verify(sparse, samples=5000).ok
     assert sparse.gamma >= full.gamma * (1 - 1e-3)
 
@@ -259,7 +261,7 @@ def test_auto_dominator_support_takes_entries_for_many_coefficients(monkeypatch)
 def test_constant_dominators_still_certify_and_never_beat_the_full_degree():
     """A restriction of the dominators is still a certificate (the true sin, corners), and
     its γ is no better than the full degree's."""
-    full, _ = synthesize(dominated_three("full"), progress=lambda s: None)
-    capped, _ = synthesize(dominated_three(0), progress=lambda s: None)
+    full = synthesize(dominated_three("full"), progress=lambda s: None).metric
+    capped = synthesize(dominated_three(0), progress=lambda s: None).metric
     assert verify(capped, samples=5000).ok
     assert capped.gamma >= full.gamma * (1 - 1e-3)

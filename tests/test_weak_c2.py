@@ -29,7 +29,7 @@ def planar(**changes):
 
 @pytest.fixture(scope="module")
 def weak_metric():
-    metric, _ = synthesize(planar(), progress=lambda s: None)
+    metric = synthesize(planar(), progress=lambda s: None).metric
     return metric
 
 
@@ -86,7 +86,7 @@ def test_the_strong_form_has_no_solution_here():
 
 def test_the_min_norm_feedback_runs_by_default_and_decreases_at_every_step(weak_metric):
     result = simulate(weak_metric, progress=lambda s: None)
-    run = result["adaptive"]
+    run = result.runs["adaptive"]
     assert result.settings["controller"] == "min-norm" and result.ok
     assert np.all(run.decrease <= 1e-9 * run.E + 1e-15)
     assert np.all(run.E <= run.E[0] * np.exp(-2 * weak_metric.lam * run.t) * (1 + 1e-3))

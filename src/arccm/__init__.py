@@ -5,7 +5,8 @@ Online: :func:`load_metric`, then :func:`simulate` (or use :class:`ArccmControll
 """
 
 from .metric.contraction import ContractionMetric, load_metric
-from .metric.verify import VerificationReport, verify
+from .metric.report import VerificationReport
+from .metric.verify import verify
 from .model.spec import SystemSpec, load_spec, parse_spec
 from .model.system import System, with_options
 from .online.controller import ArccmController

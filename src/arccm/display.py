@@ -1,4 +1,5 @@
-"""How results show in a notebook: one HTML table per object (``_repr_html_``)."""
+"""How results show: one HTML table per object in a notebook (``_repr_html_``), and as a
+pandas DataFrame (``to_pandas``)."""
 
 from __future__ import annotations
 
@@ -16,3 +17,15 @@ def html_table(title: str, rows, header=None) -> str:
         else ""
     )
     return f"<table><caption>{html.escape(title)}</caption>{head}{cells}</table>"
+
+
+def data_frame(records: list[dict]):
+    """``pandas.DataFrame(records)`` — pandas is optional: a clear error without it."""
+    try:
+        import pandas
+    except ImportError:
+        raise ImportError(
+            "to_pandas needs pandas, which arccm does not install: pip install pandas "
+            "(or use to_dict / to_records, which need nothing)"
+        ) from None
+    return pandas.DataFrame(records)

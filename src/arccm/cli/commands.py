@@ -38,7 +38,7 @@ def cmd_synthesize(args) -> int:
         )
     for line in spec.warnings:
         print(f"arccm: warning: {printable(line)}", file=sys.stderr)
-    metric, result = synthesize(
+    result = synthesize(
         spec,
         lam=args.lam,
         mu=args.mu,
@@ -50,6 +50,7 @@ def cmd_synthesize(args) -> int:
         solver_log=args.solver_log,
         progress=print_line if not args.quiet else (lambda s: None),
     )
+    metric = result.metric
     _save(metric, args.output)  # before the closing check: a failed check loses no solve
     report = verify(metric, samples=args.samples, seed=args.seed)
     metric.record["verification"] = report.to_dict()

@@ -115,9 +115,9 @@ def run_one(metric, settings: Settings, i: int) -> dict:
             disturbance=disturbance_of(metric.spec, settings),
         )
         a = result.summary()["adaptive"]
-        run = result["adaptive"]
+        run = result.runs["adaptive"]
         if settings.trajectories:
-            write_csv(result, Path(settings.trajectories) / f"run_{i}.csv", aliases=False)
+            write_csv(result, Path(settings.trajectories) / f"run_{i}.csv")
         rec.update(
             status=_status(run),
             message="; ".join(run.failures()),

@@ -15,21 +15,13 @@ from .results import RUN_FIGURES, run_columns
 FIGURES = ("energy.png", "energy.pdf", "states.png", "estimates.png")
 
 
-def trajectory_columns(result, aliases: bool = True) -> dict[str, np.ndarray]:
+def trajectory_columns(result) -> dict[str, np.ndarray]:
     """The columns of a trajectory file (``trajectory.csv``, a campaign's ``run_<i>.csv``):
-    ``t``, then every run's :func:`run_columns`; with ``aliases`` also the names of version
-    0.1 (``x1d``, ``theta_hat_1``)."""
-    spec = result.metric.spec
+    ``t``, then every run's :func:`run_columns`."""
     runs = list(result.runs.values())
     cols = {"t": runs[0].t}
     for run in runs:
-        cols.update(run_columns(run, spec, several=len(runs) > 1))
-    for run in runs if aliases else ():
-        suffix = "_frozen" if run.name == "frozen" and len(runs) > 1 else ""
-        for i, s in enumerate(spec.states):
-            cols.setdefault(f"{s}d{suffix}", run.x_d[:, i])
-        for i in range(spec.p):
-            cols.setdefault(f"theta_hat_{i + 1}{suffix}", run.theta_hat[:, i])
+        cols.update(run_columns(run, result.metric.spec, several=len(runs) > 1))
     return cols
 
 
@@ -44,9 +36,9 @@ def write_table(path: Path, cols: dict[str, np.ndarray], chunk: int = 10_000) ->
             fh.write(buf.getvalue())
 
 
-def write_csv(result, path: Path, aliases: bool = True) -> None:
+def write_csv(result, path: Path) -> None:
     """A trajectory file (:func:`trajectory_columns`), atomically."""
-    write_atomic(path, lambda tmp: write_table(tmp, trajectory_columns(result, aliases)))
+    write_atomic(path, lambda tmp: write_table(tmp, trajectory_columns(result)))
 
 
 def write_outputs(result, out: Path, figures: bool = True) -> list[str]:

@@ -11,8 +11,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..display import html_table
+from ..deprecation import deprecated
+from ..display import data_frame, html_table
 from ..metric.contraction import ContractionMetric
+from ..model.spec import SystemSpec
 
 RTOL, ATOL = 1e-3, 1e-9  # E may exceed a bound by this much before it counts (ZOH, quadrature)
 
@@ -56,8 +58,8 @@ class Run:
     sampling: np.ndarray | None = None
     #: every per-step value the loop recorded, by name (arccm.simulation.engine.Recorder)
     series: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
-    #: the spec's names (states, inputs, parameters) for the columns of to_dict()
-    names: object = field(default=None, repr=False)
+    #: the spec whose names (states, inputs, parameters) label the columns of to_dict()
+    names: SystemSpec | None = field(default=None, repr=False)
     #: max |z − z_d| / tube over the outputs (or the states) and time: ≤ 1 (docs/math.md)
     tube_ratio: float = 0.0
 
@@ -73,6 +75,10 @@ class Run:
         the states, ``<state>_d``, the inputs, ``<parameter>_hat``, ``rho``, ``decrease`` —
         as in a one-run trajectory file: ``pandas.DataFrame(run.to_dict())``."""
         return {"t": self.t, **run_columns(self, self.names)}
+
+    def to_pandas(self):
+        """:meth:`to_dict` as a pandas DataFrame (one row per step)."""
+        return data_frame(self.to_dict())
 
     def decrease_violations(self) -> int:
         """Steps where Ė > −2λE under the model beyond rounding (RTOL·2λE + ATOL)."""
@@ -163,11 +169,9 @@ EXTRA_SERIES = ("rho", "decrease")  # decrease: Ė + 2λE under the model at θ�
 
 
 def _series_column(series: str, run: str, several: bool) -> str:
-    """A series' column: unsuffixed in a one-run file; in a file of several runs, suffixed with
-    the run's name — but the adaptive run's ``EB_online`` keeps the name of version 0.1."""
-    if not several or (run == "adaptive" and series == "EB_online"):
-        return series
-    return f"{series}_{run}"
+    """A series' column: unsuffixed in a one-run file, suffixed with the run's name in a file
+    of several runs (``E_adaptive``, ``EB_online_frozen``)."""
+    return f"{series}_{run}" if several else series
 
 
 def run_columns(run, spec, several: bool = False) -> dict[str, np.ndarray]:
@@ -332,6 +336,8 @@ class SimulationResult:
         return [params.index(t) for t in self.metric.spec.metric_parameters]
 
     def __getitem__(self, name: str) -> Run:
+        """``result["adaptive"]``, the item access of arccm 0.x: deprecated."""
+        deprecated('SimulationResult["<run>"]', 'SimulationResult.runs["<run>"]')
         return self.runs[name]
 
     @property
@@ -378,9 +384,16 @@ class SimulationResult:
         title = f"SimulationResult: {self.metric.spec.name} ({'ok' if self.ok else 'NOT ok'})"
         return html_table(title, rows, ("", *self.runs))
 
+    def to_dict(self) -> dict:
+        """The record ``summary.json`` holds (:meth:`summary`)."""
+        return self.summary()
+
+    def to_pandas(self):
+        """:meth:`to_records` as a pandas DataFrame (one row per run and step)."""
+        return data_frame(self.to_records())
+
     def to_records(self) -> list[dict]:
-        """One record per run and step (``run`` plus :meth:`Run.to_dict`'s columns):
-        ``pandas.DataFrame(result.to_records())``."""
+        """One record per run and step (``run`` plus :meth:`Run.to_dict`'s columns)."""
         out = []
         for name, run in self.runs.items():
             cols = run.to_dict()

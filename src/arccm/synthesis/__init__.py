@@ -2,11 +2,12 @@
 
 One formulation per mode (:mod:`.paper`, :mod:`.rigorous`, on :mod:`.base`), the treatment
 of multi-affine uncertain variables (:mod:`.uncertainty`), the (λ, μ) search (:mod:`.search`),
-whether a solve counts (:mod:`.acceptance`), the driver that runs them (:mod:`.driver`) and
-the λ sweep on Dask (:mod:`.sweep`).
+whether a solve counts (:mod:`.acceptance`), the driver that runs them (:mod:`.driver`), what
+it returns (:mod:`.result`) and the λ sweep on Dask (:mod:`.sweep`).
 """
 
 from .base import Formulation, Program
-from .driver import SynthesisResult, formulation, synthesize
+from .driver import formulation, synthesize
+from .result import SynthesisResult
 
 __all__ = ["Formulation", "Program", "SynthesisResult", "formulation", "synthesize"]

@@ -1,14 +1,13 @@
 """The synthesis driver: checks the options, runs the (λ, μ) search on a formulation and
-returns the accepted metric with its certified figures (:func:`synthesize`)."""
+returns the accepted metric with its certified figures (:func:`synthesize`, a
+:class:`~arccm.synthesis.result.SynthesisResult`)."""
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..display import html_table
 from ..errors import ArccmError, SynthesisFailed, expect, printable
 from ..limits import check as check_limit
 from ..metric import tubes
@@ -21,95 +20,8 @@ from ..registry import MODES, SOLVERS
 from .acceptance import Attempt, judge
 from .base import Formulation, Parameters
 from .refine import certified, refine_damping, refine_margin
+from .result import SynthesisResult
 from .search import search
-
-
-@dataclass
-class SynthesisResult:
-    """What a synthesis did: the (λ, μ) search, solver figures, certificate check, timings.
-
-    Attributes
-    ----------
-    lam, mu, gamma : float
-        The certified λ, μ and γ of the accepted solve.
-    damping : float
-        The matched damping c.
-    status : str
-        The final solve's status ("optimal", ...).
-    search : list of dict
-        One record per solve: λ, μ, objective, status, accepted and why, iterations, times.
-    solver : dict
-        The final solve: solver name, status, iterations, the certified bounds and the
-        condition bound they give.
-    sos_certificate : dict
-        The check of every SOS certificate (constraints, certified, worst deficit, margins).
-    problem : dict
-        The program's size (PSD blocks, rows, decision variables).
-    timings : dict
-        Seconds: total, final solve and build.
-    ok : bool
-        Every SOS certificate checked (property).
-    condition_bound : float
-        The certified w_hi / w_lo (property).
-    """
-
-    lam: float
-    mu: float
-    gamma: float
-    damping: float
-    status: str
-    search: list[dict] = field(default_factory=list)
-    solver: dict = field(default_factory=dict)
-    sos_certificate: dict = field(default_factory=dict)
-    problem: dict = field(default_factory=dict)
-    timings: dict = field(default_factory=dict)
-
-    @property
-    def ok(self) -> bool:
-        """Every SOS certificate of the solve that stands checked within its margin (as on
-        the other result objects: ``VerificationReport.ok``, ``SimulationResult.ok``)."""
-        c = self.sos_certificate
-        return bool(c.get("constraints")) and c.get("certified") == c.get("constraints")
-
-    @property
-    def condition_bound(self) -> float:
-        """w_hi / w_lo of the certified bounds: the condition number W is proven within."""
-        return float(self.solver["condition_bound"])
-
-    def to_dict(self) -> dict:
-        """The record written to the metric file (everything but λ, μ, γ, c, which the file
-        holds at its top level)."""
-        return {
-            "status": self.status,
-            "search": self.search,
-            "solver": self.solver,
-            "sos_certificate": self.sos_certificate,
-            "problem": self.problem,
-            "timings": self.timings,
-        }
-
-    def __repr__(self) -> str:
-        c = self.sos_certificate
-        return (
-            f"SynthesisResult(lam={self.lam:g}, mu={self.mu:g}, gamma={self.gamma:.5g}, "
-            f"c={self.damping:.4g}, certified {c.get('certified')}/{c.get('constraints')}, "
-            f"{self.timings.get('total_s', 0):.1f} s)"
-        )
-
-    def _repr_html_(self) -> str:
-        c = self.sos_certificate
-        rows = [
-            ("lam", f"{self.lam:g}"),
-            ("mu", f"{self.mu:g}"),
-            ("gamma", f"{self.gamma:.5g}"),
-            ("condition bound", f"{self.solver.get('condition_bound', float('nan')):.4g}"),
-            ("matched damping c", f"{self.damping:.4g}"),
-            ("SOS certificates", f"{c.get('certified')}/{c.get('constraints')} checked"),
-            ("solves", len(self.search)),
-            ("time [s]", f"{self.timings.get('total_s', 0):.1f}"),
-        ]
-        return html_table(f"SynthesisResult ({self.status})", rows)
-
 
 # Solver tolerances: the margins are relative (a few % of the scale they protect, e.g. 3e-4 at
 # w_lo = 0.01), and the certificate check needs deficits below them. Clarabel at 1e-7 gives
@@ -159,7 +71,8 @@ def synthesize(
     solver_options: dict | None = None,
     solver_log: bool = False,
 ):
-    """Synthesise an aRCCM for ``spec``; returns ``(ContractionMetric, SynthesisResult)``.
+    """Synthesise an aRCCM for ``spec``; returns a :class:`SynthesisResult` whose ``.metric``
+    is the certified :class:`ContractionMetric`.
 
     Parameters
     ----------
@@ -188,10 +101,10 @@ def synthesize(
 
     Returns
     -------
-    metric : ContractionMetric
-        The certified metric (``metric.save(path)`` writes the coefficient file).
     result : SynthesisResult
-        What the synthesis did.
+        What the synthesis did; ``result.metric`` is the certified metric
+        (``result.metric.save(path)`` writes the coefficient file). Unpacking it as
+        ``metric, result`` (arccm 0.x) still works and warns once.
 
     Raises
     ------
@@ -262,7 +175,8 @@ def synthesize(
                 if t["certified"]
                 else f"  tube of {name}: not reported ({t['why']})"
             )
-    return metric, result
+    result.metric = metric
+    return result
 
 
 def _search_and_solve(session, lam, mu, rate):

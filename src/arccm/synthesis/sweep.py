@@ -78,9 +78,10 @@ def solve_one(
     row = {"lam": float(lam)}
     try:
         spec = parse_spec(copy.deepcopy(raw), source)
-        metric, result = synthesize(
+        result = synthesize(
             spec, lam=float(lam), progress=lambda s: None, solver_options=solver_options
         )
+        metric = result.metric
         report = verify(metric, samples=samples, seed=seed)
         metric.record["verification"] = report.to_dict()
     except ArccmError as exc:
