@@ -53,6 +53,7 @@ def test_every_result_has_ok_to_dict_and_to_pandas(toy_metric):
     import tomllib
 
     import arccm
+
     from .conftest import TOY_SPEC
 
     result = arccm.synthesize(arccm.parse_spec(tomllib.loads(TOY_SPEC), "toy"), verbose=False)
