@@ -7,7 +7,17 @@ from pathlib import Path
 import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "arccm"
-SHARED = {"errors", "limits", "files", "registry", "cluster", "version", "progress", "display"}
+SHARED = {
+    "errors",
+    "limits",
+    "files",
+    "registry",
+    "cluster",
+    "version",
+    "progress",
+    "display",
+    "deprecation",
+}
 #: room -> the rooms it may import (besides itself and the shared ground)
 ALLOWED = {
     "shared": set(),
