@@ -38,6 +38,17 @@ def test_sympy_and_text_give_the_same_system_as_a_file():
     assert again.simulation == system.simulation and again.metric == system.metric
 
 
+def test_a_system_is_a_spec_of_its_own_class_and_pickles():
+    import pickle
+
+    system = _toy()
+    assert type(system) is arccm.System and isinstance(system, arccm.SystemSpec)
+    again = pickle.loads(pickle.dumps(system))
+    assert type(again) is arccm.System and again == system
+    assert again.raw == system.raw and again.f == system.f
+    assert system != _toy(name="other")
+
+
 def test_a_float_survives_the_round_trip_exactly(tmp_path):
     system = _toy(dynamics={x1: -x1 + 0.1 * a * x2, x2: u})
     path = tmp_path / "toy.toml"

@@ -31,7 +31,7 @@ from .surrogates import find as find_surrogates
 @dataclass
 class SystemSpec:
     """A parsed, validated system spec (from :func:`load_spec`, :func:`parse_spec` or
-    :func:`arccm.System`).
+    :class:`arccm.System`).
 
     Attributes
     ----------

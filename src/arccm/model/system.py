@@ -1,5 +1,5 @@
-"""Systems defined in Python: :func:`System` builds the same :class:`SystemSpec` a spec file
-gives, from strings or sympy expressions.
+"""Systems defined in Python: a :class:`System` is the same :class:`SystemSpec` a spec file
+gives, built from strings or sympy expressions.
 
 A sympy expression is accepted when it is built from numbers, symbols, ``+ − * / **``, ``pi``
 and the functions a spec file may call (:data:`arccm.model.expressions.FUNCTIONS`); it is then
@@ -89,21 +89,9 @@ def _name(k) -> str:
     return k.name if isinstance(k, sympy.Symbol) else k
 
 
-def System(
-    name: str,
-    states,
-    inputs,
-    parameters: dict | None = None,
-    dynamics: dict | None = None,
-    domain: dict | None = None,
-    metric: dict | None = None,
-    synthesis: dict | None = None,
-    reference: dict | None = None,
-    simulation: dict | None = None,
-    disturbances: dict | None = None,
-    outputs: dict | None = None,
-) -> SystemSpec:
-    """A system spec from Python: the content of a spec file, section by section.
+class System(SystemSpec):
+    """A system spec from Python: the content of a spec file, section by section — a
+    :class:`SystemSpec` (``isinstance(system, SystemSpec)``), accepted wherever a spec is.
 
     Parameters
     ----------
@@ -129,18 +117,49 @@ def System(
         ``{name: expression}``: outputs linear in the states and inputs whose tubes are
         certified (``[outputs]``).
 
-    Returns
-    -------
-    SystemSpec
-        Equivalent to the spec file :meth:`SystemSpec.to_toml` writes; accepted wherever a
-        spec is (:func:`arccm.synthesize`, ...).
-
     Raises
     ------
     SpecError
         For anything a spec file would be refused for, and for a sympy expression outside the
         language of spec files.
     """
+
+    def __init__(
+        self,
+        name: str,
+        states,
+        inputs,
+        parameters: dict | None = None,
+        dynamics: dict | None = None,
+        domain: dict | None = None,
+        metric: dict | None = None,
+        synthesis: dict | None = None,
+        reference: dict | None = None,
+        simulation: dict | None = None,
+        disturbances: dict | None = None,
+        outputs: dict | None = None,
+    ):
+        parsed = _parse(
+            name,
+            states,
+            inputs,
+            {
+                "parameters": parameters,
+                "dynamics": dynamics,
+                "domain": domain,
+                "metric": metric,
+                "synthesis": synthesis,
+                "reference": reference,
+                "simulation": simulation,
+                "disturbances": disturbances,
+                "outputs": outputs,
+            },
+        )
+        self.__dict__.update(parsed.__dict__)
+
+
+def _parse(name, states, inputs, sections: dict) -> SystemSpec:
+    """The SystemSpec of :class:`System`'s arguments (checked as a spec file is)."""
     source = f"System({name!r})"
     for what, names in (("states", states), ("inputs", inputs)):
         if isinstance(names, str | sympy.Symbol):
@@ -151,17 +170,6 @@ def System(
         "name": name,
         "states": [_name(s) for s in states],
         "inputs": [_name(u) for u in inputs],
-    }
-    sections = {
-        "parameters": parameters,
-        "dynamics": dynamics,
-        "domain": domain,
-        "metric": metric,
-        "synthesis": synthesis,
-        "reference": reference,
-        "simulation": simulation,
-        "disturbances": disturbances,
-        "outputs": outputs,
     }
     for section, table in sections.items():
         if table is None:
