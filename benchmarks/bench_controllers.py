@@ -49,7 +49,7 @@ def run(metric, controller, t_final, rate):
         result = simulate_module.simulate(
             metric,
             controller="min-norm" if controller.startswith("min-norm") else controller,
-            controllers=("adaptive",),
+            runs=("adaptive",),
             backend="python",  # the same Python controllers for every row (and NominalOnly)
             t_final=t_final,
             rate=rate,

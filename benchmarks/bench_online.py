@@ -156,7 +156,7 @@ def backend_table(metrics, t_final, rate):
                 rate=rate,
                 verbose=False,
                 backend=backend,
-                controllers=("adaptive",),
+                runs=("adaptive",),
             )
             loop[backend] = 1e6 * r.summary()["adaptive"]["wall_s"] / (t_final * rate)
             E[backend] = r["adaptive"].E[-1]

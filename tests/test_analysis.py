@@ -79,7 +79,7 @@ def test_two_trajectories_of_our_own_integration_approach_at_the_certified_rate(
 
 
 def test_simulate_runs_two_trajectories_and_checks_their_energy_bound(cubic):
-    out = arccm.simulate(cubic, controllers=("adaptive",), verbose=False)
+    out = arccm.simulate(cubic, runs=("adaptive",), verbose=False)
     run = out.runs["adaptive"]
     assert out.ok and out.settings["backend"] == "python"
     assert run.u.shape[1] == 0 and run.bound_ratio(run.EB2) <= 1.0

@@ -38,7 +38,7 @@ def _python_run(metric, estimator, t_final):
         estimator=estimator,
         t_final=t_final,
         backend="python",
-        controllers=("adaptive",),
+        runs=("adaptive",),
         verbose=False,
     )
     return sim.runs["adaptive"]

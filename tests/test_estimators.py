@@ -131,7 +131,7 @@ def test_set_membership_never_excludes_the_true_theta(packaged_metric, seed):
         seed=seed,
         t_final=1.5,
         rate=250,
-        controllers=("adaptive",),
+        runs=("adaptive",),
         progress=quiet,
     )
     run = result.runs["adaptive"]
@@ -152,7 +152,7 @@ def test_set_membership_with_a_violated_bound_reports_an_empty_set(packaged_metr
         estimator_options={"noise_bound": 1e-9},  # far below the filters' sampling error
         t_final=1.0,
         rate=250,
-        controllers=("adaptive",),
+        runs=("adaptive",),
         progress=quiet,
     )
     assert result.runs["adaptive"].set_empty

@@ -286,7 +286,7 @@ def test_a_long_run_of_a_certified_metric_holds_its_sampled_bound(toy_metric):
     sims = {}
     for rate in (200, 400):
         sims[rate] = arccm.simulate(toy_metric, t_final=40, rate=rate, estimator="gradient",
-                                    verbose=False, controllers=("adaptive",))  # fmt: skip
+                                    verbose=False, runs=("adaptive",))  # fmt: skip
         assert sims[rate].ok
     s200 = sims[200].runs["adaptive"].sampling.max()
     s400 = sims[400].runs["adaptive"].sampling.max()
@@ -297,7 +297,7 @@ def test_the_sampled_bound_is_not_vacuous(toy_metric):
     """The allowance is O(h): a bound half as large as the certified one is exceeded over
     much of the transient (E meets the certified EB3 within 0.2 % at its start)."""
     sim = arccm.simulate(toy_metric, t_final=5, estimator="gradient", verbose=False,
-                         controllers=("adaptive",))  # fmt: skip
+                         runs=("adaptive",))  # fmt: skip
     run = sim.runs["adaptive"]
     assert run.violations(run.EB3) == 0 and run.violations(0.5 * run.EB3) > 100
     assert run.sampling.max() < 0.2 * np.sqrt(run.E[0])

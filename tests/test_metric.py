@@ -203,8 +203,8 @@ def test_evaluation_inputs_are_checked(toy_metric):
     np.testing.assert_array_equal(m.W([0.1, 0.2], 0.5), m.W([0.1, 0.2], [0.5]))  # p = 1
     with pytest.raises(ArccmError, match="samples = -5"):
         __import__("arccm").verify(m, samples=-5)
-    with pytest.raises(ArccmError, match="controllers"):
-        simulate(m, controllers=(), progress=lambda s: None)
+    with pytest.raises(ArccmError, match="runs = "):
+        simulate(m, runs=(), progress=lambda s: None)
 
 
 def test_verify_memory_is_bounded_by_chunks(toy_metric, monkeypatch):

@@ -93,6 +93,17 @@ def test_the_old_shapes_warn_once_with_the_new_one(toy_metric, monkeypatch):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         sim["frozen"]  # once only: no second warning
+    with pytest.warns(FutureWarning, match=r"runs=\.\.\."):
+        old = arccm.simulate(
+            toy_metric, t_final=0.02, rate=100, controllers=("frozen",), verbose=False
+        )
+    assert list(old.runs) == ["frozen"]
+    # x2d0 is reference_initial={"x2": ...}; the toy's x2 is prescribed, not integrated
+    with (
+        pytest.warns(FutureWarning, match="reference_initial"),
+        pytest.raises(arccm.errors.ArccmError, match="no integrated state 'x2'"),
+    ):
+        arccm.simulate(toy_metric, t_final=0.02, rate=100, x2d0=0.1, verbose=False)
     result = arccm.SynthesisResult(lam=0.5, mu=0.0, gamma=1.0, damping=0.0, status="optimal")
     result.metric = toy_metric
     with pytest.warns(FutureWarning, match="result.metric"):

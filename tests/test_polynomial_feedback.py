@@ -87,10 +87,10 @@ def test_the_input_tube_is_certified_tight_and_in_the_objective(poly):
 
 
 def test_the_geodesic_feedback_keeps_u_in_its_tube_and_a_larger_w_leaves_it(poly):
-    run = arccm.simulate(poly, disturbance="worst", controllers=("adaptive",), verbose=False)
+    run = arccm.simulate(poly, disturbance="worst", runs=("adaptive",), verbose=False)
     assert run.ok and 0.5 < run.runs["adaptive"].tube_ratio <= 1.0
     big = {"w": f"{6 * W_BAR}*sin(3*t)"}
-    run = arccm.simulate(poly, disturbance=big, controllers=("adaptive",), verbose=False)
+    run = arccm.simulate(poly, disturbance=big, runs=("adaptive",), verbose=False)
     assert run.runs["adaptive"].tube_ratio > 1.0
     assert run.runs["adaptive"].left_domain > 0 and not run.ok  # pushed out of the box too
 

@@ -80,7 +80,7 @@ def test_a_registered_estimator_runs_from_the_spec_and_the_api(toy_metric):
             estimator_options={"weight": 0.25},
             t_final=0.05,
             rate=100,
-            controllers=("adaptive",),
+            runs=("adaptive",),
             progress=lambda s: None,
         )
         run = result.runs["adaptive"]

@@ -345,7 +345,7 @@ def test_a_failing_compiler_falls_back_to_python_with_one_clean_line(tmp_path, m
     monkeypatch.setenv("ARCCM_CACHE", str(tmp_path / "cache"))
     lines = []
     metric = load_metric(packaged_metric_path())
-    sim = simulate(metric, t_final=0.05, progress=lines.append, controllers=("adaptive",))
+    sim = simulate(metric, t_final=0.05, progress=lines.append, runs=("adaptive",))
     warning = next(line for line in lines if "warning" in line and "compil" in line)
     assert "internal compiler error" in warning and "\\n" not in warning
     assert sim.summary()["backend"] == "python"

@@ -137,7 +137,7 @@ def _ratio(metric, w_text):
         metric,
         x_offset=[0.0, 0.0],
         disturbance={"w": w_text},
-        controllers=("adaptive",),
+        runs=("adaptive",),
         verbose=False,
     )
     return result.runs["adaptive"]
@@ -163,7 +163,7 @@ def test_the_summary_and_the_file_carry_the_tubes(robust, tmp_path):
     again = arccm.load_metric(tmp_path / "m.json")
     assert set(again.record["tubes"]) == {"z", "y", "both"}
     assert set(again.record["state_gains"]) == {"x1", "x2"}
-    result = arccm.simulate(again, disturbance="random", controllers=("adaptive",), verbose=False)
+    result = arccm.simulate(again, disturbance="random", runs=("adaptive",), verbose=False)
     summary = result.summary()
     assert 0 < summary["adaptive"]["max_tube_ratio"] <= 1.0
     assert result.settings["disturbance"] == "random"
@@ -175,7 +175,7 @@ def test_the_worst_case_disturbance_pushes_the_energy_up_and_stays_in_the_tube(r
 
     def peak(disturbance):
         run = arccm.simulate(
-            robust, disturbance=disturbance, controllers=("adaptive",), verbose=False
+            robust, disturbance=disturbance, runs=("adaptive",), verbose=False
         ).runs["adaptive"]
         return run, float(run.E.max())
 
@@ -232,7 +232,7 @@ def test_set_membership_keeps_the_true_theta_under_a_disturbance(monkeypatch):
             estimator="set-membership",
             rate=200,
             disturbance={"w": "0.3*sin(2*t)"},
-            controllers=("adaptive",),
+            runs=("adaptive",),
             verbose=False,
         ).runs["adaptive"]
         return run.set_lo[:, 0], run.set_hi[:, 0], run
@@ -279,7 +279,7 @@ def test_an_output_with_an_input_gets_a_certified_gain_through_the_cancelling_Y(
     R = np.array([[[1.0, 0.0]]]) @ W + np.array([[[0.1]]]) @ Y
     sampled = np.einsum("nij,njk->nik", R, np.linalg.solve(W, np.swapaxes(R, 1, 2))).max()
     assert sampled <= tube["gain"] <= 1.01 * sampled
-    run = arccm.simulate(metric, disturbance="worst", controllers=("adaptive",), verbose=False)
+    run = arccm.simulate(metric, disturbance="worst", runs=("adaptive",), verbose=False)
     assert 0 < run.runs["adaptive"].tube_ratio <= 1.0  # |z − z_d| with u − u_d inside
 
 
@@ -307,7 +307,7 @@ def test_the_min_norm_law_with_its_worst_case_term_keeps_a_weak_c2_metric_in_its
     assert metric.c2 == "weak" and metric.record["tubes"]["z"]["certified"]
     for disturbance in ("worst", {"w": f"{-W_BAR}"}):
         run = arccm.simulate(
-            metric, disturbance=disturbance, controllers=("adaptive",), verbose=False
+            metric, disturbance=disturbance, runs=("adaptive",), verbose=False
         ).runs["adaptive"]
         assert run.controller == "min-norm" and run.ok
         assert run.tube_ratio <= 1.0 and run.bound_ratio(run.EB2) <= 1.0

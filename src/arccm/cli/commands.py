@@ -194,6 +194,9 @@ def cmd_simulate(args) -> int:
     theta_true = _assignments(args.theta_true, "--theta-true")
     if theta_true is not None:
         theta_true = {**(metric.spec.simulation.theta_true or {}), **theta_true}
+    initial = _assignments(args.reference_initial, "--reference-initial")
+    if args.x2d0 is not None:  # --x2d0 V is --reference-initial x2=V
+        initial = {**(initial or {}), "x2": args.x2d0}
     result = simulate(
         metric,
         t_final=args.t_final,
@@ -201,7 +204,7 @@ def cmd_simulate(args) -> int:
         x0=args.x0,
         x_offset=args.offset,
         theta_true=theta_true,
-        reference_initial=_assignments(args.reference_initial, "--reference-initial"),
+        reference_initial=initial,
         estimator=args.estimator,
         estimator_options=(
             {
@@ -214,7 +217,6 @@ def cmd_simulate(args) -> int:
         noise=args.noise,
         seed=args.seed,
         disturbance=args.disturbance,
-        x2d0=args.x2d0,
         degree=args.degree,
         nodes=args.nodes,
         check_domain=not args.no_domain_check,

@@ -90,14 +90,14 @@ def sample(spec, settings: Settings, i: int) -> dict:
 
 def run_one(metric, settings: Settings, i: int) -> dict:
     """One run's small record; an exception is recorded with its message, never raised."""
-    from .simulate import simulate
+    from .options import RunOptions
+    from .simulate import run_with
 
     t0 = time.perf_counter()
     s = sample(metric.spec, settings, i)
     rec = {"run": i, "theta_true": s["theta_true"], "seed": s["seed"], "x0": None}
     try:
-        result = simulate(
-            metric,
+        options = RunOptions(
             estimator=settings.estimator,
             theta_true=s["theta_true"],
             x_offset=s["offset"],
@@ -106,7 +106,7 @@ def run_one(metric, settings: Settings, i: int) -> dict:
             t_final=settings.t_final,
             rate=settings.rate,
             check_domain=False,
-            controllers=("adaptive",),
+            runs=("adaptive",),
             progress=lambda line: None,
             uncertified=settings.uncertified,
             checked=True,
@@ -114,6 +114,7 @@ def run_one(metric, settings: Settings, i: int) -> dict:
             backend=settings.backend,
             disturbance=disturbance_of(metric.spec, settings),
         )
+        result = run_with(metric, options)
         a = result.summary()["adaptive"]
         run = result.runs["adaptive"]
         if settings.trajectories:
@@ -233,7 +234,7 @@ def run_campaign(
         estimator_options=None,
         noise=settings.noise,
         seed=settings.seed,
-        controllers=("adaptive",),
+        runs=("adaptive",),
         controller=settings.controller,
     )
     check_metric(metric, uncertified=settings.uncertified)

@@ -34,7 +34,7 @@ def check_run_options(
     estimator_options,
     noise,
     seed,
-    controllers,
+    runs,
     controller=None,
 ) -> tuple[float, float, str]:
     """Every run option checked before any work (a campaign calls this before its cluster
@@ -70,10 +70,8 @@ def check_run_options(
         )
     if steps > limit("simulation_steps"):
         raise ArccmError(exceeded("simulation_steps", steps, "t_final * rate"))
-    if not controllers or any(c not in ("adaptive", "frozen") for c in controllers):
-        raise ArccmError(
-            f"controllers = {tuple(controllers)!r}: give one or both of 'adaptive', 'frozen'"
-        )
+    if not runs or any(c not in ("adaptive", "frozen") for c in runs):
+        raise ArccmError(f"runs = {tuple(runs)!r}: give one or both of 'adaptive', 'frozen'")
     chosen = sim.estimator if estimator is None else estimator
     if isinstance(chosen, str):
         check_estimator_options(chosen, estimator_options)
@@ -146,7 +144,8 @@ def theta_true_of(spec, value) -> np.ndarray:
 @dataclass
 class RunOptions:
     """The arguments of :func:`arccm.simulate` (see there), filled from the spec by
-    :meth:`fill_from`; an unknown name is a ``TypeError``."""
+    :meth:`fill_from`; an unknown name is a ``TypeError``. ``checked``: the caller has run
+    :func:`check_metric` already (a campaign, once for all its runs)."""
 
     reference: object = None
     estimator: object = None
@@ -156,12 +155,11 @@ class RunOptions:
     t_final: float | None = None
     rate: float | None = None
     reference_initial: dict | None = None
-    x2d0: float | None = None
     degree: int = 6
     nodes: int | None = None
     adapt_start: float | None = None
     adapt_end: float | None = None
-    controllers: tuple | None = None
+    runs: tuple | None = None
     progress: object = None
     geodesic_solver: type = GeodesicSolver
     check_domain: bool = True
@@ -180,8 +178,6 @@ class RunOptions:
     def fill_from(self, spec) -> None:
         """The spec's ``[simulation]`` and ``[reference]`` where an argument is not given."""
         sim = spec.simulation
-        if self.x2d0 is not None:
-            self.reference_initial = {**(self.reference_initial or {}), "x2": self.x2d0}
         if self.x0 is None and self.x_offset is None:
             self.x0, self.x_offset = sim.x0, sim.x0_offset
         self.window = (
@@ -190,8 +186,8 @@ class RunOptions:
         )
         if self.reference is None:
             self.reference = SpecReference(spec)
-        if self.controllers is None:  # without parameters the frozen run is the same run
-            self.controllers = ("adaptive", "frozen") if spec.p else ("adaptive",)
+        if self.runs is None:  # without parameters the frozen run is the same run
+            self.runs = ("adaptive", "frozen") if spec.p else ("adaptive",)
         self.given_estimator_options = self.estimator_options  # what check_run_options sees
         if self.estimator_options is None:
             self.estimator_options = sim.estimator_options
@@ -213,7 +209,7 @@ def prepare(metric: ContractionMetric, o: RunOptions, say) -> tuple[RunSetup, di
         estimator_options=o.given_estimator_options,
         noise=o.noise,
         seed=o.seed,
-        controllers=o.controllers,
+        runs=o.runs,
         controller=o.controller,
     )
     _check_geodesic(o.degree, o.nodes)

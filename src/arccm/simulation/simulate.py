@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..codegen.compiled import CompiledDynamics, library
+from ..deprecation import deprecated
 from ..errors import expect
 from ..metric.contraction import ContractionMetric
 from ..online.estimators import RunContext, check_rate, make_estimator
@@ -38,12 +39,11 @@ def simulate(
     t_final: float | None = None,
     rate: float | None = None,
     reference_initial: dict | None = None,
-    x2d0: float | None = None,
     degree: int = 6,
     nodes: int | None = None,
     adapt_start: float | None = None,
     adapt_end: float | None = None,
-    controllers=None,
+    runs=None,
     progress=None,
     geodesic_solver=GeodesicSolver,
     check_domain: bool = True,
@@ -51,11 +51,12 @@ def simulate(
     noise: float = 0.0,
     seed: int = 0,
     uncertified: bool = False,
-    checked: bool = False,
     controller: str | None = None,
     verbose: bool = True,
     backend: str | None = None,
     disturbance=None,
+    controllers=None,
+    x2d0: float | None = None,
 ) -> SimulationResult:
     """Simulate the adaptive controller and the frozen baseline on the spec's scenario.
 
@@ -83,16 +84,15 @@ def simulate(
         Seconds simulated and control rate in Hz (RK4 with zero-order hold on u).
     reference_initial : dict, optional
         x_d(0) of integrated reference states by name.
-    x2d0 : float, optional
-        Shorthand for ``reference_initial={"x2": x2d0}`` (the paper's example).
     degree, nodes : int
         Chebyshev degree of the geodesic and its quadrature nodes (default degree + 2).
     adapt_start, adapt_end : float, optional
         Override the schedule's window.
-    controllers : tuple of str, optional
+    runs : tuple of str, optional
         The runs: ``"adaptive"`` (the estimator's θ̂) and/or ``"frozen"`` (θ̂ at the midpoint);
         default both, and ``("adaptive",)`` alone for a metric without parameters (a plain
-        CCM, where the two would be the same run).
+        CCM, where the two would be the same run). ``controller`` is the feedback law each
+        run uses.
     progress : callable, optional
         Receives the progress lines (default: the ``arccm`` logger and a progress bar).
     geodesic_solver : type
@@ -102,9 +102,6 @@ def simulate(
     uncertified : bool
         Run a metric whose file fails its digest or whose spot check fails (refused
         otherwise); the summary says so.
-    checked : bool
-        The caller has already run :func:`check_metric` on this metric (a campaign does it
-        once for all runs).
     controller : str, optional
         The feedback law (:mod:`arccm.online.controller`): "geodesic" (u = u_d + ∫K γ_s ds) or
         "min-norm" (the pointwise min-norm feedback); default ``[simulation] controller``.
@@ -118,6 +115,9 @@ def simulate(
         w(t) on the plant: ``{name: "expression in t"}``, or "zero", "sine" (w̄ᵢ sin(t)) or
         "random" (a value uniform in the box, held 0.5 s, from ``seed``); default
         ``[simulation] disturbance`` (else zero). Needs declared ``[disturbances]``.
+    controllers, x2d0 : optional
+        Deprecated spellings of ``runs`` and of ``reference_initial={"x2": x2d0}``: each
+        warns once.
 
     Returns
     -------
@@ -130,8 +130,22 @@ def simulate(
         "arccm.simulate",
         "synthesise the spec first (arccm.synthesize) or load a metric file (arccm.load_metric)",
     )
-    o = RunOptions(**{k: v for k, v in locals().items() if k != "metric"})
-    say = lines(progress, verbose)
+    o = RunOptions(
+        **{k: v for k, v in locals().items() if k not in ("metric", "controllers", "x2d0")}
+    )
+    if controllers is not None:
+        deprecated("simulate(controllers=...)", "simulate(runs=...)")
+        o.runs = tuple(controllers) if runs is None else runs
+    if x2d0 is not None:
+        deprecated("simulate(x2d0=...)", "simulate(reference_initial={'x2': ...})")
+        o.reference_initial = {**(reference_initial or {}), "x2": x2d0}
+    return run_with(metric, o)
+
+
+def run_with(metric: ContractionMetric, o: RunOptions) -> SimulationResult:
+    """:func:`simulate` with its options as one :class:`RunOptions` (a campaign's runs come
+    here, with ``o.checked`` once the metric is checked for all of them)."""
+    say = lines(o.progress, o.verbose)
     o.fill_from(metric.spec)
     setup, settings = prepare(metric, o, say)
     figures = f", mu = {metric.mu:g}, gamma = {metric.gamma:.4g}" if metric.p else ""
@@ -155,7 +169,7 @@ def simulate(
         default_rate=metric.lam / metric.mu if metric.mu else 1.0,
     )
     runs = {}
-    for name in o.controllers:
+    for name in o.runs:
         if name == "frozen":
             est = make_estimator("frozen", context)
         elif isinstance(o.estimator, str):
