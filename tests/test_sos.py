@@ -270,3 +270,46 @@ def test_the_memory_guard_honours_the_address_space_limit():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert 0 < float(out.stdout) < 4 * 2**30
+
+
+# ---- certificate kinds as types (arccm.sos.certificates) ------------------------------
+def test_the_certificate_kinds_compose():
+    """Each kind changes the bases as its textbook fact says: with no kind, Parrilo's σ₀ runs
+    over every monomial of degree ≤ 2 (6), with Newton over {x², xy, y²}; without Putinar,
+    1 − x² on [−1, 1] has no multiplier block and is not certified; without SignSymmetry
+    Motzkin's basis is one block of 4, with it four of 1."""
+    from arccm.sos.certificates import DiagonalConsistency, Newton, Putinar, SignSymmetry
+
+    _, con = program(PARRILO, certificate=())
+    assert [b.size for b in con.blocks] == [6]
+    _, con = program(PARRILO, certificate=(DiagonalConsistency(),))  # drops 1, x, y
+    assert [b.size for b in con.blocks] == [3]
+    _, con = program(PARRILO, certificate=(Newton(), DiagonalConsistency()))
+    assert basis_set(con.blocks[0], "xy") == {(0, "x^2"), (0, "x^1*y^1"), (0, "y^2")}
+    interval = {"variables": ("x",), "domain": {"x": (-1.0, 1.0)}}
+    prog, con = program(1 - x**2, certificate=(Newton(),), **interval)
+    assert [b.multiplier for b in con.blocks] == [None] and not prog.solve().ok
+    prog, con = program(1 - x**2, certificate=(Putinar(0), Newton()), **interval)
+    assert [b.multiplier for b in con.blocks] == [None, "x"] and prog.solve().ok
+    _, con = program(MOTZKIN, certificate=(Newton(), DiagonalConsistency()))
+    assert [b.size for b in con.blocks] == [4]
+    _, con = program(MOTZKIN, certificate=(Newton(), SignSymmetry()))
+    assert [b.size for b in con.blocks] == [1, 1, 1, 1]
+
+
+def test_a_new_kind_needs_no_edit_of_the_builder():
+    """A kind of one's own — here one that drops the monomial xy from σ₀'s basis — is called
+    by the builder through its hook. Parrilo's polynomial 2x⁴ + 2x³y − x²y² + 5y⁴ needs xy
+    (its x²y² coefficient is negative, so it cannot come from squares of x² and y² alone):
+    the program without it is infeasible, with it feasible."""
+    from arccm.sos.certificates import Newton
+
+    class WithoutXY:
+        def reduce(self, basis, support):
+            return basis[~((basis[:, 1] == 1) & (basis[:, 2] == 1))]
+
+    prog, con = program(PARRILO, certificate=(Newton(), WithoutXY()))
+    assert basis_set(con.blocks[0], "xy") == {(0, "x^2"), (0, "y^2")}
+    assert prog.solve().status.startswith("infeasible")
+    prog, _ = program(PARRILO, certificate=(Newton(),))
+    assert prog.solve().ok

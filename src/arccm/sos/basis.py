@@ -1,5 +1,6 @@
 """Gram bases for (matrix) SOS certificates: degree bounds, Newton polytope, diagonal consistency,
-and the template of a constraint (its bases and the matching matrix G, :func:`template`).
+and the template of a constraint (its bases and the matching matrix G, :func:`template`) built
+from the certificate kinds of :mod:`arccm.sos.certificates`.
 
 All monomials here live in the *joint* space (y_1..y_k, v_1..v_n) of yᵀP(v)y, so a basis
 element y_i v^β is the exponent row (e_i, β) (the multipartite basis y ⊗ z(v)).
@@ -110,6 +111,10 @@ def diagonal_consistency(basis: np.ndarray, support: np.ndarray) -> np.ndarray:
     return basis[keep]
 
 
+#: the methods a certificate kind may define (arccm.sos.certificates)
+HOOKS = ("generators", "multipliers", "reduce")
+
+
 @dataclass
 class Template:
     """Everything about a constraint that depends only on its support (cached)."""
@@ -120,23 +125,31 @@ class Template:
     index: dict  # joint exponent tuple -> row
 
 
-def _pure_powers(zb, k, n, v, mult_deg, var_deg) -> np.ndarray:
-    """σ_v's basis with the powers y_i t_v^a beyond the "auto" degree that a row's top degree
-    in t_v needs: a term t_v^d of a sign the Gram part σ₀ cannot give (a data term such as
-    β D Dᵀ with D = θ·sin) is carried only by σ_v (1 − t_v²) with t_v^((d−2)/2) in σ_v."""
-    extra = []
-    for i in range(k):
-        for a in range(int(mult_deg[i]) + 1, (int(var_deg[i, v]) - 2) // 2 + 1):
-            z = np.zeros(k + n, dtype=np.int64)
-            z[i], z[k + v] = 1, a
-            extra.append(z)
-    return np.vstack([zb, *extra]) if extra else zb
+@dataclass(frozen=True)
+class Context:
+    """What a kind may read of the constraint: the joint exponents (M, k + n) of yᵀP(v)y, k
+    rows, n variables, the ``active`` ones, the ``box`` variables (indices), each row's degree
+    ``row_deg`` and its largest degree in each variable ``var_deg`` (k, n)."""
+
+    joint_exps: np.ndarray
+    k: int
+    n: int
+    active: list[int]
+    box: list[int]
+    row_deg: np.ndarray
+    var_deg: np.ndarray
+
+    @property
+    def half(self) -> np.ndarray:
+        """σ₀'s degree per row: ⌈d/2⌉ (−1 for an empty row)."""
+        return np.where(self.row_deg >= 0, (self.row_deg + 1) // 2, -1)
 
 
-def template(joint_exps, k, n, active, box, variables, multiplier_degree, symmetric=True):
-    """Choose the Gram bases and the matching matrix G for a support: degree bounds, the
-    Newton polytope, diagonal consistency, and one block per sign-symmetry class
-    (:mod:`arccm.sos.symmetry`) when ``symmetric``."""
+def template(joint_exps, k, n, active, box, variables, kinds) -> Template:
+    """Choose the Gram bases and the matching matrix G for a support: σ₀'s basis from the
+    degree bounds, then every hook of every certificate kind in ``kinds``
+    (:mod:`arccm.sos.certificates`: multiplier blocks, sign-symmetry generators, basis
+    reductions), in order."""
     row_deg = np.full(k, -1)
     var_deg = np.zeros((k, n), dtype=np.int64)  # per row, the largest degree of each variable
     for e in joint_exps:
@@ -144,35 +157,25 @@ def template(joint_exps, k, n, active, box, variables, multiplier_degree, symmet
         for i in np.nonzero(e[:k])[0]:
             row_deg[i] = max(row_deg[i], d)
             var_deg[i] = np.maximum(var_deg[i], e[k:])
-    half = np.where(row_deg >= 0, (row_deg + 1) // 2, -1)
-    if multiplier_degree is None:  # "full": the largest that keeps the certificate's degree
-        mult_deg = half - 1
-    elif multiplier_degree == "auto":  # about half of that: σ_k of degree 2·max(1, ⌊d/4⌋)
-        mult_deg = np.where(row_deg >= 0, np.minimum(half - 1, np.maximum(1, row_deg // 4)), -1)
-    else:
-        mult_deg = np.where(row_deg >= 0, multiplier_degree // 2, -1)
-    generators = (
-        symmetry.nullspace_gf2(joint_exps, k + n)
-        if symmetric
-        else np.zeros((0, k + n), dtype=np.uint8)
+    c = Context(joint_exps, k, n, list(active), list(box), row_deg, var_deg)
+    hooks = {h: [getattr(kind, h) for kind in kinds if hasattr(kind, h)] for h in HOOKS}
+    generators = np.vstack(
+        [np.zeros((0, k + n), dtype=np.uint8)] + [g(c) for g in hooks["generators"]]
     )
     blocks: list[tuple[np.ndarray, str | None]] = []
     support = [joint_exps]
-    for v in box:
-        zb = candidates(k, n, mult_deg, active)
-        if multiplier_degree == "auto":
-            zb = _pure_powers(zb, k, n, v, mult_deg, var_deg)
-        if zb.shape[0] == 0:
-            continue
-        for part in symmetry.split(zb, generators):
-            blocks.append((part, variables[v]))
-            sums = pair_sums(part)
-            g2 = sums.copy()
-            g2[:, k + v] += 2
-            support += [sums, g2]
+    for multipliers in hooks["multipliers"]:
+        for zb, v in multipliers(c):
+            for part in symmetry.split(zb, generators):
+                blocks.append((part, variables[v]))
+                sums = pair_sums(part)
+                g2 = sums.copy()
+                g2[:, k + v] += 2
+                support += [sums, g2]
     support = np.vstack(support)
-    z0 = newton_filter(candidates(k, n, half, active), support)
-    parts = [diagonal_consistency(z, support) for z in symmetry.split(z0, generators)]
+    parts = symmetry.split(candidates(k, n, c.half, active), generators)
+    for reduce in hooks["reduce"]:
+        parts = [reduce(z, support) for z in parts]
     blocks[:0] = [(z, None) for z in parts if z.shape[0]]
     mons, cols, wts = [], [], []
     offset = 0

@@ -20,6 +20,7 @@ import scipy.sparse as sp
 
 from ..registry import SOLVERS
 from . import basis as gb
+from . import certificates
 from .conic import ConicProblem, SolverError, SolverOutput, smat, svec_size
 from .poly import PolyMatrix
 from .process import available_memory, kkt_memory, run_interruptible
@@ -212,6 +213,7 @@ class SOSProgram:
         multiplier_degree: int | None = None,
         auxiliary: bool = False,
         group: tuple[str, str] | None = None,
+        certificate: tuple | None = None,
     ) -> SOSConstraint:
         """P(v) − margin·I ⪰ 0 for all v in ``domain`` (a box; None: everywhere).
 
@@ -219,6 +221,9 @@ class SOSProgram:
         None (the largest that keeps the certificate's degree, per row of P) or "auto" (per
         row of degree d: 2·max(1, ⌊d/4⌋), at most that).
         ``auxiliary`` marks a bound on decision values that is not part of a certificate.
+        ``certificate`` is the certificate's kinds (:mod:`arccm.sos.certificates`; default
+        :func:`~arccm.sos.certificates.default` of ``multiplier_degree`` and the program's
+        ``symmetric``).
         """
         if P.shape[0] != P.shape[1]:
             raise ValueError(f"an SOS constraint needs a square matrix, got {P.shape}")
@@ -247,18 +252,17 @@ class SOSProgram:
         joint_exps, joint_coef = _joint(P)
         box = [self.variables.index(v) for v in domain]
         active = sorted(set(np.nonzero(P.exps.any(axis=0))[0]) | set(box))
+        kinds = (
+            certificates.default(multiplier_degree, self.symmetric)
+            if certificate is None
+            else tuple(certificate)
+        )
         key = b"|".join(
-            [
-                joint_exps.tobytes(),
-                np.array(box).tobytes(),
-                bytes(f"{k},{n},{multiplier_degree},{self.symmetric}", "ascii"),
-            ]
+            [joint_exps.tobytes(), np.array(box).tobytes(), bytes(f"{k},{n},{kinds!r}", "utf-8")]
         )
         template = self._templates.get(key)
         if template is None:
-            template = gb.template(
-                joint_exps, k, n, active, box, self.variables, multiplier_degree, self.symmetric
-            )
+            template = gb.template(joint_exps, k, n, active, box, self.variables, kinds)
             self._templates[key] = template
         rows = np.array([template.index[tuple(e)] for e in joint_exps], dtype=np.int64)
         sel = sp.csr_array(
