@@ -177,9 +177,9 @@ def test_the_estimators_on_the_compiled_backend_follow_the_python_ones(estimator
     """The estimators read f(x), D(x) from the C on the compiled backend (arccm_f_D)."""
     metric = load_metric(packaged_metric_path())
     runs = {
-        b: simulate(metric, estimator=estimator, t_final=1.0, rate=500, verbose=False, backend=b)[
-            "adaptive"
-        ]
+        b: simulate(
+            metric, estimator=estimator, t_final=1.0, rate=500, verbose=False, backend=b
+        ).runs["adaptive"]
         for b in ("compiled", "python")
     }
     c, p = runs["compiled"], runs["python"]

@@ -36,7 +36,7 @@ def test_a_geodesic_fallback_makes_a_run_not_ok(toy_metric, monkeypatch):
         return geo
 
     monkeypatch.setattr(geodesic.GeodesicSolver, "solve", always_fallback)
-    run = arccm.simulate(toy_metric, t_final=0.02, rate=200, verbose=False, backend="python")[
+    run = arccm.simulate(toy_metric, t_final=0.02, rate=200, verbose=False, backend="python").runs[
         "adaptive"
     ]
     assert run.fallbacks == run.t.size and not run.ok

@@ -228,7 +228,7 @@ def test_a_parameter_times_a_non_polynomial_term_is_certified_on_the_true_functi
     assert report.ok and report.structured_points > 0
     linear = json.loads(json.dumps(THETA_SIN))
     linear["dynamics"]["x1"] = "-x1 + x2 + a*x1"
-    gamma_linear = synthesize(parse_spec(linear), progress=lambda s: None)[0].gamma
+    gamma_linear = synthesize(parse_spec(linear), progress=lambda s: None).metric.gamma
     assert metric.gamma < 3 * gamma_linear
 
 
