@@ -159,8 +159,8 @@ def backend_table(metrics, t_final, rate):
                 runs=("adaptive",),
             )
             loop[backend] = 1e6 * r.summary()["adaptive"]["wall_s"] / (t_final * rate)
-            E[backend] = r["adaptive"].E[-1]
-            geo = 1e3 * r["adaptive"].geodesic_ms[1:]
+            E[backend] = r.runs["adaptive"].E[-1]
+            geo = 1e3 * r.runs["adaptive"].geodesic_ms[1:]
         print(
             f"{metric.spec.name:<22} {loop['python']:>8.1f} {loop['compiled']:>9.1f} "
             f"{loop['python'] / loop['compiled']:>5.1f}x {np.nanmedian(geo):>12.1f} "

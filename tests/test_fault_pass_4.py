@@ -195,7 +195,7 @@ def test_a_worker_that_cannot_build_loses_its_run_for_resume(toy_metric, monkeyp
     def no_compiler(*a, **k):
         raise BuildError("--backend compiled needs a C compiler")
 
-    monkeypatch.setattr("arccm.simulation.simulate.simulate", no_compiler)
+    monkeypatch.setattr("arccm.simulation.simulate.run_with", no_compiler)
     rec = campaign.run_one(toy_metric, TOY, 0)
     assert rec["status"] == "lost" and "C compiler" in rec["message"]
 
