@@ -52,6 +52,15 @@ def test_a_plain_ccm_draws_one_run_and_no_estimates(ccm_result, tmp_path):
     spec = ccm_result.metric.spec
     assert len(figs.states.axes) == spec.n + spec.m  # one column, not "with / without"
     assert all("adaptation" not in ax.get_title() for ax in figs.states.axes)
+    # no estimator, so no adaptation window, though this run outlasts the default [3, 7] s
+    import arccm
+
+    longer = arccm.simulate(ccm_result.metric, t_final=4.0, verbose=False)
+    assert "adaptation_window" not in longer.settings
+    drawn = longer.plot()
+    assert not [
+        ln for ln in _lines(drawn.states) + _lines(drawn.energy) if ln.get_color() == "tab:green"
+    ]
     from arccm.simulation.outputs import write_outputs
 
     out = tmp_path / "out"

@@ -253,9 +253,9 @@ def prepare(metric: ContractionMetric, o: RunOptions, say) -> tuple[RunSetup, di
         "uncertified_reason": metric.uncertified
         or (None if spot_check(metric).ok else "the spot check of its conditions failed"),
     }
-    if settings["estimator"] == "schedule":
+    if settings["estimator"] == "schedule" and spec.parameters:  # none without parameters
         settings["adaptation_window"] = list(o.window)
-        if spec.parameters and o.window[0] >= t_final:
+        if o.window[0] >= t_final:
             say(
                 f"  warning: the schedule estimator adapts on [{o.window[0]:g}, {o.window[1]:g}] s, "
                 f"which starts at or after t_final = {t_final:g} s: theta_hat will not move "
