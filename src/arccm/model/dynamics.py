@@ -1,5 +1,6 @@
 """Numeric dynamics F_θ(x, u) = f(x) + D(x)θ + B u (+ B_w(x) w) of a spec, vectorised over
-points."""
+points; with a state-dependent B(x) = [0; G(x)] (:mod:`arccm.model.input_map`), u is the input
+v = G(x) u of the constant B = [0; I], and :meth:`Dynamics.input_of` gives the plant's u."""
 
 from __future__ import annotations
 
@@ -37,6 +38,8 @@ class Dynamics:
         self.n, self.m, self.p, self.q = spec.n, spec.m, spec.p, spec.q
         self._Bw = _lambdify_matrix(spec.Bw, list(x)) if spec.q else None
         self.B = np.array(spec.B, dtype=float)
+        G = spec.input_map
+        self._G = None if G is None else sympy.lambdify(list(x), G.tolist(), modules="numpy")
         F0 = spec.drift(th)
         self._D = _lambdify_matrix(spec.D, list(x)) if spec.p else None
         args = list(x) + list(th)
@@ -98,6 +101,19 @@ class Dynamics:
         """F_θ(x, u): (N, n)."""
         u = np.atleast_2d(np.asarray(u, dtype=float)).reshape(-1, self.m)
         return self.drift(x, theta) + u @ self.B.T
+
+    def input_of(self, x, v) -> np.ndarray:
+        """The plant's input u = G(x)⁻¹ v at one point x (n,) for the input v of B (m,):
+        v itself when B is constant."""
+        if self._G is None:
+            return np.asarray(v, dtype=float)
+        return np.linalg.solve(np.array(self._G(*x), dtype=float), v)
+
+    def applied(self, x, u) -> np.ndarray:
+        """B(x) u at one point (n,): the plant's input term, with the true B(x) = [0; G(x)]."""
+        if self._G is None:
+            return self.B @ u
+        return self.B @ (np.array(self._G(*x), dtype=float) @ u)
 
     def A(self, x, theta) -> np.ndarray:
         """A_θ(x) = ∂F_θ/∂x (symbolic Jacobian): (N, n, n)."""

@@ -53,6 +53,13 @@ def read_outputs(spec, raw) -> None:
                 "of them (one channel, its Euclidean norm)",
             )
         rows = [_linear_row(spec, name, t, x, u) for t in texts]
+        if spec.input_map is not None and any(np.any(d) for _, d in rows):
+            raise SpecError(
+                spec.source,
+                "outputs",
+                f"{name} uses an input, but the input matrix depends on the state (B(x) = "
+                "[0; G(x)]): the tubes are certified for outputs of the states only",
+            )
         spec.outputs[name] = value
         spec.output_matrices[name] = (
             np.array([c for c, _ in rows]),

@@ -19,7 +19,7 @@ import sympy
 
 from ..errors import SpecError, did_you_mean
 from ..limits import exceeded, limit, read_bounded
-from . import toml_text
+from . import input_map, toml_text
 from .coordinates import Coordinates
 from .expressions import ExpressionError, check_identifier, parse
 from .option_checks import check_options
@@ -64,6 +64,9 @@ class SystemSpec:
         are certified (a list is one channel).
     output_matrices : dict
         ``{name: (C, D_z)}``: each output's rows, (k, n) and (k, m) arrays.
+    input_map : sympy.Matrix or None
+        G(x) when the inputs enter as B(x) u = [0; G(x)] u (:mod:`arccm.model.input_map`):
+        then ``B`` is [0; I], the input of v = G(x) u.
     coordinates : Coordinates or None
         z = T x when B acts on more than m rows.
     transformed_by : Coordinates or None
@@ -86,6 +89,7 @@ class SystemSpec:
     f: sympy.Matrix = field(repr=False, default=None)
     D: sympy.Matrix = field(repr=False, default=None)
     B: sympy.Matrix = field(repr=False, default=None)
+    input_map: sympy.Matrix = field(repr=False, default=None)  # G(x) of B(x) = [0; G(x)]
     # z = T x when B acts on more than m rows (arccm.model.coordinates), else None
     coordinates: object = field(repr=False, default=None)
     # on a spec already transformed to z: the Coordinates it came from (the bounds on W hold
@@ -401,15 +405,9 @@ def _extract(spec: SystemSpec) -> None:
         for j, a in enumerate(w):
             Bw[i, j] = sympy.diff(expr, a)
         f[i] = sympy.expand(expr.subs({a: 0 for a in lin}))
-    for i in range(spec.n):
-        for j in range(spec.m):
-            if B[i, j].free_symbols:
-                raise SpecError(
-                    spec.source,
-                    "dynamics",
-                    f"input '{spec.inputs[j]}' enters {spec.states[i]} with the state-dependent "
-                    f"factor {B[i, j]}; arccm needs a constant input matrix B",
-                )
+    B_x = B
+    if any(b.free_symbols for b in B):  # B(x) = [0; G(x)]: the input v = G(x) u
+        B, spec.input_map = input_map.split(spec, B)
     spec.f, spec.D, spec.B, spec.Bw = f, D, B, Bw
     for field_, names, M, fix in (
         ("inputs", spec.inputs, B, "remove it from inputs or use it"),
@@ -425,7 +423,7 @@ def _extract(spec: SystemSpec) -> None:
             spec.warnings.append(
                 f"{spec.source}: [parameters] {t} appears in no right-hand side; it has no effect"
             )
-    _check_finite_on_domain(spec, f, sympy.Matrix.hstack(D, Bw))
+    _check_finite_on_domain(spec, f, sympy.Matrix.hstack(D, Bw, B_x))
     try:
         spec.coordinates = Coordinates.for_input_matrix(np.array(B, dtype=float))
     except ValueError:

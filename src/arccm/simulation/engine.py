@@ -89,14 +89,18 @@ def run(name: str, estimator, reference, setup: RunSetup) -> Run:
         )
 
     def plant_step(xx, uu, tk):
+        """One step of the plant at θ* with the plant's input uu held (B(x) uu: the true
+        input matrix when it depends on x)."""
         if setup.disturbance is None:  # time-invariant: t is not read
-            if setup.backend == "compiled":
+            if setup.backend == "compiled" and metric.spec.input_map is None:
                 return ctrl.plant_step(xx, uu, setup.theta_true, h)
-            return rk4(lambda _, v: dyn.drift_point(v, setup.theta_true) + dyn.B @ uu, tk, xx, h)
+            return rk4(
+                lambda _, v: dyn.drift_point(v, setup.theta_true) + dyn.applied(v, uu), tk, xx, h
+            )
 
         def rhs(t, v):  # the C plant has no w: a disturbed plant steps in Python
             w = setup.disturbance(t)
-            return dyn.drift_point(v, setup.theta_true) + dyn.B @ uu + dyn.Bw(v)[0] @ w
+            return dyn.drift_point(v, setup.theta_true) + dyn.applied(v, uu) + dyn.Bw(v)[0] @ w
 
         return rk4(rhs, tk, xx, h)
 
@@ -107,7 +111,17 @@ def run(name: str, estimator, reference, setup: RunSetup) -> Run:
 
     n, m, p = metric.n, metric.m, metric.p
     rec = Recorder(
-        K, x=n, x_d=n, u=m, u_d=m, theta_hat=p, theta_hat_dot=p, set_lo=p, set_hi=p, w_squared=3
+        K,
+        x=n,
+        x_d=n,
+        u=m,
+        v=m,
+        u_d=m,
+        theta_hat=p,
+        theta_hat_dot=p,
+        set_lo=p,
+        set_hi=p,
+        w_squared=3,
     )
     t = np.arange(K + 1) * h
     x = setup.x0.copy()
@@ -121,7 +135,7 @@ def run(name: str, estimator, reference, setup: RunSetup) -> Run:
         u = step(k, t[k], x, xm)
         if u is None or k == K or not np.isfinite(u).all():  # diverged (the run stops), or over
             break
-        x = plant_step(x, u, t[k])
+        x = plant_step(x, step.U[k], t[k])
         reference.advance(t[k], h, step.theta)
         xm = measure(x)
         estimator.step(t[k], h, xm, u)
@@ -153,8 +167,8 @@ class _Step:
 
     def __init__(self, rec: Recorder, est, ref, ctrl, setup: RunSetup):
         self.rec, self.est, self.ref, self.ctrl, self.setup = rec, est, ref, ctrl, setup
-        names = ("x", "x_d", "u", "theta_hat", "theta_hat_dot", "bound", "E", "residual")
-        self.X, self.XD, self.U, self.TH, self.THD, self.BOUND, self.E, self.RES = (
+        names = ("x", "x_d", "u", "v", "theta_hat", "theta_hat_dot", "bound", "E", "residual")
+        self.X, self.XD, self.U, self.V, self.TH, self.THD, self.BOUND, self.E, self.RES = (
             rec[k] for k in names
         )
         self.IT, self.DEC, self.MS = rec["iterations"], rec["decrease"], rec["geodesic_ms"]
@@ -185,7 +199,10 @@ class _Step:
             return None
         # the solve's time: the C call alone on the compiled backend (what a robot runs)
         self.MS[k] = self.ctrl.call_ms if self.compiled else 1e3 * (time.perf_counter() - t0)
-        self.U[k], self.TH[k], self.THD[k], self.UD[k] = u, th, thd, ud
+        # v, the input of B (the controller's), and the plant's u = G(x)⁻¹ v (u = v for a
+        # constant B), from the state the controller measures
+        self.V[k], self.TH[k], self.THD[k], self.UD[k] = u, th, thd, ud
+        self.U[k] = self.setup.metric.dynamics.input_of(xm, u)
         self.BOUND[k] = self.online() if self.online is not None else self.est.a_priori_error
         if self.SLO is not None:
             self.SLO[k], self.SHI[k] = self.est.set_lo, self.est.set_hi
@@ -257,7 +274,7 @@ def _finish(name, t, rec: Recorder, counts: _Counts, est, setup: RunSetup, wall:
     EB2 = energy_bound(t, E[0], metric.lam, metric.mu, metric.gamma, rate_bound, d_bar)
     rho_bar = float(rho(metric.lam, metric.mu, rate_bound))  # the slowest decay EB2 and EB3 use
     sampling = sampling_allowance(
-        rec["u"], metric.dynamics.B, metric.w_lo, np.minimum(rec["rho"][:-1], rho_bar), t[1] - t[0]
+        rec["v"], metric.dynamics.B, metric.w_lo, np.minimum(rec["rho"][:-1], rho_bar), t[1] - t[0]
     )
     if counts.fallbacks:
         say(f"  {name}: {counts.fallbacks} geodesic solve(s) fell back to the straight line")
@@ -276,7 +293,7 @@ def _finish(name, t, rec: Recorder, counts: _Counts, est, setup: RunSetup, wall:
     has_set = hasattr(est, "set_lo")
     sampled = (np.sqrt(np.maximum(EB2, 0.0)) + sampling) ** 2
     ratio = max_tube_ratio(
-        metric, rec["x"] - rec["x_d"], rec["u"] - rec["u_d"], sampled, setup.controller
+        metric, rec["x"] - rec["x_d"], rec["v"] - rec["u_d"], sampled, setup.controller
     )
     if ratio > 1.0 + 1e-6:
         say(f"  warning: {name}: |z - z_d| left its certified tube (ratio {ratio:.4g})")
