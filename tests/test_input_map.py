@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import arccm
-from arccm.errors import ArccmError, SpecError
+from arccm.errors import SpecError
 
 from .conftest import ROOT
 
@@ -120,8 +120,22 @@ def test_what_b_of_x_cannot_be_is_refused_by_name():
         arccm.parse_spec(with_input, "arm")
 
 
-def test_the_c_export_refuses_b_of_x_by_name(arm_metric, tmp_path):
-    from arccm.codegen import export_c
+def test_the_arm_closes_the_loop_in_c_with_its_true_torques(arm_metric, tmp_path):
+    """The export computes v, arccm_input gives tau = G(x)⁻¹v and arccm_plant_rk4 steps the
+    arm with B(x) tau: examples/c/main.c on it follows the Python run of the same scenario."""
+    import subprocess
 
-    with pytest.raises(ArccmError, match="depends on the state"):
-        export_c(arm_metric, tmp_path)
+    from arccm.codegen.compiled import compiler, export_c
+
+    from .test_c_estimator import _agree, _build_main, _python_run
+
+    if compiler() is None:
+        pytest.skip("no C compiler here")
+    header, _ = export_c(arm_metric, tmp_path)
+    assert "#define ARCCM_INPUT_MAP 1" in header.read_text()
+    out = subprocess.run([_build_main(tmp_path), "1.0"], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    (tmp_path / "loop.csv").write_text(out.stdout)
+    run = _python_run(arm_metric, None, 1.0)
+    assert np.abs(run.u).max() > 5.0  # real torques: gravity alone needs about 16 N m
+    _agree(tmp_path / "loop.csv", run, 1e-7)

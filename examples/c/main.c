@@ -35,7 +35,8 @@ int main(int argc, char **argv) {
     const long steps = (long)(t_final * ARCCM_SIM_RATE + 0.5);
     double x[ARCCM_N] = ARCCM_SIM_X0, x_next[ARCCM_N], x_d[ARCCM_N];
     double theta[PN] = ARCCM_SIM_THETA_TRUE, z[] = ARCCM_SIM_Z0;
-    double theta_hat[PN], theta_hat_dot[PN], u_d[ARCCM_M], u[ARCCM_M], energy = 0.0;
+    double theta_hat[PN], theta_hat_dot[PN], u_d[ARCCM_M], u[ARCCM_M], tau[ARCCM_M];
+    double energy = 0.0;
     long outside = 0, fallbacks = 0;
     if (!(t_final > 0)) {
         fprintf(stderr, "closed_loop: t_final must be a number > 0\n");
@@ -69,10 +70,12 @@ int main(int argc, char **argv) {
             return 1;
         }
         int status = arccm_control(ctx, x, x_d, u_d, theta_hat, u, &energy);
+        /* the plant's input (u itself unless B depends on x: then u is v = G(x) tau) */
+        status |= arccm_input(x, u, tau);
         printf("%.17g", t);
         row(x, ARCCM_N);
         row(x_d, ARCCM_N);
-        row(u, ARCCM_M);
+        row(tau, ARCCM_M);
         row(theta_hat, ARCCM_P);
         printf(",%.17g,%d\n", energy, status);
         if (status & (ARCCM_NOT_FINITE | ARCCM_BAD_ARGUMENT)) {
@@ -82,7 +85,7 @@ int main(int argc, char **argv) {
         outside += (status & ARCCM_OUTSIDE) != 0;
         fallbacks += (status & ARCCM_FALLBACK) != 0;
         if (k == steps) break;
-        if (arccm_plant_rk4(x, u, theta, h, x_next) != 0) {
+        if (arccm_plant_rk4(x, tau, theta, h, x_next) != 0) {
             fprintf(stderr, "closed_loop: the plant diverged at t = %g s\n", t);
             return 1;
         }

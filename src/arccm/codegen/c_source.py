@@ -115,6 +115,7 @@ def stack_bytes(metric, solver: GeodesicSolver, source_text: str, estimator=None
         + n * (deg + 1)
         + 2 * m  # arccm_control_info
         + 5 * n  # arccm_plant_rk4
+        + (2 * (m * m + m) if spec.input_map is not None else 0)  # plant_rate, arccm_input
         + len(re.findall(r"const double t\d+ = ", source_text))  # the dynamics' temporaries
         + estimator_stack_doubles(estimator, n, metric.p)
     )
@@ -168,6 +169,20 @@ def _disturbance_matrix(spec) -> str:
     return (
         f"#define QD {q}\n/* B_w(x): the disturbances' input matrix */\n"
         "static void disturbance_matrix(const double *x, double *Bw) {\n" + body + "\n}\n"
+    )
+
+
+def _input_map(spec) -> str:
+    """G(x) (m×m, row-major) of a state-dependent B(x) = [0; G(x)]
+    (:mod:`arccm.model.input_map`): the controller's input is v = G(x) u."""
+    if spec.input_map is None:
+        return "#define HAS_INPUT_MAP 0"
+    m = spec.m
+    targets = [f"G[{i * m + j}]" for i in range(m) for j in range(m)]
+    body = _c_body(list(spec.input_map), targets, _state_names(spec))
+    return (
+        "#define HAS_INPUT_MAP 1\n/* G(x): B(x) = [0; G(x)], the input v = G(x) u */\n"
+        "static void input_map(const double *x, double *G) {\n" + body + "\n}\n"
     )
 
 
@@ -296,6 +311,7 @@ def header(
 #define ARCCM_SOURCE_ID {pair} /* the arccm_controller.c of this export */
 #define ARCCM_N {n}
 #define ARCCM_M {m}
+#define ARCCM_INPUT_MAP {int(spec.input_map is not None)} /* 1: B(x) = [0; G(x)], see arccm_input */
 #define ARCCM_P {p}
 #define ARCCM_STACK_BYTES {stack}
 #ifndef ARCCM_POOL
@@ -345,9 +361,17 @@ int arccm_control_info(arccm_ctx *ctx, const double *x, const double *x_d, const
                        const double *theta_hat, double *u, double *energy, double *info,
                        double *nodes);
 
-/* x_next := one RK4 step of length h of the true plant xdot = F_theta(x) + B u with u held
- * (for simulations). x, x_next: n (not NULL); u: m (not NULL); theta: p. Returns 0,
- * ARCCM_NOT_FINITE (x_next not finite) or ARCCM_BAD_ARGUMENT. */
+/* u := G(x)^-1 v, the plant's input for the controller's input v. With ARCCM_INPUT_MAP 1 the
+ * inputs enter as B(x) u = [0; G(x)] u, and arccm_control, arccm_reference and the estimator
+ * work with v = G(x) u (their u and u_d are v: the certificate's input, B = [0; I]): apply
+ * arccm_input(x, v, u) to the robot, with the x the controller was given. With
+ * ARCCM_INPUT_MAP 0, u := v. x: n, v, u: m (none NULL). Returns 0, ARCCM_NOT_FINITE (G(x)
+ * singular or u not finite; u := v) or ARCCM_BAD_ARGUMENT. */
+int arccm_input(const double *x, const double *v, double *u);
+
+/* x_next := one RK4 step of length h of the true plant xdot = F_theta(x) + B(x) u with the
+ * plant's input u held (for simulations). x, x_next: n (not NULL); u: m (not NULL); theta: p.
+ * Returns 0, ARCCM_NOT_FINITE (x_next not finite) or ARCCM_BAD_ARGUMENT. */
 int arccm_plant_rk4(const double *x, const double *u, const double *theta, double h,
                     double *x_next);
 
@@ -457,6 +481,7 @@ def source(metric, controller: str, solver: GeodesicSolver, estimator=None) -> s
         _dynamics(metric.spec),
         _drift(metric.spec),
         _disturbance_matrix(metric.spec),
+        _input_map(metric.spec),
         _f_D(metric.spec),
         _reference(metric.spec),
         estimator_tables(estimator, metric),

@@ -81,12 +81,6 @@ def export_c(
         The header and the source written.
     """
     controller = _check_controller(metric, controller)
-    if metric.spec.input_map is not None:
-        raise ArccmError(
-            "this system's input matrix depends on the state (B(x) = [0; G(x)]); the C export "
-            "does not yet write u = G(x)^-1 v: run the controller from Python (arccm simulate, "
-            "arccm.online.controller.make_controller) and apply dynamics.input_of(x, v)"
-        )
     if not metric.certified:
         raise ArccmError(
             f"the metric is uncertified ({metric.uncertified}); re-run 'arccm synthesize' "

@@ -540,8 +540,56 @@ int arccm_control(arccm_ctx *ctx, const double *x, const double *x_d, const doub
 
 static void plant_rate(const double *x, const double *u, const double *th, double *k) {
     drift(x, th, k);
+#if HAS_INPUT_MAP /* B(x) u = BMAT (G(x) u) */
+    double G[M * M], gu[M];
+    input_map(x, G);
+    for (int j = 0; j < M; j++) {
+        gu[j] = 0.0;
+        for (int l = 0; l < M; l++) gu[j] += G[j * M + l] * u[l];
+    }
+    u = gu;
+#endif
     for (int i = 0; i < N; i++)
         for (int j = 0; j < M; j++) k[i] += BMAT[i * M + j] * u[j];
+}
+
+int arccm_input(const double *x, const double *v, double *u) {
+    if (!x || !v || !u) return ARCCM_BAD_ARGUMENT;
+    for (int j = 0; j < M; j++) u[j] = v[j];
+#if HAS_INPUT_MAP /* solve G(x) u = v: Gaussian elimination with partial pivoting */
+    double G[M * M], r[M];
+    input_map(x, G);
+    for (int j = 0; j < M; j++) r[j] = v[j];
+    for (int c = 0; c < M; c++) {
+        int piv = c;
+        for (int i = c + 1; i < M; i++)
+            if (fabs(G[i * M + c]) > fabs(G[piv * M + c])) piv = i;
+        if (!(fabs(G[piv * M + c]) > 0.0)) return ARCCM_NOT_FINITE;
+        if (piv != c) {
+            for (int l = 0; l < M; l++) {
+                double t = G[c * M + l];
+                G[c * M + l] = G[piv * M + l];
+                G[piv * M + l] = t;
+            }
+            double t = r[c];
+            r[c] = r[piv];
+            r[piv] = t;
+        }
+        for (int i = c + 1; i < M; i++) {
+            double f = G[i * M + c] / G[c * M + c];
+            for (int l = c; l < M; l++) G[i * M + l] -= f * G[c * M + l];
+            r[i] -= f * r[c];
+        }
+    }
+    for (int c = M - 1; c >= 0; c--) {
+        double s = r[c];
+        for (int l = c + 1; l < M; l++) s -= G[c * M + l] * r[l];
+        r[c] = s / G[c * M + c];
+    }
+    for (int j = 0; j < M; j++) if (!isfinite(r[j])) return ARCCM_NOT_FINITE;
+    for (int j = 0; j < M; j++) u[j] = r[j];
+#endif
+    return 0;
 }
 
 int arccm_plant_rk4(const double *x, const double *u, const double *theta, double h,

@@ -92,7 +92,7 @@ def run(name: str, estimator, reference, setup: RunSetup) -> Run:
         """One step of the plant at θ* with the plant's input uu held (B(x) uu: the true
         input matrix when it depends on x)."""
         if setup.disturbance is None:  # time-invariant: t is not read
-            if setup.backend == "compiled" and metric.spec.input_map is None:
+            if setup.backend == "compiled":
                 return ctrl.plant_step(xx, uu, setup.theta_true, h)
             return rk4(
                 lambda _, v: dyn.drift_point(v, setup.theta_true) + dyn.applied(v, uu), tk, xx, h
