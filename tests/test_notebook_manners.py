@@ -121,3 +121,31 @@ def test_to_pandas_without_pandas_names_the_fix(monkeypatch):
     monkeypatch.setitem(sys.modules, "pandas", None)
     with pytest.raises(ImportError, match="pip install pandas"):
         data_frame([{"a": 1}])
+
+
+def test_the_run_options_are_spelled_once(toy_metric):
+    """simulate's keywords, its documented parameters and the RunOptions fields are one list;
+    an unknown keyword names the options; RunOptions is frozen."""
+    import dataclasses
+    import inspect
+
+    import pytest
+
+    import arccm
+    from arccm.simulation import run_options
+
+    from .test_docstrings import documented_parameters
+
+    public = [f.name for f in run_options.public()]
+    keywords = list(inspect.signature(arccm.simulate).parameters)
+    assert keywords == ["metric", *public, "controllers", "x2d0"]
+    assert set(keywords) <= documented_parameters(inspect.getdoc(arccm.simulate))
+    assert "checked" not in keywords  # internal: a campaign's, not a user's
+    with pytest.raises(TypeError, match="unexpected keyword argument 'tfinal'.*t_final"):
+        arccm.simulate(toy_metric, tfinal=1.0)
+    options = arccm.RunOptions(t_final=0.02, rate=100, verbose=False)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        options.t_final = 1.0
+    filled = options.filled(toy_metric.spec)
+    assert options.runs is None and filled.runs == ("adaptive", "frozen")
+    assert filled.window == tuple(toy_metric.spec.simulation.schedule)

@@ -11,6 +11,7 @@ from .model.spec import SystemSpec, load_spec, parse_spec
 from .model.system import System, with_options
 from .online.controller import ArccmController
 from .online.geodesic import GeodesicSolver
+from .simulation.run_options import RunOptions
 from .simulation.simulate import SimulationResult, packaged_metric_path, simulate
 from .synthesis import SynthesisResult, synthesize
 from .version import __version__ as __version__
@@ -19,6 +20,7 @@ __all__ = [
     "ArccmController",
     "ContractionMetric",
     "GeodesicSolver",
+    "RunOptions",
     "SimulationResult",
     "SynthesisResult",
     "System",

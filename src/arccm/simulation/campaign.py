@@ -90,7 +90,7 @@ def sample(spec, settings: Settings, i: int) -> dict:
 
 def run_one(metric, settings: Settings, i: int) -> dict:
     """One run's small record; an exception is recorded with its message, never raised."""
-    from .options import RunOptions
+    from .run_options import RunOptions
     from .simulate import run_with
 
     t0 = time.perf_counter()

@@ -7,7 +7,6 @@ which a campaign calls once before its cluster starts), the metric (:func:`check
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -17,10 +16,10 @@ from ..metric.contraction import ContractionMetric
 from ..metric.verify import spot_check
 from ..online.estimators import check_estimator_options, theta_hat0
 from ..online.geodesic import GeodesicSolver
-from ..online.reference import SpecReference
 from ..registry import CONTROLLERS
 from .disturbances import Signal, disturbance_signal
 from .engine import RunSetup
+from .run_options import RunOptions
 
 MAX_DEGREE, MAX_NODES = 40, 200  # beyond these one geodesic solve takes far longer than a step
 
@@ -141,72 +140,20 @@ def theta_true_of(spec, value) -> np.ndarray:
     return arr
 
 
-@dataclass
-class RunOptions:
-    """The arguments of :func:`arccm.simulate` (see there), filled from the spec by
-    :meth:`fill_from`; an unknown name is a ``TypeError``. ``checked``: the caller has run
-    :func:`check_metric` already (a campaign, once for all its runs)."""
-
-    reference: object = None
-    estimator: object = None
-    theta_true: object = None
-    x0: object = None
-    x_offset: object = None
-    t_final: float | None = None
-    rate: float | None = None
-    reference_initial: dict | None = None
-    degree: int = 6
-    nodes: int | None = None
-    adapt_start: float | None = None
-    adapt_end: float | None = None
-    runs: tuple | None = None
-    progress: object = None
-    geodesic_solver: type = GeodesicSolver
-    check_domain: bool = True
-    estimator_options: dict | None = None
-    noise: float = 0.0
-    seed: int = 0
-    uncertified: bool = False
-    checked: bool = False
-    controller: str | None = None
-    verbose: bool = True
-    backend: str | None = None
-    disturbance: object = None
-    window: tuple[float, float] = field(init=False, default=(0.0, 0.0))
-    given_estimator_options: dict | None = field(init=False, default=None)
-
-    def fill_from(self, spec) -> None:
-        """The spec's ``[simulation]`` and ``[reference]`` where an argument is not given."""
-        sim = spec.simulation
-        if self.x0 is None and self.x_offset is None:
-            self.x0, self.x_offset = sim.x0, sim.x0_offset
-        self.window = (
-            sim.schedule[0] if self.adapt_start is None else self.adapt_start,
-            sim.schedule[1] if self.adapt_end is None else self.adapt_end,
-        )
-        if self.reference is None:
-            self.reference = SpecReference(spec)
-        if self.runs is None:  # without parameters the frozen run is the same run
-            self.runs = ("adaptive", "frozen") if spec.p else ("adaptive",)
-        self.given_estimator_options = self.estimator_options  # what check_run_options sees
-        if self.estimator_options is None:
-            self.estimator_options = sim.estimator_options
-        if self.estimator is None:
-            self.estimator = sim.estimator
-        if self.disturbance is None:
-            self.disturbance = sim.disturbance
-
-
-def prepare(metric: ContractionMetric, o: RunOptions, say) -> tuple[RunSetup, dict]:
-    """The run setup and the settings recorded in ``summary.json`` (every check names the
-    option it concerns)."""
+def prepare(
+    metric: ContractionMetric, o: RunOptions, say, given_estimator_options: dict | None = None
+) -> tuple[RunSetup, dict]:
+    """The run setup and the settings recorded in ``summary.json`` from the options ``o``
+    filled from the spec (:meth:`RunOptions.filled`; every check names the option it
+    concerns; ``given_estimator_options``: those the caller gave, which the spec's have not
+    been checked with)."""
     spec = metric.spec
     t_final, rate, controller = check_run_options(
         metric,
         t_final=o.t_final,
         rate=o.rate,
         estimator=o.estimator,
-        estimator_options=o.given_estimator_options,
+        estimator_options=given_estimator_options,
         noise=o.noise,
         seed=o.seed,
         runs=o.runs,

@@ -8,6 +8,7 @@ the reference from the current model θ̂(t)); the result is :mod:`.results`, wr
 
 from __future__ import annotations
 
+import inspect
 from importlib import resources
 from pathlib import Path
 
@@ -18,105 +19,29 @@ from ..deprecation import deprecated
 from ..errors import expect
 from ..metric.contraction import ContractionMetric
 from ..online.estimators import RunContext, check_rate, make_estimator
-from ..online.geodesic import GeodesicSolver
 from ..progress import lines
-from . import engine
-from .options import RunOptions, prepare
+from . import engine, run_options
+from .options import prepare
 from .results import ATOL, RTOL, Run, SimulationResult
+from .run_options import RunOptions
 
 __all__ = ["ATOL", "RTOL", "Run", "SimulationResult", "packaged_metric_path", "simulate"]
 PACKAGED_METRIC = "gessow_lopez_metric.json"
 
 
-def simulate(
-    metric: ContractionMetric,
-    *,
-    reference=None,
-    estimator=None,
-    theta_true=None,
-    x0=None,
-    x_offset=None,
-    t_final: float | None = None,
-    rate: float | None = None,
-    reference_initial: dict | None = None,
-    degree: int = 6,
-    nodes: int | None = None,
-    adapt_start: float | None = None,
-    adapt_end: float | None = None,
-    runs=None,
-    progress=None,
-    geodesic_solver=GeodesicSolver,
-    check_domain: bool = True,
-    estimator_options: dict | None = None,
-    noise: float = 0.0,
-    seed: int = 0,
-    uncertified: bool = False,
-    controller: str | None = None,
-    verbose: bool = True,
-    backend: str | None = None,
-    disturbance=None,
-    controllers=None,
-    x2d0: float | None = None,
-) -> SimulationResult:
+def simulate(metric: ContractionMetric, **options) -> SimulationResult:
     """Simulate the adaptive controller and the frozen baseline on the spec's scenario.
+
+    The keywords are the fields of :class:`~arccm.simulation.run_options.RunOptions` (this
+    signature and the list below are made from them); an unknown one is a ``TypeError``.
 
     Parameters
     ----------
     metric : ContractionMetric
-    reference : Reference, optional
-        x_d, u_d for the current model (:class:`arccm.online.reference.Reference`); default the
-        spec's ``[reference]``.
-    estimator : str or Estimator, optional
-        θ̂(t) of the adaptive run: "schedule" (from the midpoint of Θ, linear to θ* on the
-        ``schedule`` window), "frozen", "gradient" (:class:`arccm.online.estimators.Gradient`), or any
-        object of the :class:`arccm.online.estimators.Estimator` protocol; default ``[simulation]
-        estimator``.
-    estimator_options : dict, optional
-        For "gradient": ``gain``, ``tau``, ``rate`` (default ``[simulation.estimator_options]``).
-    noise, seed : float, int
-        Measurement noise uniform in [−noise, noise] per state on the x the controller and the
-        estimator see, seeded by ``seed``.
-    theta_true : dict or sequence, optional
-        θ* of the plant (default ``[simulation] theta_true``).
-    x0, x_offset : sequence, optional
-        Initial state, or x_d(0) + offset (default ``[simulation] x0`` / ``x0_offset``).
-    t_final, rate : float, optional
-        Seconds simulated and control rate in Hz (RK4 with zero-order hold on u).
-    reference_initial : dict, optional
-        x_d(0) of integrated reference states by name.
-    degree, nodes : int
-        Chebyshev degree of the geodesic and its quadrature nodes (default degree + 2).
-    adapt_start, adapt_end : float, optional
-        Override the schedule's window.
-    runs : tuple of str, optional
-        The runs: ``"adaptive"`` (the estimator's θ̂) and/or ``"frozen"`` (θ̂ at the midpoint);
-        default both, and ``("adaptive",)`` alone for a metric without parameters (a plain
-        CCM, where the two would be the same run). ``controller`` is the feedback law each
-        run uses.
-    progress : callable, optional
-        Receives the progress lines (default: the ``arccm`` logger and a progress bar).
-    geodesic_solver : type
-        The geodesic solver class (default :class:`arccm.GeodesicSolver`).
-    check_domain : bool
-        False lets x(0) lie outside X (a warning instead of an error).
-    uncertified : bool
-        Run a metric whose file fails its digest or whose spot check fails (refused
-        otherwise); the summary says so.
-    controller : str, optional
-        The feedback law (:mod:`arccm.online.controller`): "geodesic" (u = u_d + ∫K γ_s ds) or
-        "min-norm" (the pointwise min-norm feedback); default ``[simulation] controller``.
-    verbose : bool
-        Progress bars and INFO lines; False: silent (warnings still reach the logger).
-    backend : {"compiled", "python"}, optional
-        The controller's implementation: the generated C code (:mod:`arccm.codegen`, compiled
-        once per metric and cached) or the Python one; default compiled where a C compiler
-        exists. ``summary.json`` records which ran.
-    disturbance : dict or str, optional
-        w(t) on the plant: ``{name: "expression in t"}``, or "zero", "sine" (w̄ᵢ sin(t)) or
-        "random" (a value uniform in the box, held 0.5 s, from ``seed``); default
-        ``[simulation] disturbance`` (else zero). Needs declared ``[disturbances]``.
+        The metric (from :func:`arccm.load_metric` or ``arccm.synthesize(...).metric``).
+    {options}
     controllers, x2d0 : optional
-        Deprecated spellings of ``runs`` and of ``reference_initial={"x2": x2d0}``: each
+        Deprecated spellings of ``runs`` and of ``reference_initial={{"x2": x2d0}}``: each
         warns once.
 
     Returns
@@ -130,24 +55,43 @@ def simulate(
         "arccm.simulate",
         "synthesise the spec first (arccm.synthesize) or load a metric file (arccm.load_metric)",
     )
-    o = RunOptions(
-        **{k: v for k, v in locals().items() if k not in ("metric", "controllers", "x2d0")}
-    )
+    controllers, x2d0 = options.pop("controllers", None), options.pop("x2d0", None)
     if controllers is not None:
         deprecated("simulate(controllers=...)", "simulate(runs=...)")
-        o.runs = tuple(controllers) if runs is None else runs
+        options.setdefault("runs", tuple(controllers))
     if x2d0 is not None:
         deprecated("simulate(x2d0=...)", "simulate(reference_initial={'x2': ...})")
-        o.reference_initial = {**(reference_initial or {}), "x2": x2d0}
-    return run_with(metric, o)
+        options["reference_initial"] = {**(options.get("reference_initial") or {}), "x2": x2d0}
+    names = {f.name for f in run_options.public()}
+    for name in options:
+        if name not in names:
+            raise TypeError(
+                f"simulate() got an unexpected keyword argument {name!r}; its options are "
+                f"{', '.join(sorted(names))}"
+            )
+    return run_with(metric, RunOptions(**options))
 
 
-def run_with(metric: ContractionMetric, o: RunOptions) -> SimulationResult:
-    """:func:`simulate` with its options as one :class:`RunOptions` (a campaign's runs come
-    here, with ``o.checked`` once the metric is checked for all of them)."""
-    say = lines(o.progress, o.verbose)
-    o.fill_from(metric.spec)
-    setup, settings = prepare(metric, o, say)
+_KEYWORD = inspect.Parameter.KEYWORD_ONLY
+simulate.__signature__ = run_options.signature(
+    [inspect.Parameter("metric", inspect.Parameter.POSITIONAL_OR_KEYWORD, annotation=ContractionMetric)],
+    [inspect.Parameter("controllers", _KEYWORD, default=None), inspect.Parameter("x2d0", _KEYWORD, default=None)],
+    SimulationResult,
+)  # fmt: skip
+simulate.__doc__ = (
+    simulate.__doc__.replace("{{", "{")
+    .replace("}}", "}")
+    .replace("    {options}", run_options.parameters_doc("    "))
+)
+
+
+def run_with(metric: ContractionMetric, options: RunOptions) -> SimulationResult:
+    """:func:`simulate` with its options as one :class:`RunOptions` (the CLI's and a
+    campaign's runs come here, a campaign's with ``checked`` once the metric is checked for
+    all of them)."""
+    say = lines(options.progress, options.verbose)
+    o = options.filled(metric.spec)
+    setup, settings = prepare(metric, o, say, options.estimator_options)
     figures = f", mu = {metric.mu:g}, gamma = {metric.gamma:.4g}" if metric.p else ""
     say(
         f"arccm simulate: lam = {metric.lam:g}{figures} "
