@@ -100,8 +100,9 @@ def test_non_polynomial_unmatched_term(tmp_path):
 
 
 def test_state_dependent_input_matrix(tmp_path):
+    """B(x) = [0; G(x)] is taken only where G is proven invertible: G = x1 vanishes in X."""
     msg = _bad(tmp_path, GOOD.replace('x2 = "u"', 'x2 = "x1*u"'))
-    assert "state-dependent factor x1" in msg
+    assert "not proven invertible on X (det G = x1 may vanish there)" in msg
 
 
 def test_unknown_function_and_option_and_bad_toml(tmp_path):
