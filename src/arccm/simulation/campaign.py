@@ -45,6 +45,7 @@ from .campaign_folder import (
     rewrite,
 )
 from .outputs import write_csv
+from .run_options import RunOptions
 
 RETRIES = 3  # attempts of a run the infrastructure failed before it is recorded as lost
 
@@ -90,7 +91,6 @@ def sample(spec, settings: Settings, i: int) -> dict:
 
 def run_one(metric, settings: Settings, i: int) -> dict:
     """One run's small record; an exception is recorded with its message, never raised."""
-    from .run_options import RunOptions
     from .simulate import run_with
 
     t0 = time.perf_counter()
