@@ -189,20 +189,20 @@ def parameters_doc(indent: str, internal: bool = False) -> str:
     lines = []
     for f in fields(RunOptions) if internal else public():
         lines.append(f"{indent}{f.name} : {f.metadata['kind']}")
+        inner = indent + "    "
         lines += textwrap.wrap(
-            f.metadata["help"], 92 - len(indent), initial_indent=indent + "    ",
-            subsequent_indent=indent + "    ",
-        )  # fmt: skip
+            f.metadata["help"], 96, initial_indent=inner, subsequent_indent=inner
+        )
     return "\n".join(lines)
 
 
 def signature(first: list[inspect.Parameter], extra: list[inspect.Parameter], returns):
     """A signature of the parameters ``first``, every public field as a keyword-only
     parameter with its default, then ``extra``."""
+    keyword = inspect.Parameter.KEYWORD_ONLY
     options = [
-        inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=f.default, annotation=f.type)
-        for f in public()
-    ]  # fmt: skip
+        inspect.Parameter(f.name, keyword, default=f.default, annotation=f.type) for f in public()
+    ]
     return inspect.Signature(first + options + extra, return_annotation=returns)
 
 

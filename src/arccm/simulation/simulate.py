@@ -41,7 +41,7 @@ def simulate(metric: ContractionMetric, **options) -> SimulationResult:
         The metric (from :func:`arccm.load_metric` or ``arccm.synthesize(...).metric``).
     {options}
     controllers, x2d0 : optional
-        Deprecated spellings of ``runs`` and of ``reference_initial={{"x2": x2d0}}``: each
+        Deprecated spellings of ``runs`` and of ``reference_initial={"x2": x2d0}``: each
         warns once.
 
     Returns
@@ -74,21 +74,16 @@ def simulate(metric: ContractionMetric, **options) -> SimulationResult:
 
 _KEYWORD = inspect.Parameter.KEYWORD_ONLY
 simulate.__signature__ = run_options.signature(
-    [inspect.Parameter("metric", inspect.Parameter.POSITIONAL_OR_KEYWORD, annotation=ContractionMetric)],
-    [inspect.Parameter("controllers", _KEYWORD, default=None), inspect.Parameter("x2d0", _KEYWORD, default=None)],
+    [inspect.Parameter("metric", inspect.Parameter.POSITIONAL_OR_KEYWORD)],
+    [inspect.Parameter(old, _KEYWORD, default=None) for old in ("controllers", "x2d0")],
     SimulationResult,
-)  # fmt: skip
-simulate.__doc__ = (
-    simulate.__doc__.replace("{{", "{")
-    .replace("}}", "}")
-    .replace("    {options}", run_options.parameters_doc("    "))
 )
+simulate.__doc__ = simulate.__doc__.replace("    {options}", run_options.parameters_doc("    "))
 
 
 def run_with(metric: ContractionMetric, options: RunOptions) -> SimulationResult:
-    """:func:`simulate` with its options as one :class:`RunOptions` (the CLI's and a
-    campaign's runs come here, a campaign's with ``checked`` once the metric is checked for
-    all of them)."""
+    """:func:`simulate` with its options as one :class:`RunOptions` (a campaign's runs come
+    here, with ``checked`` once the metric is checked for all of them)."""
     say = lines(options.progress, options.verbose)
     o = options.filled(metric.spec)
     setup, settings = prepare(metric, o, say, options.estimator_options)
