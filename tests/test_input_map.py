@@ -139,3 +139,22 @@ def test_the_arm_closes_the_loop_in_c_with_its_true_torques(arm_metric, tmp_path
     run = _python_run(arm_metric, None, 1.0)
     assert np.abs(run.u).max() > 5.0  # real torques: gravity alone needs about 16 N m
     _agree(tmp_path / "loop.csv", run, 1e-7)
+
+
+def test_verify_checks_c2_for_the_true_b_of_x_and_can_fail(arm_metric):
+    """verify's "C2 B(x)" row holds on the synthesised metric and fails on one whose W_UU
+    depends on an actuated state (dq1): its ∂_{b_j} W_UU ≠ 0 along the true b_j(x)."""
+    from arccm.metric.contraction import ContractionMetric
+
+    m = arm_metric
+    good = {c.name: c for c in arccm.verify(m, samples=500).conditions}
+    assert good["C2 B(x)"].claimed and good["C2 B(x)"].violations == 0
+    bump = np.zeros((1, 4, 4))
+    bump[0, 0, 0] = 0.05 * m.w_lo
+    exps = np.vstack([m.exps, [[0, 0, 1, 0]]])  # + 0.05 w_lo · dq1 in W's (q1, q1) entry
+    bad_metric = ContractionMetric(
+        m.spec, exps, np.concatenate([m.coefficients, bump]), m.lam, m.mu, m.gamma,
+        m.w_lo, m.w_hi, mode=m.mode, matched_damping=m.matched_damping,
+    )  # fmt: skip
+    bad = {c.name: c for c in arccm.verify(bad_metric, samples=500).conditions}
+    assert bad["C2 B(x)"].violations > 0 and bad["C2 B(x)"].max_eig > 1e-4

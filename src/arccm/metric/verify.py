@@ -9,6 +9,8 @@ sech², …), with the Jacobian by complex-step differentiation rather than symp
     C2    ∂_{b_j} W = 0 along every column b_j of B (value: the largest row sum of |∂_{b_j} W|
           over 1 + max |W_ij|); with weak C2, of the unactuated block W_UU only, and C1 is
           its B⊥ form: the UU block of −∂_F W + He(A W) + 2λW (no Y)
+    C2 B(x)  with B(x) = [0; G(x)]: B⊥ᵀ(∂_{b_j}W − ∂b_j/∂x W − W ∂b_j/∂xᵀ)B⊥ = 0 along the
+          true columns b_j(x), ∂b_j/∂x by central differences (Manchester & Slotine's C2)
     C3    −μW ⪯ ∂W/∂θᵢ ⪯ μW  (metric parameters)
     bounds  w_lo I ⪯ W ⪯ w_hi I
     gains   λ_max(R W⁻¹ Rᵀ) ≤ g for every certified tube gain of the file, R = C W + D_z Y
@@ -38,7 +40,26 @@ from ..limits import check as check_limit
 from .contraction import ContractionMetric
 from .report import TOL, Condition, VerificationReport
 
-NAMES = ("C1", "C1-R", "C2", "C3", "bounds", "gains")
+NAMES = ("C1", "C1-R", "C2", "C2 B(x)", "C3", "bounds", "gains")
+
+
+def _c2_true_b(metric, x, W, dW, U, h: float = 1e-6) -> np.ndarray:
+    """C2 for the true B(x) = [0; G(x)] in Manchester & Slotine's form,
+    B⊥ᵀ(∂_{b_j}W − ∂b_j/∂x W − W ∂b_j/∂xᵀ)B⊥ = 0 with B⊥ the unactuated coordinates: per
+    point, the largest row sum of |·| over the inputs j, ∂b_j/∂x by central differences."""
+    dyn, n = metric.dynamics, metric.n
+    Bx = dyn.input_matrix(x)
+    J = np.stack(
+        [(dyn.input_matrix(x + h * e) - dyn.input_matrix(x - h * e)) / (2 * h) for e in np.eye(n)],
+        axis=-1,
+    )  # (N, n, m, n): ∂b_j/∂x_k
+    worst = np.zeros(x.shape[0])
+    for j in range(metric.m):
+        Jj = J[:, :, j, :]
+        JW = Jj @ W
+        K = np.einsum("nk,nkij->nij", Bx[:, :, j], dW) - JW - np.swapaxes(JW, 1, 2)
+        worst = np.maximum(worst, np.abs(K[:, U][:, :, U]).sum(axis=-1).max(axis=-1))
+    return worst
 
 
 def sample_box(rng, box: list[tuple[float, float]], N: int) -> np.ndarray:
@@ -130,6 +151,8 @@ class _Checker:
         scale = 1.0 + np.abs(W).max(axis=(1, 2))
         c2 = np.abs(dBW).sum(axis=-1).max(axis=(1, 2)) if metric.m else np.zeros(N)
         self._record("C2", c2 / scale)
+        if metric.spec.input_map is not None:
+            self._record("C2 B(x)", _c2_true_b(metric, x, W, dW, U) / scale)
         D = np.concatenate([dyn.D(x), dyn.Bw(x)], axis=2)  # the channel (θ̃, w)
         DDt = metric.beta * D @ np.swapaxes(D, 1, 2)
         common = 2 * metric.lam * W + DDt
@@ -317,7 +340,9 @@ def verify(
 
     rigorous = metric.mode == "rigorous"
 
-    names = [k for k in NAMES if (k != "C3" or check.metric_idx) and (k != "gains" or check.gains)]
+    skip = {"C3": not check.metric_idx, "gains": not check.gains}
+    skip["C2 B(x)"] = metric.spec.input_map is None
+    names = [k for k in NAMES if not skip.get(k)]
 
     def rows(checker, on_grid, suffix=""):
         (rw, rb), (cw, cb) = random_pass(checker, on_grid), structured_pass(checker, on_grid)

@@ -40,6 +40,7 @@ class Dynamics:
         self.B = np.array(spec.B, dtype=float)
         G = spec.input_map
         self._G = None if G is None else sympy.lambdify(list(x), G.tolist(), modules="numpy")
+        self._G_batch = None if G is None else _lambdify_matrix(G, list(x))
         F0 = spec.drift(th)
         self._D = _lambdify_matrix(spec.D, list(x)) if spec.p else None
         args = list(x) + list(th)
@@ -108,6 +109,13 @@ class Dynamics:
         if self._G is None:
             return np.asarray(v, dtype=float)
         return np.linalg.solve(np.array(self._G(*x), dtype=float), v)
+
+    def input_matrix(self, x) -> np.ndarray:
+        """The true input matrix B(x) at points (N, n): (N, n, m); B itself when constant."""
+        x = self._batch(x, self.n)
+        if self._G_batch is None:
+            return np.broadcast_to(self.B, (x.shape[0], self.n, self.m))
+        return self.B[None] @ self._G_batch(x)
 
     def applied(self, x, u) -> np.ndarray:
         """B(x) u at one point (n,): the plant's input term, with the true B(x) = [0; G(x)]."""
