@@ -1,5 +1,6 @@
 """The contract between offline and online: the coefficient file (:mod:`.file_format`), the
-metric it defines (:mod:`.contraction`), the condition C1 written once (:mod:`.conditions`), and
+metric it defines (:mod:`.contraction`) and its Y law (:mod:`.feedback`), the condition C1
+written once (:mod:`.conditions`), and
 the independent check of the conditions (:mod:`.verify`) and what it reports (:mod:`.report`)."""
 
 from .contraction import ContractionMetric, FrozenMetric, load_metric

@@ -1,14 +1,12 @@
-"""The metric a coefficient file describes (the file itself: :mod:`.file_format`).
+"""The metric a coefficient file describes (the file itself: :mod:`.file_format`; the Y law:
+:mod:`.feedback`).
 
 ``ContractionMetric`` evaluates the dual metric W_θ(x) (a polynomial in the unactuated
-states and the metric parameters), its derivatives, M = W⁻¹ and the controller matrix
-
-    Y_θ(x) = −B_R⁻¹ Z_θ(x),   Z = rows R of  −∂_{F_θ(x,0)}W + He(A_θ W) + 2λW + (1/γ) D Dᵀ,
-
-with the (R, R) block halved and (c/2)I added, R the actuated rows (docs/math.md, "cancel every
-term of C1 in the matched rows"); when B acts on more than m rows, in the coordinates
-z = T x of :mod:`arccm.model.coordinates`. With this Y, C1 becomes diag(Q_UU, −cI), so C1 holds
-iff its unmatched block does, which is what the synthesis certifies.
+states and the metric parameters), its derivatives, M = W⁻¹, C1's terms
+−∂_{F_θ(x,0)}W + He(A_θ W) + 2λW + (1/γ) D Dᵀ and the controller matrix Y_θ(x) its
+:class:`~arccm.metric.feedback.Feedback` makes of them. With the matched cancellation, C1
+becomes diag(Q_UU, −cI), so C1 holds iff its unmatched block does, which is what the synthesis
+certifies.
 """
 
 from __future__ import annotations
@@ -20,13 +18,14 @@ import numpy as np
 import scipy.sparse
 
 from ..display import html_table
-from ..errors import ArccmError, Diverged
+from ..errors import Diverged
 from ..files import write_json_atomic
 from ..model.dynamics import Dynamics
 from ..model.spec import SystemSpec
 from ..sos.poly import monomial_values
 from . import file_format
 from .conditions import c1_terms
+from .feedback import Feedback
 
 
 class ContractionMetric:
@@ -82,11 +81,6 @@ class ContractionMetric:
         self.w_lo, self.w_hi = float(w_lo), float(w_hi)
         self.mode = mode
         self.matched_damping = float(matched_damping)
-        self.Y_terms = (
-            None
-            if feedback is None
-            else (np.asarray(feedback[0], dtype=np.int64), np.asarray(feedback[1], dtype=float))
-        )
         self.record = dict(record or {})
         n = spec.n
         self.n, self.m, self.p = n, spec.m, spec.p
@@ -115,10 +109,13 @@ class ContractionMetric:
         self.uncertified: str | None = None
         #: the sha256 the file it was loaded from records (None: not loaded, or uncertified)
         self.file_digest: str | None = None
-        self._B_R_inv = np.linalg.inv(self.dynamics.B[self.actuated, :])
-        coords = spec.coordinates
-        self._T = None if coords is None else coords.T
-        self._T_inv_T = None if coords is None else coords.T_inv.T
+        #: the Y law (:mod:`arccm.metric.feedback`): the file's polynomial or the cancellation
+        self.feedback = Feedback(
+            self.dynamics.B, self.actuated, self.matched_damping, feedback, spec.coordinates,
+            self.c2,
+        )  # fmt: skip
+        #: the polynomial Y's (exponents, coefficients), or None for the matched cancellation
+        self.Y_terms = self.feedback.terms
         # derivative polynomials ∂W/∂v for every variable v = (x, θ)
         self._dexps, self._dcoef = [], []
         for v in range(n + self.p):
@@ -353,10 +350,9 @@ class ContractionMetric:
         """
         single = np.asarray(x, dtype=float).ndim == 1
         if self.Y_terms is not None:
-            pts, _ = self._points(x, theta)
-            Y = np.einsum("nt,tij->nij", monomial_values(pts, self.Y_terms[0]), self.Y_terms[1])
+            Y = self.feedback.polynomial(self._points(x, theta)[0])
         else:
-            Y = self.y_from_terms(self.c1_terms(x, theta, W, dW))
+            Y = self.feedback.cancelling(self.c1_terms(x, theta, W, dW))
         return Y[0] if single else Y
 
     def y_from_terms(self, Q):
@@ -368,20 +364,7 @@ class ContractionMetric:
         Q : ndarray, shape (N, n, n)
             :meth:`c1_terms` at N points.
         """
-        if self.c2 == "weak":
-            raise ArccmError(
-                "this metric has C2 in its weak form: it defines no Y (no geodesic feedback); "
-                "use the min-norm controller"
-            )
-        R, T = self.actuated, self._T
-        if T is not None:  # in z = T x: Q_z = T Q Tᵀ, and Y_x = Y_z T⁻ᵀ (arccm.model.coordinates)
-            Q = T @ Q @ T.T
-        Z = Q[:, R, :].copy()
-        Z[:, :, R] *= 0.5
-        idx = np.arange(len(R))
-        Z[:, idx, np.array(R, dtype=int)] += 0.5 * self.matched_damping  # R = []: no inputs
-        Y = -np.einsum("jr,nrk->njk", self._B_R_inv, Z)
-        return Y if T is None else Y @ self._T_inv_T
+        return self.feedback.cancelling(Q)
 
     # ---- file (arccm.metric.file_format) -----------------------------------------------
     def to_dict(self) -> dict:
