@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -153,7 +154,7 @@ def run(spec_text: str, src: Path, timeout: float) -> dict:
         row = {"seconds": wall, "peak_gb": int(rss[-1].split("=")[1]) / 2**20 if rss else None}
         if not out.exists():
             said = [ln for ln in res.stderr.splitlines() if ln.startswith("arccm:")]
-            row["status"] = said[-1][:100] if said else "failed"  # arccm's own message
+            row["status"] = _refusal(said[-1]) if said else "failed"
             return row
         data = json.loads(out.read_text())
         row["status"] = "ok" if data["verification"]["ok"] else "verify failed"
@@ -318,6 +319,12 @@ def estimate(spec_text: str, src: Path, timeout: float) -> dict:
         return {"largest_block": None, "estimate_gb": None, "formulate_s": f"> {timeout:g}"}
     except (IndexError, json.JSONDecodeError):
         return {"largest_block": None, "estimate_gb": None, "formulate_s": None}
+
+
+def _refusal(message: str) -> str:
+    """arccm's own message, or "refused: X GB" for the memory guard's refusal."""
+    guard = re.search(r"the SOS program needs about ([\d.]+) GB", message)
+    return f"refused: {guard.group(1)} GB" if guard else message[:100]
 
 
 def _states_line(r) -> str:

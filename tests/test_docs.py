@@ -268,3 +268,20 @@ def test_the_cli_page_s_command_blocks_run_as_printed(tmp_path):
         assert res.returncode == 0, (words, res.stderr[-2000:])
     assert (tmp_path / "examples" / "c" / "closed_loop.csv").exists()
     assert (tmp_path / "camp").is_dir() and (tmp_path / "sweep").is_dir()
+
+
+def test_the_states_table_names_a_memory_refusal_by_its_estimate():
+    """bench_scaling's family table: the guard's refusal is "refused: X GB", any other
+    message of arccm is kept as it is (cut at 100 characters)."""
+    spec = importlib.util.spec_from_file_location("bs", ROOT / "benchmarks" / "bench_scaling.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    guard = (
+        "arccm: spec.toml: the SOS program needs about 106.9 GB (96 PSD blocks, the largest "
+        "168x168) but 23.0 GB are available; lower the degrees"
+    )
+    assert bench._refusal(guard) == "refused: 106.9 GB"
+    assert bench._refusal("arccm: spec.toml: [dynamics] x2 uses 'b'") == (
+        "arccm: spec.toml: [dynamics] x2 uses 'b'"
+    )
+    assert len(bench._refusal("arccm: " + "x" * 300)) == 100
