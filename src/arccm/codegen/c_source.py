@@ -102,7 +102,7 @@ def stack_bytes(metric, solver: GeodesicSolver, source_text: str, estimator=None
     nt, deg = n * (n + 1) // 2, solver.N
     doubles = (
         2 * (used * (maxdeg + 1) + nt)  # eval_W, arccm_W
-        + n * (n + 1)  # solve_n
+        + n * (n + 1)  # solve_k
         + n  # evaluate
         + 7 * n
         + 2 * n * n

@@ -134,25 +134,25 @@ static void eval_W(const double *C, const double *x, double *W, double *dW, doub
 }
 
 /* solve S y = b for symmetric S (n x n) by Gaussian elimination with partial pivoting */
-static int solve_n(const double *S, const double *b, double *y) {
-    double a[N][N + 1];
-    for (int i = 0; i < N; i++) {
-        for (int j = 0; j < N; j++) a[i][j] = S[i * N + j];
-        a[i][N] = b[i];
+static int solve_k(int k, const double *S, const double *b, double *y) {
+    double a[N][N + 1]; /* k <= N: the metric's W (k = N) or the input map's G (k = M) */
+    for (int i = 0; i < k; i++) {
+        for (int j = 0; j < k; j++) a[i][j] = S[i * k + j];
+        a[i][k] = b[i];
     }
-    for (int c = 0; c < N; c++) {
+    for (int c = 0; c < k; c++) {
         int piv = c;
-        for (int r = c + 1; r < N; r++) if (fabs(a[r][c]) > fabs(a[piv][c])) piv = r;
+        for (int r = c + 1; r < k; r++) if (fabs(a[r][c]) > fabs(a[piv][c])) piv = r;
         if (a[piv][c] == 0.0 || !isfinite(a[piv][c])) return 1;
-        if (piv != c) for (int j = 0; j <= N; j++) { double t = a[c][j]; a[c][j] = a[piv][j]; a[piv][j] = t; }
-        for (int r = c + 1; r < N; r++) {
+        if (piv != c) for (int j = 0; j <= k; j++) { double t = a[c][j]; a[c][j] = a[piv][j]; a[piv][j] = t; }
+        for (int r = c + 1; r < k; r++) {
             double f = a[r][c] / a[c][c];
-            for (int j = c; j <= N; j++) a[r][j] -= f * a[c][j];
+            for (int j = c; j <= k; j++) a[r][j] -= f * a[c][j];
         }
     }
-    for (int i = N - 1; i >= 0; i--) {
-        double s = a[i][N];
-        for (int j = i + 1; j < N; j++) s -= a[i][j] * y[j];
+    for (int i = k - 1; i >= 0; i--) {
+        double s = a[i][k];
+        for (int j = i + 1; j < k; j++) s -= a[i][j] * y[j];
         y[i] = s / a[i][i];
     }
     return 0;
@@ -177,7 +177,7 @@ static int evaluate(const double *C, double *dWu, const double *cl, const double
             nd->vel[q][i] = sv;
         }
         eval_W(C, nd->pts[q], nd->W[q], nd->dW[q], dWu);
-        if (solve_n(nd->W[q], nd->vel[q], nd->m[q])) return 1;
+        if (solve_k(N, nd->W[q], nd->vel[q], nd->m[q])) return 1;
         double sp = 0.0;
         for (int i = 0; i < N; i++) sp += nd->vel[q][i] * nd->m[q][i];
         nd->speed[q] = sp;
@@ -337,9 +337,9 @@ static int first_variation(const double *C, const double *coef, const double *x,
         }
     }
     eval_W(C, x_d, W, NULL, NULL);
-    if (solve_n(W, v0, m0)) return 1;
+    if (solve_k(N, W, v0, m0)) return 1;
     eval_W(C, x, W, NULL, NULL);
-    if (solve_n(W, v1, m1)) return 1;
+    if (solve_k(N, W, v1, m1)) return 1;
     dynamics(x, th, F, A, D);
     for (int i = 0; i < N; i++) {
         f1[i] = F[i];
@@ -556,36 +556,10 @@ static void plant_rate(const double *x, const double *u, const double *th, doubl
 int arccm_input(const double *x, const double *v, double *u) {
     if (!x || !v || !u) return ARCCM_BAD_ARGUMENT;
     for (int j = 0; j < M; j++) u[j] = v[j];
-#if HAS_INPUT_MAP /* solve G(x) u = v: Gaussian elimination with partial pivoting */
+#if HAS_INPUT_MAP /* solve G(x) u = v */
     double G[M * M], r[M];
     input_map(x, G);
-    for (int j = 0; j < M; j++) r[j] = v[j];
-    for (int c = 0; c < M; c++) {
-        int piv = c;
-        for (int i = c + 1; i < M; i++)
-            if (fabs(G[i * M + c]) > fabs(G[piv * M + c])) piv = i;
-        if (!(fabs(G[piv * M + c]) > 0.0)) return ARCCM_NOT_FINITE;
-        if (piv != c) {
-            for (int l = 0; l < M; l++) {
-                double t = G[c * M + l];
-                G[c * M + l] = G[piv * M + l];
-                G[piv * M + l] = t;
-            }
-            double t = r[c];
-            r[c] = r[piv];
-            r[piv] = t;
-        }
-        for (int i = c + 1; i < M; i++) {
-            double f = G[i * M + c] / G[c * M + c];
-            for (int l = c; l < M; l++) G[i * M + l] -= f * G[c * M + l];
-            r[i] -= f * r[c];
-        }
-    }
-    for (int c = M - 1; c >= 0; c--) {
-        double s = r[c];
-        for (int l = c + 1; l < M; l++) s -= G[c * M + l] * r[l];
-        r[c] = s / G[c * M + c];
-    }
+    if (solve_k(M, G, v, r)) return ARCCM_NOT_FINITE;
     for (int j = 0; j < M; j++) if (!isfinite(r[j])) return ARCCM_NOT_FINITE;
     for (int j = 0; j < M; j++) u[j] = r[j];
 #endif

@@ -1,7 +1,7 @@
 """The options of a simulation, spelled once (:class:`RunOptions`): each field's name, default,
 type and help. :func:`arccm.simulate` takes them as keywords — its signature and the
 Parameters of its docstring are made from these fields (:func:`signature`,
-:func:`parameters_doc`) — and the CLI and a campaign build a RunOptions and run it
+:func:`parameters_doc`) — and a campaign builds one per run and runs it
 (:func:`arccm.simulation.simulate.run_with`)."""
 
 from __future__ import annotations
@@ -160,7 +160,6 @@ class RunOptions:
         defaults = {
             "adapt_start": sim.schedule[0],
             "adapt_end": sim.schedule[1],
-            "reference": SpecReference(spec) if self.reference is None else None,
             # without parameters the frozen run is the same run
             "runs": ("adaptive", "frozen") if spec.p else ("adaptive",),
             "estimator_options": sim.estimator_options,
@@ -170,6 +169,8 @@ class RunOptions:
         for name, value in defaults.items():
             if given[name] is None:
                 given[name] = value
+        if self.reference is None:
+            given["reference"] = SpecReference(spec)
         return replace(self, **given)
 
     @property
