@@ -32,7 +32,9 @@ STRUCTURE = [
         'state = "expression"',
         "xdot_i for every state: f(x) + D(x) theta + B u (+ B_w(x) w), affine in theta, u "
         "and w, with B constant or of the form [0; G(x)] (the inputs enter m rows through a "
-        'square G(x) proven invertible on X: docs/math.md, "State-dependent B"); '
+        'square G(x) proven invertible on X: docs/math.md, "State-dependent B"), or B(x) on '
+        "more rows, rewritten in coordinates where it has that form (the cart-pole: "
+        'docs/math.md, "B(x) on more rows than inputs"); '
         f"the functions {', '.join(sorted(FUNCTIONS))} and the constant pi are allowed "
         "(non-polynomial terms get surrogates with certified remainder bounds)",
     ),
@@ -56,6 +58,12 @@ STRUCTURE = [
         "x_d(t): prescribed (an expression in t and the parameter names, which stand for "
         "theta_hat) or integrated from x_d(0); an input by name is given, the others are "
         "solved from the prescribed actuated rows",
+    ),
+    (
+        "[coordinates]",
+        "states, z, x",
+        "written by arccm, not by hand: the record of a spec rewritten in z = z(x) (B(x) on "
+        "more rows than inputs): the original states, z(x) and x(z), checked to be inverse",
     ),
 ]
 

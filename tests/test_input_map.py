@@ -90,15 +90,17 @@ def test_the_arm_tracks_its_reach_with_the_true_torques(arm_metric):
 
 
 def test_what_b_of_x_cannot_be_is_refused_by_name():
-    cartpole_like = {
+    driven = {  # B_P / B_R = cos(x2) depends on x2, which the input drives
         "name": "c",
         "states": ["x1", "x2", "x3"],
         "inputs": ["u"],
-        "dynamics": {"x1": "-x1 + x2", "x2": "u", "x3": "-x3 + cos(x1)*u"},
+        "dynamics": {"x1": "-x1 + x2", "x2": "u", "x3": "-x3 + cos(x2)*u"},
         "domain": {s: [-1.0, 1.0] for s in ("x1", "x2", "x3")},
     }
     with pytest.raises(SpecError, match=r"enter 2 rows .* \[0; G\(x\)\]"):
-        arccm.parse_spec(cartpole_like, "c")
+        arccm.parse_spec(driven, "c")
+    driven["dynamics"]["x3"] = "-x3 + cos(x1)*u"  # the cart-pole's kind: rewritten in z
+    assert arccm.parse_spec(driven, "c").states == ["x1", "x2", "z_x3"]
     singular = {
         "name": "s",
         "states": ["x1", "x2"],

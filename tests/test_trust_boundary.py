@@ -129,7 +129,7 @@ def test_a_symbol_that_is_not_an_array_of_arccm_never_reaches_the_source():
     x1 = sympy.Symbol("x1")
     evil = sympy.Symbol('x1); system("touch PWNED"); (void)(0')
     with pytest.raises(ArccmError, match="not a declared name"):
-        c_source._c_body([x1 + evil], ["F[0]"], {x1: sympy.Symbol("x[0]")})
+        c_tables.c_body([x1 + evil], ["F[0]"], {x1: sympy.Symbol("x[0]")})
 
 
 def test_the_runtime_keeps_its_promises_under_sanitizers(tmp_path, toy_metric):

@@ -19,8 +19,9 @@ from importlib import resources
 import numpy as np
 import sympy
 
-from ..errors import ArccmError
 from ..metric.file_format import digest
+from ..model import state_coordinates
+from ..model.expressions import parse
 from ..model.scenario import TIME
 from ..online.estimators import theta_hat0
 from ..online.geodesic import GeodesicSolver
@@ -35,6 +36,7 @@ from .c_estimator import (
 )
 from .c_tables import (
     array,
+    c_body,
     c_comment,
     c_string,
     controller_tables,
@@ -61,32 +63,6 @@ def _state_names(spec) -> dict:
     names = {s: sympy.Symbol(f"x[{i}]") for i, s in enumerate(x)}
     names.update({t: sympy.Symbol(f"th[{j}]") for j, t in enumerate(th)})
     return names
-
-
-def _c_body(exprs, targets, names: dict) -> str:
-    """C statements assigning ``exprs`` (sympy expressions, never text) to ``targets``, each
-    symbol written as ``names`` says, with common subexpressions hoisted."""
-    # C99 has no sech: 1/cosh
-    exprs = [e.replace(sympy.sech, lambda a: 1 / sympy.cosh(a)).xreplace(names) for e in exprs]
-    allowed = set(names.values())
-    stray = set().union(*(e.free_symbols for e in exprs)) - allowed if exprs else set()
-    if stray:  # every symbol must have become one of arccm's arrays: no text reaches the C
-        raise ArccmError(
-            f"the dynamics use {sorted(map(str, stray))!r}, which is not a declared name; the "
-            "spec or file is corrupted"
-        )
-    temps, reduced = sympy.cse(exprs, symbols=sympy.numbered_symbols("t"))
-    lines = [f"    const double {t} = {_ccode(e)};" for t, e in temps]
-    lines += [f"    {t} = {_ccode(e)};" for t, e in zip(targets, reduced, strict=True)]
-    return "\n".join(lines)
-
-
-def _ccode(expr) -> str:
-    """sympy's C99 printing of ``expr``, refused where sympy cannot print it as C."""
-    text = sympy.ccode(expr, standard="c99")
-    if "Not supported" in text or "\n" in text:
-        raise ArccmError(f"'{expr}' has no C99 form; arccm cannot export these dynamics")
-    return text
 
 
 def stack_bytes(metric, solver: GeodesicSolver, source_text: str, estimator=None) -> int:
@@ -151,7 +127,7 @@ def _dynamics(spec) -> str:
     targets = [f"F[{i}]" for i in range(n)]
     targets += [f"A[{i * n + j}]" for i in range(n) for j in range(n)]
     targets += [f"D[{i * p + j}]" for i in range(n) for j in range(p)]
-    body = _c_body(list(F) + list(A) + list(D), targets, _state_names(spec))
+    body = c_body(list(F) + list(A) + list(D), targets, _state_names(spec))
     return (
         "/* F = f(x) + D(x) th, A = dF/dx, D(x): the spec's true dynamics */\n"
         "static void dynamics(const double *x, const double *th, double *F, double *A, "
@@ -165,7 +141,7 @@ def _disturbance_matrix(spec) -> str:
         return "#define QD 0"
     q = spec.q
     targets = [f"Bw[{i * q + j}]" for i in range(spec.n) for j in range(q)]
-    body = _c_body(list(spec.Bw), targets, _state_names(spec))
+    body = c_body(list(spec.Bw), targets, _state_names(spec))
     return (
         f"#define QD {q}\n/* B_w(x): the disturbances' input matrix */\n"
         "static void disturbance_matrix(const double *x, double *Bw) {\n" + body + "\n}\n"
@@ -179,17 +155,49 @@ def _input_map(spec) -> str:
         return "#define HAS_INPUT_MAP 0"
     m = spec.m
     targets = [f"G[{i * m + j}]" for i in range(m) for j in range(m)]
-    body = _c_body(list(spec.input_map), targets, _state_names(spec))
+    body = c_body(list(spec.input_map), targets, _state_names(spec))
     return (
         "#define HAS_INPUT_MAP 1\n/* G(x): B(x) = [0; G(x)], the input v = G(x) u */\n"
         "static void input_map(const double *x, double *G) {\n" + body + "\n}\n"
     )
 
 
+def _to_z(spec) -> str:
+    """``arccm_to_z`` of a spec rewritten in z (:mod:`arccm.model.state_coordinates`), from the
+    file's ``[coordinates]`` record: the controller's states are z(x) of the robot's x."""
+    table = state_coordinates.record(spec)
+    if not table:
+        return ""
+    original = table["states"]
+    names = {sympy.Symbol(s): sympy.Symbol(f"x[{k}]") for k, s in enumerate(original)}
+    exprs = [
+        parse(table["z"][s], original) if s in table["z"] else sympy.Symbol(s) for s in spec.states
+    ]
+    body = c_body(exprs, [f"z[{i}]" for i in range(spec.n)], names)
+    return (
+        "int arccm_to_z(const double *x, double *z) {\n"
+        "    if (!x || !z) return ARCCM_BAD_ARGUMENT;\n" + body + "\n    return 0;\n}\n"
+    )
+
+
+def _to_z_header(spec) -> str:
+    table = state_coordinates.record(spec)
+    if not table:
+        return ""
+    return f"""
+/* z := z(x). The spec's B(x) acts on more rows than it has inputs, so arccm works in the
+ * coordinates z (docs/math.md, "B(x) on more rows than inputs"): every x of this API is z,
+ * the states above. Give the controller arccm_to_z of the robot's measured
+ * x = ({c_comment(", ".join(table["states"]))}) and of its reference. x: n, z: n (not NULL).
+ * Returns 0 or ARCCM_BAD_ARGUMENT. */
+int arccm_to_z(const double *x, double *z);
+"""
+
+
 def _drift(spec) -> str:
     """F_θ(x) alone (the plant's right-hand side without u)."""
     _, th = spec.symbols
-    body = _c_body(list(spec.drift(th)), [f"F[{i}]" for i in range(spec.n)], _state_names(spec))
+    body = c_body(list(spec.drift(th)), [f"F[{i}]" for i in range(spec.n)], _state_names(spec))
     return (
         "static void drift(const double *x, const double *th, double *F) {\n    (void)th;\n"
         + body
@@ -202,7 +210,7 @@ def _f_D(spec) -> str:
     n, p = spec.n, spec.p
     D = list(spec.D) if p else []
     targets = [f"f[{i}]" for i in range(n)] + [f"D[{i}]" for i in range(n * p)]
-    body = _c_body(list(spec.f) + D, targets, _state_names(spec))
+    body = c_body(list(spec.f) + D, targets, _state_names(spec))
     return (
         "int arccm_f_D(const double *x, double *f, double *D) {\n"
         "    if (!x || !f || (P > 0 && !D)) return ARCCM_BAD_ARGUMENT;\n    (void)D;\n"
@@ -242,8 +250,8 @@ def _reference(spec) -> str:
             # the inverse of B's block at (solved rows, solved inputs)
             array("R_SOLVE", ref.solve_matrix),
         ]
-    terms = _c_body(flat, [f"v[{k}]" for k in range(len(flat))], names)
-    rhs = _c_body(ref.rhs_rows, [f"dz[{k}]" for k in range(len(ref.integ))], names)
+    terms = c_body(flat, [f"v[{k}]" for k in range(len(flat))], names)
+    rhs = c_body(ref.rhs_rows, [f"dz[{k}]" for k in range(len(ref.integ))], names)
     return "\n".join(
         [
             *tables,
@@ -378,7 +386,7 @@ int arccm_plant_rk4(const double *x, const double *u, const double *theta, doubl
 /* f := f(x) (n) and D := D(x) (n*p, row-major) of xdot = f(x) + D(x) theta + B u, for
  * estimators. x, f: not NULL; D: may be NULL when p = 0. Returns 0 or ARCCM_BAD_ARGUMENT. */
 int arccm_f_D(const double *x, double *f, double *D);
-{_reference_header(spec)}{estimator_header(estimator)}{_scenario(metric)}
+{_reference_header(spec)}{_to_z_header(spec)}{estimator_header(estimator)}{_scenario(metric)}
 #endif
 """
 
@@ -488,6 +496,7 @@ def source(metric, controller: str, solver: GeodesicSolver, estimator=None) -> s
         _reference(metric.spec),
         estimator_tables(estimator, metric),
         _runtime(),
+        _to_z(metric.spec),
         estimator_source(estimator),
     ]
     return "\n".join(parts)

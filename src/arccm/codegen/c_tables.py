@@ -1,17 +1,19 @@
 """The numbers and text of the generated C (:mod:`.c_source`): the metric's, the geodesic's and
-the controller's tables as static arrays and defines, each number checked finite, and the only
-two ways a file's text reaches the C (:func:`c_string`, :func:`c_comment`)."""
+the controller's tables as static arrays and defines, each number checked finite, expressions
+as C statements (:func:`c_body`), and the only two ways a file's text reaches the C
+(:func:`c_string`, :func:`c_comment`)."""
 
 from __future__ import annotations
 
 import numpy as np
+import sympy
 
 from ..errors import ArccmError
 from ..online.geodesic import GeodesicSolver
 
 # Text of a file reaches the generated C only through these two functions; every other piece
 # of the source is a number (checked finite), an index, arccm's own identifier or sympy's
-# printing of an expression whose every symbol is one of arccm's array names (_c_body).
+# printing of an expression whose every symbol is one of arccm's array names (c_body).
 _C_SAFE = frozenset("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789 _.,:;+-=()[]")
 
 
@@ -140,3 +142,29 @@ def tube_defines(metric) -> str:
         keys = [k for k in ("gain", "alpha", "tube") if k in t and safe]
         lines += [f"#define ARCCM_{k.upper()}_{name} {number(t[k])}" for k in keys]
     return "\n".join(lines)
+
+
+def c_body(exprs, targets, names: dict) -> str:
+    """C statements assigning ``exprs`` (sympy expressions, never text) to ``targets``, each
+    symbol written as ``names`` says, with common subexpressions hoisted."""
+    # C99 has no sech: 1/cosh
+    exprs = [e.replace(sympy.sech, lambda a: 1 / sympy.cosh(a)).xreplace(names) for e in exprs]
+    allowed = set(names.values())
+    stray = set().union(*(e.free_symbols for e in exprs)) - allowed if exprs else set()
+    if stray:  # every symbol must have become one of arccm's arrays: no text reaches the C
+        raise ArccmError(
+            f"the dynamics use {sorted(map(str, stray))!r}, which is not a declared name; the "
+            "spec or file is corrupted"
+        )
+    temps, reduced = sympy.cse(exprs, symbols=sympy.numbered_symbols("t"))
+    lines = [f"    const double {t} = {ccode(e)};" for t, e in temps]
+    lines += [f"    {t} = {ccode(e)};" for t, e in zip(targets, reduced, strict=True)]
+    return "\n".join(lines)
+
+
+def ccode(expr) -> str:
+    """sympy's C99 printing of ``expr``, refused where sympy cannot print it as C."""
+    text = sympy.ccode(expr, standard="c99")
+    if "Not supported" in text or "\n" in text:
+        raise ArccmError(f"'{expr}' has no C99 form; arccm cannot export these dynamics")
+    return text

@@ -9,7 +9,8 @@ metric, the controller and the estimators work with v; the plant receives u = G(
 closed loop is the same vector field, so every certificate for v is one for u wherever G is
 invertible — which :func:`split` proves on all of X by interval arithmetic before anything
 else is done. (An Euler–Lagrange system in its natural coordinates is of this form, with
-G = M(q)⁻¹; a B(x) acting on more rows than it has inputs, the cart-pole's, is not.)
+G = M(q)⁻¹; a B(x) acting on more rows than it has inputs, the cart-pole's, is brought to this
+form by :mod:`.state_coordinates`.)
 """
 
 from __future__ import annotations
@@ -33,9 +34,10 @@ def split(spec, B: sympy.Matrix) -> tuple[sympy.Matrix, sympy.Matrix]:
             "dynamics",
             f"the inputs enter {len(rows)} rows ({', '.join(spec.states[i] for i in rows)}) "
             f"with state-dependent factors, but there are m = {spec.m} inputs: arccm takes a "
-            "state-dependent B only as [0; G(x)], the inputs entering m rows through a square "
-            "G(x) invertible on X (a fully actuated mechanical system in its natural "
-            "coordinates); write such a system with one input per actuated row",
+            "state-dependent B as [0; G(x)], the inputs entering m rows through a square "
+            "G(x) invertible on X, or on more rows when some m of them, R, have B_R "
+            "invertible on X and B_P B_R^-1 of the others depends only on the states the "
+            "inputs do not drive (docs/math.md §2); write the system in such coordinates",
         )
     G = B.extract(rows, list(range(spec.m)))
     _check_invertible(spec, G)
@@ -46,8 +48,20 @@ def split(spec, B: sympy.Matrix) -> tuple[sympy.Matrix, sympy.Matrix]:
 
 
 def _check_invertible(spec, G: sympy.Matrix) -> None:
+    if not proven_invertible(spec, G):
+        det = sympy.together(G.det(method="berkowitz"))
+        raise SpecError(
+            spec.source,
+            "dynamics",
+            f"the input matrix G(x) = {G.tolist()} of the actuated rows is not proven "
+            f"invertible on X (det G = {det} may vanish there): shrink [domain] to a box where "
+            "it is invertible",
+        )
+
+
+def proven_invertible(spec, G: sympy.Matrix) -> bool:
     """det G(x) ≠ 0 on X, proven: interval bounds on sub-boxes of X (split along their widest
-    side) until every bound excludes 0, or refused."""
+    side) until every bound excludes 0 (True), or too many sub-boxes (False)."""
     det = sympy.together(G.det(method="berkowitz"))
     names = sorted(str(s) for s in det.free_symbols)
     boxes = [{s: spec.domain[s] for s in names}]
@@ -61,17 +75,11 @@ def _check_invertible(spec, G: sympy.Matrix) -> None:
             if not (lo > 0 or hi < 0):
                 open_.append(box)
         if not open_:
-            return
+            return True
         if not names or 2 * len(open_) > MAX_BOXES:
-            break
+            return False
         boxes = [half for box in open_ for half in _halves(box)]
-    raise SpecError(
-        spec.source,
-        "dynamics",
-        f"the input matrix G(x) = {G.tolist()} of the actuated rows is not proven invertible "
-        f"on X (det G = {det} may vanish there): shrink [domain] to a box where it is "
-        "invertible",
-    )
+    return True
 
 
 def _halves(box: dict) -> list[dict]:

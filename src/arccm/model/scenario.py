@@ -89,12 +89,13 @@ def _solve_inputs(spec, ref: ReferenceSpec) -> None:
     block of B); an integrated state may be driven only by given inputs."""
     src, fld = spec.source, "reference"
     solved = [u for u in spec.inputs if u not in ref.given_inputs]
-    if spec.input_map is not None and ref.given_inputs:
+    if spec.input_map is not None and ref.given_inputs and solved:
         raise SpecError(
             src,
             fld,
-            f"{next(iter(ref.given_inputs))} is given, but the input matrix depends on the state "
-            "(B(x) = [0; G(x)]): prescribe the actuated states instead and u_d is solved",
+            f"{next(iter(ref.given_inputs))} is given but {solved[0]} is not, and the input "
+            "matrix depends on the state (B(x) = [0; G(x)]): give every input by name, or "
+            "prescribe the actuated states and u_d is solved",
         )
     if solved and spec.coordinates is not None:
         raise SpecError(

@@ -19,7 +19,7 @@ import sympy
 
 from ..errors import SpecError, did_you_mean
 from ..limits import exceeded, limit, read_bounded
-from . import input_map, toml_text
+from . import input_map, state_coordinates, toml_text
 from .coordinates import Coordinates
 from .expressions import ExpressionError, check_identifier, parse
 from .option_checks import check_options
@@ -260,6 +260,7 @@ def parse_spec(data: dict, source: str = "spec") -> SystemSpec:
         "simulation",
         "disturbances",
         "outputs",
+        "coordinates",
     }
     if extra := sorted(set(data) - known):
         hint = did_you_mean(extra[0], known)
@@ -328,8 +329,10 @@ def parse_spec(data: dict, source: str = "spec") -> SystemSpec:
         raw=data,
         disturbances=disturbances,
     )
-    _extract(spec)
+    if (in_z := _extract(spec)) is not None:
+        return parse_spec(in_z, source)
     read_outputs(spec, data.get("outputs", {}))
+    state_coordinates.check_record(spec, data.get("coordinates"))
     check_options(spec)
     from .scenario import parse_reference, parse_simulation
 
@@ -385,8 +388,9 @@ def _parse(expr_text, spec: SystemSpec, state: str):
         raise SpecError(spec.source, "dynamics", f"{state} {msg}") from None
 
 
-def _extract(spec: SystemSpec) -> None:
-    """f, D, B from the dynamics; checks affinity in u and θ and the supported structure."""
+def _extract(spec: SystemSpec) -> dict | None:
+    """f, D, B from the dynamics; checks affinity in u and θ and the supported structure. The
+    spec's data in z instead when B(x) acts on more rows than inputs (:mod:`.state_coordinates`)."""
     u = sympy.symbols(spec.inputs)
     th = sympy.symbols(list(spec.parameters)) if spec.p else []
     w = sympy.symbols(list(spec.disturbances)) if spec.q else []
@@ -406,9 +410,12 @@ def _extract(spec: SystemSpec) -> None:
             Bw[i, j] = sympy.diff(expr, a)
         f[i] = sympy.expand(expr.subs({a: 0 for a in lin}))
     B_x = B
+    spec.f, spec.D, spec.Bw = f, D, Bw
     if any(b.free_symbols for b in B):  # B(x) = [0; G(x)]: the input v = G(x) u
+        if (in_z := state_coordinates.rewrite(spec, B)) is not None:
+            return in_z
         B, spec.input_map = input_map.split(spec, B)
-    spec.f, spec.D, spec.B, spec.Bw = f, D, B, Bw
+    spec.B = B
     for field_, names, M, fix in (
         ("inputs", spec.inputs, B, "remove it from inputs or use it"),
         ("disturbances", list(spec.disturbances), Bw, "remove it or add it to [dynamics]"),

@@ -41,7 +41,11 @@ class SpecReference:
         self.spec, ref = spec, spec.reference
         th = [sympy.Symbol(t) for t in spec.parameters]
         self.pre = [spec.states.index(s) for s in ref.prescribed]
-        self.given = [spec.inputs.index(u) for u in ref.given_inputs]
+        # with G(x), every input is given and enters as v = G(x_d) u_d (see _given)
+        mapped = spec.input_map is not None and ref.given_inputs
+        self.given = (
+            list(range(spec.m)) if mapped else [spec.inputs.index(u) for u in ref.given_inputs]
+        )
         self.integ = [spec.states.index(s) for s in ref.integrated]
         self.solved = [spec.inputs.index(u) for u in ref.solved_inputs]
         self.solved_rows = [spec.states.index(s) for s in ref.solved_rows]
@@ -74,7 +78,7 @@ class SpecReference:
         F = spec.drift(th)
         return [
             exprs,
-            list(ref.given_inputs.values()),
+            self._given(spec, sub),
             [sympy.diff(e, TIME) for e in exprs],
             *([sympy.diff(e, v) for e in exprs] for v in th),
             [F[r].xreplace(sub) for r in self.solved_rows] if self.solved else [],
@@ -84,12 +88,21 @@ class SpecReference:
         """ż of the integrated states, of (t, z, θ̂): their rows of F + B u with the prescribed
         states and the given inputs substituted."""
         sub = self._substitution(spec)
-        u = {spec.inputs.index(name): e for name, e in spec.reference.given_inputs.items()}
+        u = dict(zip(self.given, self._given(spec, sub), strict=True))
         F = spec.drift(th)
         return [
             F[i].xreplace(sub) + sum(spec.B[i, j] * u[j] for j in u if spec.B[i, j] != 0)
             for i in self.integ
         ]
+
+    def _given(self, spec, sub) -> list:
+        """The given inputs' u_d(t, z, θ̂), as the input v = G(x_d) u_d of B = [0; I] when the
+        inputs enter through G(x) (then every input is given)."""
+        given = list(spec.reference.given_inputs.values())
+        if spec.input_map is None or not given:
+            return given
+        u = sympy.Matrix([spec.reference.given_inputs[name] for name in spec.inputs])
+        return list(spec.input_map.xreplace(sub) * u)
 
     def _output_terms(self, th):
         """The output parts as one function of (t, z, θ̂) (one call per step)."""
