@@ -67,6 +67,21 @@ def test_find_takes_maximal_terms_of_one_state():
         find([sympy.sin(x1 * x2)], ["x1", "x2"])
 
 
+def test_a_term_inside_another_is_replaced_only_as_itself():
+    """cos x1 and 1/(6 cos x1 + 10) in one row: each gets its own surrogate, in either order,
+    and the result is polynomial in x1 and the remainders (the acrobot's row in z had both)."""
+    from arccm.model.surrogates import substitute
+
+    x1 = sympy.Symbol("x1")
+    row = sympy.Matrix([0.2 * sympy.cos(x1) + 1 / (6 * sympy.cos(x1) + 10)])
+    surs = [build(term, state, (-1.0, 1.0)) for term, state in find(list(row), ["x1"])]
+    assert len(surs) == 2
+    for order in (surs, surs[::-1]):
+        F, A = substitute(row, order, ["x1"])
+        for e in (F[0], A[0]):
+            assert sympy.Poly(e, x1, *(e.free_symbols - {x1}))  # polynomial in every symbol
+
+
 def test_tolerance_picks_the_smallest_degree():
     phi = sympy.Symbol("phi")
     sur = build(sympy.sin(phi), "phi", (-np.pi / 3, np.pi / 3), tolerance=1e-6)

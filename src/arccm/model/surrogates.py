@@ -162,12 +162,12 @@ def substitute(expr_matrix: sympy.Matrix, surrogates: list[Surrogate], states: l
     p′(s) + ρ′ — polynomials in the states and the remainder variables."""
     x = sympy.symbols(states)
     remainder = {}
-    replaced = expr_matrix
     for k, sur in enumerate(surrogates):
-        s = sympy.Symbol(sur.state)
-        R = sympy.Function(f"R{k}")(s)
-        remainder[sur] = R
-        replaced = replaced.xreplace({sur.term: sur.polynomial(s) + R})
+        remainder[sur] = sympy.Function(f"R{k}")(sympy.Symbol(sur.state))
+    # at once: a term inside another (cos x in 1/(2 + cos x)) must not be replaced inside it
+    replaced = expr_matrix.xreplace(
+        {sur.term: sur.polynomial(sympy.Symbol(sur.state)) + R for sur, R in remainder.items()}
+    )
     jac = replaced.jacobian(sympy.Matrix(x))
     for sur, R in remainder.items():
         jac = jac.subs(
