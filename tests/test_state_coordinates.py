@@ -209,10 +209,8 @@ def cartpole_metric():
     """The shipped metric of examples/cartpole.toml (its synthesis takes about 2.5 min and
     2.1 GB: the slow test below redoes it)."""
     metric = arccm.load_metric(ROOT / "examples" / "cartpole.metric.json")
-    assert (
-        metric.spec.raw["coordinates"]
-        == arccm.parse_spec(copy.deepcopy(CARTPOLE)).raw["coordinates"]
-    )
+    # the file is of the spec as read today (regenerate it when the rewrite changes)
+    assert metric.spec.raw == arccm.parse_spec(copy.deepcopy(CARTPOLE)).raw
     return metric
 
 

@@ -159,7 +159,9 @@ def _reduce_trig(expr) -> sympy.Expr:
         circle = sympy.Poly(c**2 + s**2 - 1, c)
         num = sympy.Poly(num, c).rem(circle).as_expr()
         den = sympy.Poly(den, c).rem(circle).as_expr()
-    out = sympy.cancel(sympy.expand(num) / sympy.expand(den))
+    num, den = sympy.fraction(sympy.cancel(sympy.expand(num) / sympy.expand(den)))
+    content, den = sympy.expand(den).as_content_primitive()  # one form per denominator
+    out = sympy.expand(num / content) / den
     return out.xreplace({v: k for k, v in sub.items()})
 
 
