@@ -258,6 +258,12 @@ def test_the_cartpole_catches_the_pole_at_the_top_of_its_swing(cartpole_metric):
     assert run.E[-1] < 1e-2 * run.E[0]
     theta = run.x[:, 1]
     assert abs(theta[-1]) < 0.02 and theta[0] > 0.6  # up from 0.68 rad, held at upright
+    from arccm.simulation.results import run_columns
+
+    cols = run_columns(run, cartpole_metric.spec)  # trajectory.csv has omega beside z_omega
+    omega = cols["z_omega"] - 2 * np.cos(cols["theta"]) * cols["v"]
+    np.testing.assert_allclose(cols["omega"], omega, atol=1e-12)
+    assert cols["omega"][0] == pytest.approx(-2.7030120362079826 + 0.2)  # x0_offset in x
 
 
 @pytest.mark.slow

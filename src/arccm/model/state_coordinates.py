@@ -79,6 +79,18 @@ def record(spec) -> dict:
     return spec.raw.get("coordinates", {})
 
 
+def replaced_states(spec, z: np.ndarray) -> dict[str, np.ndarray]:
+    """The states the rewrite replaced, x_P(z), at the rows of ``z`` (N × n, the spec's
+    states); empty for any other spec."""
+    table = record(spec)
+    z = np.atleast_2d(np.asarray(z, dtype=float))
+    out = {}
+    for name, text in table.get("x", {}).items():
+        fn = sympy.lambdify(sympy.symbols(spec.states), parse(text, spec.states), "numpy")
+        out[name] = np.broadcast_to(fn(*z.T), z.shape[:1]).astype(float)
+    return out
+
+
 def _rows(spec, B, A, x):
     """(R, K): of the choices of m rows R of A with B_R proven invertible on X and
     K = B_P B_R⁻¹ free of the states in A, the one whose z_P have the tightest box (the least

@@ -14,6 +14,7 @@ import numpy as np
 from ..deprecation import deprecated
 from ..display import data_frame, html_table
 from ..metric.contraction import ContractionMetric
+from ..model import state_coordinates
 from ..model.spec import SystemSpec
 
 RTOL, ATOL = 1e-3, 1e-9  # E may exceed a bound by this much before it counts (ZOH, quadrature)
@@ -183,6 +184,10 @@ def run_columns(run, spec, several: bool = False) -> dict[str, np.ndarray]:
     for i, s in enumerate(spec.states):
         cols[f"{s}{suffix}"] = run.x[:, i]
         cols[f"{s}_d{suffix}"] = run.x_d[:, i]
+    if hasattr(spec, "raw"):  # a spec rewritten in z: the states it replaced, too
+        x_d = state_coordinates.replaced_states(spec, run.x_d)
+        for s, x in state_coordinates.replaced_states(spec, run.x).items():
+            cols[f"{s}{suffix}"], cols[f"{s}_d{suffix}"] = x, x_d[s]
     for j, u in enumerate(spec.inputs):
         cols[f"{u}{suffix}"] = run.u[:, j]
     for i, t in enumerate(spec.parameters):
