@@ -20,6 +20,7 @@ import keyword
 import math
 
 import sympy
+from sympy.printing.str import StrPrinter
 
 from ..errors import SpecError
 from ..limits import LimitError, exceeded, limit
@@ -46,6 +47,21 @@ _OPERATORS = {
 }
 _CHAINS = {ast.Add: (ast.Add, ast.Sub), ast.Sub: (ast.Add, ast.Sub)}
 _CHAINS.update({ast.Mult: (ast.Mult, ast.Div), ast.Div: (ast.Mult, ast.Div)})
+
+
+class _Printer(StrPrinter):
+    """Spec text: floats written to round-trip, e as exp(1)."""
+
+    def _print_Float(self, expr):
+        return repr(float(expr))
+
+    def _print_Exp1(self, expr):
+        return "exp(1)"
+
+
+def to_text(expr: sympy.Expr) -> str:
+    """``expr`` (in the language :func:`parse` reads) as text that parses back to it."""
+    return _Printer().doprint(expr)
 
 
 class ExpressionError(ValueError):

@@ -24,11 +24,10 @@ import itertools
 
 import numpy as np
 import sympy
-from sympy.printing.str import StrPrinter
 
 from ..errors import SpecError
 from . import input_map, intervals
-from .expressions import ExpressionError, parse
+from .expressions import ExpressionError, parse, to_text
 
 #: at most this many choices of the rows R are tried
 MAX_CHOICES = 64
@@ -70,7 +69,7 @@ def rewrite(spec, B: sympy.Matrix) -> dict | None:
             expr = expr.subs({u: 0 for u in sympy.symbols(spec.inputs)})
         else:
             expr = rows[i]
-        dynamics[names.get(i, s)] = _text(_simplified(expr.xreplace(back), spec))
+        dynamics[names.get(i, s)] = to_text(_simplified(expr.xreplace(back), spec))
     return _data(spec, names, maps, dynamics, back)
 
 
@@ -177,18 +176,6 @@ def _reduce_trig(expr) -> sympy.Expr:
     return out.xreplace({v: k for k, v in sub.items()})
 
 
-class _SpecPrinter(StrPrinter):
-    """sympy's text in the spec language: e (sympy's E) as exp(1)."""
-
-    def _print_Exp1(self, expr):
-        return "exp(1)"
-
-
-def _text(expr) -> str:
-    """``expr`` as spec text, every number exact."""
-    return _SpecPrinter({"full_prec": True}).doprint(expr)
-
-
 def _data(spec, names, maps, dynamics, back) -> dict:
     """The rewritten spec data: states, dynamics, domain, metric states, scenario, record."""
     data = {k: (dict(v) if isinstance(v, dict) else v) for k, v in spec.raw.items()}
@@ -221,8 +208,8 @@ def _data(spec, names, maps, dynamics, back) -> dict:
         data["simulation"] = _simulation(spec, dict(data["simulation"]), maps, xd0)
     data["coordinates"] = {
         "states": list(spec.states),
-        "z": {names[i]: _text(maps[i]) for i in names},
-        "x": {str(k): _text(v) for k, v in back.items()},
+        "z": {names[i]: to_text(maps[i]) for i in names},
+        "x": {str(k): to_text(v) for k, v in back.items()},
     }
     return data
 
@@ -255,14 +242,14 @@ def _reference(spec, ref: dict, names, maps):
         kinds = {isinstance(ref[str(v)], str) for v in need}
         if kinds == {True}:
             sub = {v: _prescribed(spec, ref[str(v)]) for v in need}
-            value = _text(_simplified(maps[i].xreplace(sub), spec))
+            value = to_text(_simplified(maps[i].xreplace(sub), spec))
         elif kinds == {False}:
             value = float(maps[i].xreplace({v: float(ref[str(v)]) for v in need}))
         else:
             raise SpecError(
                 spec.source,
                 "reference",
-                f"arccm works in {name} = {_text(maps[i])} (docs/math.md §2), so "
+                f"arccm works in {name} = {to_text(maps[i])} (docs/math.md §2), so "
                 f"{', '.join(str(v) for v in need)} must all be prescribed (strings) or all "
                 "be numbers",
             )

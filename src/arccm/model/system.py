@@ -14,10 +14,9 @@ import math
 import numbers
 
 import sympy
-from sympy.printing.str import StrPrinter
 
 from ..errors import SpecError
-from .expressions import FUNCTIONS
+from .expressions import FUNCTIONS, to_text
 from .spec import SystemSpec, parse_spec
 
 _FUNCTION_CLASSES = tuple(f for f in FUNCTIONS.values() if isinstance(f, type))  # sqrt is a Pow
@@ -32,16 +31,6 @@ _ALLOWED = (
     type(sympy.pi),
     type(sympy.E),
 )
-
-
-class _Printer(StrPrinter):
-    """Spec text: floats written to round-trip, e as exp(1)."""
-
-    def _print_Float(self, expr):
-        return repr(float(expr))
-
-    def _print_Exp1(self, expr):
-        return "exp(1)"
 
 
 #: sections whose values are expressions (a sympy number stays an expression there)
@@ -75,7 +64,7 @@ def _text(value, source: str, field: str, key: str):
                 )
         if value.is_number and field not in _EXPRESSIONS:
             return float(value)
-        return _Printer().doprint(value)
+        return to_text(value)
     if isinstance(value, list | tuple):
         return [_text(v, source, field, key) for v in value]
     if isinstance(value, dict):
