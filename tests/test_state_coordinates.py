@@ -129,7 +129,7 @@ def test_c2_and_c1_hold_in_the_original_coordinates(toy_metric):
     assert worst_c1 < 0
 
 
-def test_the_toy_tracks_in_z_and_the_map_round_trips(toy_metric):
+def test_the_toy_tracks_in_z_and_its_spec_round_trips():
     data = copy.deepcopy(TOY)
     data["reference"] = {"x1": 0.3, "x2": 0.0, "x3": 0.2, "u": "0.5*sin(t)"}
     data["simulation"] = {"x0_offset": [0.2, -0.2, 0.1], "t_final": 2.0, "rate": 200}
@@ -137,6 +137,9 @@ def test_the_toy_tracks_in_z_and_the_map_round_trips(toy_metric):
     assert spec.reference.integrated["z_x3"] == pytest.approx(0.2 - 0.3 * 0.0)
     x0 = np.array([0.5, -0.2, 0.3])
     np.testing.assert_allclose(spec.simulation.x0_offset, phi(x0) - phi([0.3, 0.0, 0.2]))
+    again = arccm.parse_spec(tomllib.loads(spec.to_toml()), "again")  # the z spec, as written
+    assert (again.states, again.dynamics, again.domain) == (spec.states, spec.dynamics, spec.domain)
+    assert again.raw["coordinates"] == spec.raw["coordinates"]
     metric = arccm.synthesize(spec, verbose=False).metric
     sim = arccm.simulate(metric, verbose=False)
     run = sim.runs["adaptive"]
@@ -270,7 +273,8 @@ def test_the_cartpole_catches_the_pole_at_the_top_of_its_swing(cartpole_metric):
 def test_the_cartpole_synthesises_from_its_spec():
     result = arccm.synthesize(arccm.parse_spec(copy.deepcopy(CARTPOLE), "cartpole"), verbose=False)
     assert result.metric.certified and arccm.verify(result.metric, samples=20000).ok
-    assert result.metric.condition_bound <= 1.1 * 378.6  # the shipped metric's figure
+    shipped = arccm.load_metric(ROOT / "examples" / "cartpole.metric.json")
+    assert result.metric.condition_bound <= 1.1 * shipped.condition_bound
 
 
 def test_the_cartpole_export_maps_x_to_z_and_closes_the_loop_in_c(cartpole_metric, tmp_path):
