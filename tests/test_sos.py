@@ -420,3 +420,26 @@ def test_a_first_order_solver_is_guarded_by_its_own_memory_estimate(monkeypatch)
     monkeypatch.setattr(program_module, "available_memory", lambda: 2**20)
     with pytest.raises(MemoryError, match="with scs"):
         prog.solve("scs")
+
+
+def test_scs_reports_its_iterations_to_the_heartbeat(monkeypatch, capsys):
+    """SCS has no callback: its log's iteration table feeds the heartbeat (the iterations it
+    reports end at the one it stopped at), and nothing is printed unless verbose."""
+    import scipy.sparse as sp
+
+    from arccm.sos import process, scs_backend
+    from arccm.sos.conic import ConicProblem
+
+    reported = []
+    monkeypatch.setattr(process, "ITERATE", reported.append)
+    # min x0 + x1 s.t. [[x0, 1], [1, x1]] ⪰ 0 (optimum 2 at x = (1, 1)), in SCS's svec form
+    r2 = np.sqrt(2.0)
+    A = sp.csc_array(-np.array([[1.0, 0.0], [0.0, 0.0], [0.0, 1.0]]))
+    problem = ConicProblem(A, np.array([0.0, r2, 0.0]), np.array([1.0, 1.0]), 0, [2])
+    out = scs_backend.solve(problem, eps_abs=1e-8, eps_rel=1e-8)
+    assert out.status == "optimal" and out.objective == pytest.approx(2.0, abs=1e-5)
+    iterations = [k for k, *_ in reported]
+    assert iterations[0] == 0 and iterations[-1] == out.iterations
+    assert capsys.readouterr().out == ""
+    scs_backend.solve(problem, verbose=True)
+    assert "iter | pri res" in capsys.readouterr().out
