@@ -73,6 +73,26 @@ def rows_of(spec):
     return sympy.lambdify(sympy.symbols(names), exprs, modules="numpy")
 
 
+def test_parameters_and_disturbances_are_carried_into_z():
+    """A parameter a and a disturbance w in x1's row (so also in K̇ x_R of z3's): z's rows at
+    z(x) are J ẋ for random (x, u, a, w)."""
+    data = copy.deepcopy(TOY)
+    data["parameters"], data["disturbances"] = {"a": [0.5, 1.5]}, {"w": 0.3}
+    data["dynamics"]["x1"] += " - a*x1 + w*cos(x1)"
+    data["dynamics"]["x3"] += " + x2*(-a*x1 + w*cos(x1)) + a*x2"
+    spec = arccm.parse_spec(data, "toy")
+    names = spec.states + spec.inputs + ["a", "w"]
+    rows = sympy.lambdify(
+        sympy.symbols(names), [parse(spec.dynamics[s], names) for s in spec.states], "numpy"
+    )
+    rng = np.random.default_rng(6)
+    for x in box_points(rng, [TOY["domain"][s] for s in TOY["states"]], 30):
+        u, a, w = rng.normal(), rng.uniform(0.5, 1.5), rng.uniform(-0.3, 0.3)
+        extra = -a * x[0] + w * np.cos(x[0])
+        xdot = toy_rhs(x, u) + np.array([extra, 0.0, x[1] * extra + a * x[1]])
+        np.testing.assert_allclose(rows(*phi(x), u, a, w), phi_jacobian(x) @ xdot, atol=1e-12)
+
+
 @pytest.fixture(scope="module")
 def toy_metric():
     return arccm.synthesize(arccm.parse_spec(copy.deepcopy(TOY), "toy"), verbose=False).metric
