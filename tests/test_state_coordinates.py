@@ -290,9 +290,17 @@ def test_the_cartpole_catches_the_pole_at_the_top_of_its_swing(cartpole_metric):
 
 
 @pytest.mark.slow
-def test_the_cartpole_synthesises_from_its_spec():
-    result = arccm.synthesize(arccm.parse_spec(copy.deepcopy(CARTPOLE), "cartpole"), verbose=False)
+@pytest.mark.parametrize("c2", ["strong", "weak"])
+def test_the_cartpole_synthesises_from_its_spec(c2):
+    """Both forms of C2 in z (about 2.5 min each); the weak one runs the min-norm feedback."""
+    data = copy.deepcopy(CARTPOLE)
+    data["metric"]["c2"] = c2
+    result = arccm.synthesize(arccm.parse_spec(data, "cartpole"), verbose=False)
     assert result.metric.certified and arccm.verify(result.metric, samples=20000).ok
+    if c2 == "weak":
+        sim = arccm.simulate(result.metric, verbose=False)
+        run = sim.runs["adaptive"]
+        assert sim.ok and run.bound_ratio(run.EB2) <= 1.0 + 1e-3
     shipped = arccm.load_metric(ROOT / "examples" / "cartpole.metric.json")
     assert result.metric.condition_bound <= 1.1 * shipped.condition_bound
 
