@@ -419,3 +419,33 @@ def test_synthesis_with_the_first_order_solver_certifies_and_records_it():
     assert metric.record["solver"]["name"] == "scs" and metric.spec.synthesis.solver == "scs"
     assert 1.0 <= metric.condition_bound <= 1.0 + 1e-4
     assert verify(metric, samples=2000).ok
+
+
+def test_the_size_check_names_the_first_order_solver_when_its_blocks_fit(monkeypatch):
+    """Before formulation: the paper's example at W degree 12 (θ quadratic) has Gram blocks of
+    252 rows, more than the (here 0.5 GB of) memory with Clarabel's dense KKT and 4·252²
+    numbers with SCS: the refusal names SCS; with SCS the check lets it through to the full
+    estimate after formulation."""
+    import types
+
+    from arccm.errors import ArccmError
+    from arccm.synthesis import size
+
+    from .conftest import ROOT
+
+    text = (ROOT / "examples" / "gessow_lopez.toml").read_text()
+    text = text.replace("degree = 4 ", "degree = 12 ").replace(
+        "parameter_degree = 1 ", "parameter_degree = 2 "
+    )
+    spec = parse_spec(__import__("tomllib").loads(text), "big.toml")
+    monkeypatch.setattr(size, "available_memory", lambda: 0.5 * 2**30)
+    form = types.SimpleNamespace(
+        spec=spec,
+        metric_params=spec.metric_parameters,
+        parameters=types.SimpleNamespace(how="continuous"),
+        U=spec.unactuated,
+    )
+    with pytest.raises(ArccmError, match=r"252x252; the solve with clarabel .* solver = \"scs\""):
+        size.check_size(form)
+    form.spec = with_options(spec, synthesis={"solver": "scs"})
+    size.check_size(form)  # passes: SCS's blocks fit

@@ -33,6 +33,11 @@ def first_order(solver: str) -> bool:
     return SOLVERS[solver].settings.get("memory") == "first-order"
 
 
+def first_order_solver() -> str | None:
+    """The registry's first first-order solver (what a memory refusal suggests), or None."""
+    return next((name for name in SOLVERS.names() if first_order(name)), None)
+
+
 def block_memory(size: int, solver: str) -> float:
     """Bytes one Gram block of side ``size`` costs ``solver``: :func:`kkt_memory` for an
     interior-point solver; 4·size² numbers for a first-order one, which projects the block

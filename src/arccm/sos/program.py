@@ -27,6 +27,7 @@ from .process import (
     available_memory,
     first_order,
     first_order_memory,
+    first_order_solver,
     kkt_memory,
     run_interruptible,
     run_measured,
@@ -389,12 +390,12 @@ class SOSProgram:
             return
         largest = max((b.size for c in self.constraints for b in c.blocks), default=0)
         hint = ""
-        lighter = [name for name in SOLVERS.names() if first_order(name)]
+        lighter = first_order_solver()
         if lighter and not first_order(solver):
             light = first_order_memory(problem if problem is not None else self.build())
             if light <= 0.9 * have:
                 hint = (
-                    f', or [synthesis] solver = "{lighter[0]}" (first order: about '
+                    f', or [synthesis] solver = "{lighter}" (first order: about '
                     f"{light / 2**30:.2g} GB, many more iterations, lower accuracy)"
                 )
         raise MemoryError(

@@ -31,6 +31,7 @@ from ..model.spec import SystemSpec
 from ..sos import SOSProgram
 from ..sos.poly import PolyMatrix, from_sympy, monomials
 from . import symmetry, uncertainty
+from .size import check_size
 
 
 @dataclass
@@ -93,7 +94,7 @@ class Formulation:
         self.parameters = parameters
         self.U, self.R = spec.unactuated, spec.actuated
         self.metric_params = spec.metric_parameters
-        self.check_size()  # before any monomial is enumerated
+        check_size(self)  # before any monomial is enumerated
         m = spec.metric
         lam = spec.synthesis.lam if lam is None else lam
         #: the surrogates' tolerance: given, or 1 % of the largest λ asked for
@@ -251,34 +252,6 @@ class Formulation:
         else:
             F, A = FU, FU.jacobian(sympy.Matrix(self.spec.symbols[0]))
         return [self.poly(F[k]) for k in range(F.shape[0])], self.poly(A)
-
-    def check_size(self) -> None:
-        """Refuse, before formulating anything, a program that cannot fit in memory.
-
-        A lower estimate: the Gram basis of W ⪰ w_lo I alone has about
-        C(s + ⌈d/2⌉, ⌈d/2⌉)·C(p_m + ⌈d_θ/2⌉, ⌈d_θ/2⌉) monomials per row, s the number of
-        states W depends on (θ counted only when it can stay an indeterminate there: W affine
-        in θ goes to Θ's vertices unless ``affine_variables = "sos"``).
-        """
-        from math import comb
-
-        from ..sos.process import available_memory, block_memory
-
-        spec = self.spec
-        hx, ht = -(-spec.metric.degree // 2), -(-spec.metric.parameter_degree // 2)
-        pm = len(self.metric_params) if self.parameters.how == "continuous" else 0
-        if spec.metric.parameter_degree <= 1 and spec.synthesis.affine_variables != "sos":
-            pm = 0
-        s = len(spec.metric.states) if spec.metric.states else len(self.U)
-        N = spec.n * comb(s + hx, hx) * comb(pm + ht, ht)
-        need, have = block_memory(N, spec.synthesis.solver), available_memory()
-        if have and need > 0.9 * have:
-            raise ArccmError(
-                f"{spec.source}: [metric] degree = {spec.metric.degree} (parameter_degree = "
-                f"{spec.metric.parameter_degree}) makes Gram blocks of about {N}x{N}; the solve "
-                f"would need more than {need / 2**30:.3g} GB, {have / 2**30:.1f} GB are available; "
-                "lower the degrees"
-            )
 
     def poly(self, expr) -> PolyMatrix:
         return from_sympy(expr, self.vars)
