@@ -204,6 +204,7 @@ def cartpole_rhs(x, F):
 def test_the_cartpole_spec_is_its_lagrangian_in_momentum_coordinates():
     spec = arccm.parse_spec(copy.deepcopy(CARTPOLE), "cartpole")
     assert spec.states == ["p", "theta", "v", "z_omega"]
+    assert "arccm works in z_omega = omega + 2*v*cos(theta)" in spec.warnings[0]  # said once
     assert spec.input_map is not None  # F enters v through 1/(1 + 0.1 sin² theta)
     rhs, rng = rows_of(spec), np.random.default_rng(3)
 

@@ -330,7 +330,9 @@ def parse_spec(data: dict, source: str = "spec") -> SystemSpec:
         disturbances=disturbances,
     )
     if (in_z := _extract(spec)) is not None:
-        return parse_spec(in_z, source)
+        rewritten = parse_spec(in_z, source)
+        rewritten.warnings.insert(0, state_coordinates.notice(rewritten))
+        return rewritten
     read_outputs(spec, data.get("outputs", {}))
     state_coordinates.check_record(spec, data.get("coordinates"))
     check_options(spec)

@@ -73,6 +73,17 @@ def rewrite(spec, B: sympy.Matrix) -> dict | None:
     return _data(spec, names, maps, dynamics, back)
 
 
+def notice(spec) -> str:
+    """What the reader tells the user about a rewrite (printed by the CLI)."""
+    maps = ", ".join(f"{z} = {x}" for z, x in record(spec)["z"].items())
+    return (
+        f"{spec.source}: the inputs enter more rows than there are inputs, with factors that "
+        f"depend on the state; arccm works in {maps}, where they leave those rows "
+        '(docs/math.md, "B(x) on more rows than inputs"): the file, the figures and the C '
+        "export are in these coordinates"
+    )
+
+
 def record(spec) -> dict:
     """The ``[coordinates]`` table a rewritten spec carries (empty on any other spec)."""
     return spec.raw.get("coordinates", {})
