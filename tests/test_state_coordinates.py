@@ -93,6 +93,46 @@ def test_parameters_and_disturbances_are_carried_into_z():
         np.testing.assert_allclose(rows(*phi(x), u, a, w), phi_jacobian(x) @ xdot, atol=1e-12)
 
 
+def test_two_inputs_on_three_rows_are_rewritten_with_their_matrix_k():
+    """u1, u2 enter x2, x3 and x4: R = (x2, x4) has B_R = [[1, cos x1], [0, g(x1)]]
+    invertible, and K = B_P B_R⁻¹ = (sin x1, (1 − sin x1 cos x1)/g) depends on x1 only; z's
+    rows at z(x) are J ẋ (J by central differences of our own z(x))."""
+    data = {
+        "name": "two",
+        "states": ["x1", "x2", "x3", "x4"],
+        "inputs": ["u1", "u2"],
+        "dynamics": {
+            "x1": "-x1 + x2 + x4",
+            "x2": "u1 + cos(x1)*u2",
+            "x3": "-x3 + sin(x1)*u1 + u2",
+            "x4": "x3 + (1 + 0.2*x1**2)*u2",
+        },
+        "domain": {s: [-1.0, 1.0] for s in ("x1", "x2", "x3", "x4")},
+    }
+    spec = arccm.parse_spec(data, "two")
+    assert spec.states == ["x1", "x2", "z_x3", "x4"] and spec.B.tolist() == [
+        [0, 0], [1, 0], [0, 0], [0, 1]
+    ]  # fmt: skip
+
+    def rhs(x, u):
+        s, c, g = np.sin(x[0]), np.cos(x[0]), 1 + 0.2 * x[0] ** 2
+        return np.array(
+            [-x[0] + x[1] + x[3], u[0] + c * u[1], -x[2] + s * u[0] + u[1], x[2] + g * u[1]]
+        )
+
+    def to_z(x):
+        s, c, g = np.sin(x[0]), np.cos(x[0]), 1 + 0.2 * x[0] ** 2
+        return np.array([x[0], x[1], x[2] - s * x[1] - (1 - s * c) / g * x[3], x[3]])
+
+    rows = rows_of(spec)
+    rng = np.random.default_rng(7)
+    for x in box_points(rng, [[-1.0, 1.0]] * 4, 30):
+        u = rng.normal(size=2) * 3
+        np.testing.assert_allclose(
+            rows(*to_z(x), *u), jacobian(to_z, x) @ rhs(x, u), rtol=1e-7, atol=1e-7
+        )
+
+
 @pytest.fixture(scope="module")
 def toy_metric():
     return arccm.synthesize(arccm.parse_spec(copy.deepcopy(TOY), "toy"), verbose=False).metric
